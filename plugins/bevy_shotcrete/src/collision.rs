@@ -1,0 +1,237 @@
+//! Collision, rebound and adhesion: each particle's flight segment against every surface.
+//!
+//! For each particle the segment from its position to its integrated end point is tested against all
+//! surfaces ([`crate::geometry`]); the earliest hit wins. At the hit the particle's velocity is that of its
+//! flight at the hit time; the impact angle gives the rebound probability ([`crate::material`]), and one draw
+//! from the particle's own random stream decides:
+//! - adhere (probability `1 - p`): the particle stops at the hit point and is queued for deposition;
+//! - rebound (probability `p`): the velocity is reflected and scaled by restitution, the particle is moved
+//!   [`CONTACT_OFFSET`] off the surface, and the rest of the step is flown and tested again, so several
+//!   impacts in one step are possible. At the `max_impacts_per_step`-th impact in one step the particle
+//!   adheres whatever the draw (so a particle trapped between surfaces cannot loop forever).
+
+use bevy::ecs::prelude::*;
+use bevy::math::{DVec2, DVec3};
+
+use crate::geometry::{Aabb, CONTACT_OFFSET, Hit, PlacedShape, impact_angle_deg, reflect};
+use crate::heightfield::Heightfield;
+use crate::integrator::{Flight, Gravity};
+use crate::ledger::MassLedger;
+use crate::particles::{Fate, ParticlePool};
+use crate::rng::ParticleRng;
+use crate::schedule::SimulationSettings;
+use crate::surface::{IndexedSurface, SurfaceIndex, SurfaceTally};
+
+/// A particle that adhered this step, waiting to be added to its surface's heightfield.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Deposit {
+    /// Index into [`SurfaceIndex::surfaces`].
+    pub surface: u32,
+    pub uv: DVec2,
+    pub mass_kg: f64,
+}
+
+/// This step's adhesions and per-surface impact counts, filled by collision and drained by deposition.
+#[derive(Resource, Clone, Debug, Default)]
+pub struct PendingDeposits {
+    pub deposits: Vec<Deposit>,
+    /// Rebounds per indexed surface this step.
+    pub rebounds: Vec<u64>,
+}
+
+/// The earliest hit of segment `p0 -> p1` among `surfaces`, with the surface's index.
+#[inline]
+pub fn earliest_hit(surfaces: &[IndexedSurface], p0: DVec3, p1: DVec3) -> Option<(u32, Hit)> {
+    let seg = Aabb::of_segment(p0, p1);
+    let mut best: Option<(u32, Hit)> = None;
+    for (k, s) in surfaces.iter().enumerate() {
+        match &s.shape {
+            // Most segments are nowhere near a plane: the two signed distances (computed exactly as the
+            // full test computes them) settle that before anything else.
+            PlacedShape::Rectangle { frame, .. } => {
+                let d0 = (p0 - frame.origin).dot(frame.z);
+                let d1 = (p1 - frame.origin).dot(frame.z);
+                if !((d0 > 0.0 && d1 <= 0.0) || (d0 < 0.0 && d1 >= 0.0)) {
+                    continue;
+                }
+            }
+            PlacedShape::Cylinder { .. } => {
+                if !s.aabb.overlaps(&seg) {
+                    continue;
+                }
+            }
+        }
+        if let Some(hit) = s.shape.intersect(p0, p1) {
+            if best.is_none_or(|(_, b)| hit.t < b.t) {
+                best = Some((k as u32, hit));
+            }
+        }
+    }
+    best
+}
+
+/// The result of one particle's step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepOutcome {
+    pub position: DVec3,
+    pub velocity: DVec3,
+    /// Where it adhered, if it did: surface index and heightfield coordinates.
+    pub adhered: Option<(u32, DVec2)>,
+}
+
+/// Flies one particle through one step of `tau` seconds starting at (`p`, `v`), whose collision-free end
+/// is (`end_p`, `end_v`), resolving every impact. `on_rebound` is told the surface of each rebound.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub fn resolve_step(
+    flight: &Flight,
+    surfaces: &[IndexedSurface],
+    mut p: DVec3,
+    mut v: DVec3,
+    mut end_p: DVec3,
+    mut end_v: DVec3,
+    mut tau: f64,
+    rng: &mut ParticleRng,
+    max_impacts: u32,
+    mut on_rebound: impl FnMut(u32),
+) -> StepOutcome {
+    let mut impacts = 0;
+    loop {
+        let Some((k, hit)) = earliest_hit(surfaces, p, end_p) else {
+            return StepOutcome { position: end_p, velocity: end_v, adhered: None };
+        };
+        impacts += 1;
+        let t_hit = hit.t * tau;
+        let (_, v_hit) = flight.advance(p, v, t_hit);
+        let material = &surfaces[k as usize].material;
+        let p_rebound = material.rebound_probability(impact_angle_deg(v_hit, hit.normal));
+        let draw = rng.next_f64();
+        if impacts >= max_impacts || draw >= p_rebound {
+            return StepOutcome { position: hit.point, velocity: v_hit, adhered: Some((k, hit.uv)) };
+        }
+        on_rebound(k);
+        v = reflect(v_hit, hit.normal, material.restitution.normal, material.restitution.tangential);
+        p = hit.point + hit.normal * CONTACT_OFFSET;
+        tau -= t_hit;
+        (end_p, end_v) = flight.advance(p, v, tau);
+    }
+}
+
+/// The collision system. It also settles every other fate of the step: a particle's age advances by
+/// its flight time, and one that ends the step outside the bounds (or with a non-finite state) or past
+/// its lifetime is marked for retirement.
+pub fn collide_particles(
+    settings: Res<SimulationSettings>,
+    gravity: Res<Gravity>,
+    index: Res<SurfaceIndex>,
+    mut pool: ResMut<ParticlePool>,
+    mut pending: ResMut<PendingDeposits>,
+    mut ledger: ResMut<MassLedger>,
+) {
+    let flight = Flight { integrator: settings.integrator, gravity: gravity.0, drag: settings.drag };
+    let surfaces = &index.surfaces[..];
+    let pending = &mut *pending;
+    pending.rebounds.clear();
+    pending.rebounds.resize(surfaces.len(), 0);
+    let dt = settings.dt_s;
+    let max_impacts = settings.max_impacts_per_step.max(1);
+    let (lo, hi) = match settings.bounds {
+        Some(b) => (DVec3::from(b.min), DVec3::from(b.max)),
+        None => (DVec3::NEG_INFINITY, DVec3::INFINITY),
+    };
+    let max_age = settings.max_lifetime_s;
+    // The skip over provably collision-free steps relies on |v(t) - v(0)| <= |g| t, which the exact flight
+    // keeps with any drag and explicit Euler keeps without drag; the others are tested every step.
+    let can_skip = matches!(
+        (settings.integrator, settings.drag),
+        (crate::integrator::Integrator::Analytic, _)
+            | (crate::integrator::Integrator::ExplicitEuler, crate::integrator::Drag::None)
+    );
+    let g = gravity.0;
+    let pool = &mut *pool;
+    pool.retiring.clear();
+    let mut rebound_events = 0u64;
+    for i in 0..pool.len() {
+        let tau = pool.step_time(i, dt);
+        let (p0, p1) = (pool.position[i], pool.end_position[i]);
+        let skip = can_skip && pool.safe_time[i] > tau;
+        let out = if skip || index.cannot_hit(p0, p1) {
+            if skip {
+                pool.safe_time[i] -= tau;
+            }
+            StepOutcome { position: p1, velocity: pool.end_velocity[i], adhered: None }
+        } else {
+            let mut rng = ParticleRng(pool.rng[i]);
+            let out = resolve_step(
+                &flight,
+                surfaces,
+                p0,
+                pool.velocity[i],
+                p1,
+                pool.end_velocity[i],
+                tau,
+                &mut rng,
+                max_impacts,
+                |k| {
+                    pending.rebounds[k as usize] += 1;
+                    rebound_events += 1;
+                },
+            );
+            pool.rng[i] = rng.0;
+            out
+        };
+        pool.position[i] = out.position;
+        pool.velocity[i] = out.velocity;
+        pool.age[i] += tau;
+        if can_skip && !skip && out.adhered.is_none() {
+            pool.safe_time[i] = index.time_to_reach(out.position, out.velocity, g, dt);
+        }
+        let fate = if let Some((surface, uv)) = out.adhered {
+            pending.deposits.push(Deposit { surface, uv, mass_kg: pool.mass[i] });
+            Fate::Adhered
+        } else if !(out.position.cmpge(lo).all() && out.position.cmple(hi).all() && out.velocity.is_finite()) {
+            // Comparisons with NaN fail, so a non-finite position is out of bounds too.
+            Fate::OutOfBounds
+        } else if pool.age[i] > max_age {
+            Fate::Expired
+        } else {
+            continue;
+        };
+        pool.fate[i] = fate;
+        pool.retiring.push(i as u32);
+    }
+    ledger.rebound_events += rebound_events;
+}
+
+/// The deposition system: adds this step's adhered particles to their heightfields.
+pub fn deposit_particles(
+    settings: Res<SimulationSettings>,
+    index: Res<SurfaceIndex>,
+    mut pending: ResMut<PendingDeposits>,
+    mut ledger: ResMut<MassLedger>,
+    mut surfaces: Query<(&mut Heightfield, &mut SurfaceTally)>,
+) {
+    let pending = &mut *pending;
+    for (k, &rebounds) in pending.rebounds.iter().enumerate() {
+        if rebounds > 0 {
+            if let Ok((_, mut tally)) = surfaces.get_mut(index.surfaces[k].entity) {
+                tally.rebounds += rebounds;
+                tally.impacts += rebounds;
+            }
+        }
+    }
+    for d in pending.deposits.drain(..) {
+        let s = &index.surfaces[d.surface as usize];
+        if let Ok((mut heightfield, mut tally)) = surfaces.get_mut(s.entity) {
+            heightfield.deposit(d.uv, d.mass_kg * s.volume_per_kg, settings.splat);
+            tally.impacts += 1;
+            tally.deposited_particles += 1;
+            tally.deposited_mass_kg += d.mass_kg;
+            ledger.deposited_mass_kg += d.mass_kg;
+        } else {
+            // The surface went away between collision and deposition: the mass is not lost, it is escaped.
+            ledger.escaped_mass_kg += d.mass_kg;
+            ledger.escaped_particles += 1;
+        }
+    }
+}

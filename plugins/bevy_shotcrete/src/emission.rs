@@ -1,0 +1,480 @@
+//! Emission: nozzles put new particles into the pool.
+//!
+//! A [`Nozzle`] sits on any entity; its `GlobalTransform` is the nozzle tip and its **local -Z axis is the
+//! spray axis** (Bevy's `Transform::forward()`), so `Transform::looking_at(target, up)` aims it. An optional
+//! [`NozzleMotion`] moves the spray relative to that pose as a function of simulation time (the entity's own
+//! `Transform` is left alone).
+//!
+//! Each particle
+//! - starts at a point drawn uniformly over the aperture disc (diameter `aperture_diameter_m`, in the
+//!   nozzle's local XY plane): radius `R sqrt(u)`, angle uniform;
+//! - flies off in a direction inside the spray cone of full angle `spread_deg` about the axis, drawn
+//!   independently of its start point, by [`ConeDistribution`]: `Uniform` spreads directions evenly over
+//!   the cone's solid angle (`cos θ` uniform in `[cos(spread/2), 1]`, azimuth uniform); `Gaussian` draws the
+//!   two small-angle deflections from a normal distribution of standard deviation `sigma_deg` and rejects
+//!   those outside the cone (denser on the axis, as measured by Ginouse & Jolin);
+//! - has a speed drawn uniformly in `[speed_m_s.min, speed_m_s.max]`;
+//! - has the mass `flow / rate_per_s`, with flow given in kg/s or in m^3/h with a density.
+//!
+//! Emission times are spaced exactly `1 / rate_per_s` apart across steps (the fraction left over from one
+//! step carries to the next), and a particle emitted part-way through a step flies only the rest of that
+//! step, so the spray has no step-sized gaps at any `dt`. When the pool is full a particle is not emitted:
+//! it is counted as held back (`NozzleEmitter::held_back`), and its mass never enters the ledger.
+
+use bevy::ecs::prelude::*;
+use bevy::math::{DQuat, DVec3};
+use bevy::transform::components::{GlobalTransform, Transform};
+use rand::{Rng, RngCore};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::ledger::MassLedger;
+use crate::particles::{NewParticle, ParticlePool};
+use crate::rng::stream_rng;
+use crate::schedule::{SimulationClock, SimulationSettings};
+
+/// How spray directions are distributed inside the cone.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub enum ConeDistribution {
+    /// Evenly over the cone's solid angle.
+    #[default]
+    Uniform,
+    /// Small-angle deflections normal with standard deviation `sigma_deg`, truncated at the cone.
+    Gaussian { sigma_deg: f64 },
+}
+
+/// A speed interval in m/s.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpeedRange {
+    pub min: f64,
+    pub max: f64,
+}
+
+/// The material flow through a nozzle.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub enum Flow {
+    /// Kilograms per second.
+    MassPerSecond { kg_per_s: f64 },
+    /// Cubic metres per hour of material of the given density.
+    VolumePerHour { m3_per_h: f64, density_kg_m3: f64 },
+}
+
+impl Flow {
+    pub fn kg_per_s(&self) -> f64 {
+        match *self {
+            Flow::MassPerSecond { kg_per_s } => kg_per_s,
+            Flow::VolumePerHour { m3_per_h, density_kg_m3 } => m3_per_h * density_kg_m3 / 3600.0,
+        }
+    }
+}
+
+/// A spray nozzle's settings. Runtime state lives in [`NozzleEmitter`].
+#[derive(Component, Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[require(NozzleEmitter, Transform)]
+#[serde(deny_unknown_fields)]
+pub struct Nozzle {
+    /// Diameter of the disc particles start from, in metres.
+    pub aperture_diameter_m: f64,
+    /// Full angle of the spray cone, in degrees, within [0, 180).
+    pub spread_deg: f64,
+    #[serde(default)]
+    pub cone: ConeDistribution,
+    pub speed_m_s: SpeedRange,
+    /// Particles emitted per second.
+    pub rate_per_s: f64,
+    pub flow: Flow,
+    #[serde(default = "yes")]
+    pub enabled: bool,
+    /// Random stream number: nozzles of one run must have distinct streams to spray independently.
+    /// Scene files do not carry it: the loader numbers nozzles in order.
+    #[serde(skip)]
+    pub stream: u64,
+}
+
+fn yes() -> bool {
+    true
+}
+
+impl Default for Nozzle {
+    /// A wet-mix nozzle: 50 mm aperture, 10 degree cone, 25-35 m/s, 10 m^3/h at 2300 kg/m^3, 100 000
+    /// particles/s.
+    fn default() -> Self {
+        Self {
+            aperture_diameter_m: 0.05,
+            spread_deg: 10.0,
+            cone: ConeDistribution::Uniform,
+            speed_m_s: SpeedRange { min: 25.0, max: 35.0 },
+            rate_per_s: 100_000.0,
+            flow: Flow::VolumePerHour { m3_per_h: 10.0, density_kg_m3: 2300.0 },
+            enabled: true,
+            stream: 0,
+        }
+    }
+}
+
+impl Nozzle {
+    /// Mass of each particle in kg.
+    pub fn particle_mass_kg(&self) -> f64 {
+        if self.rate_per_s > 0.0 { self.flow.kg_per_s() / self.rate_per_s } else { 0.0 }
+    }
+}
+
+/// Runtime state of a nozzle.
+#[derive(Component, Clone, Debug, Default)]
+pub struct NozzleEmitter {
+    /// Fraction of a particle owed from earlier steps, in [0, 1).
+    pub carry: f64,
+    /// The nozzle's generator, seeded on first use from the run's seed and the nozzle's stream.
+    pub rng: Option<ChaCha8Rng>,
+    pub emitted: u64,
+    pub held_back: u64,
+    pub held_back_mass_kg: f64,
+}
+
+/// A scripted motion of the spray relative to the nozzle entity's pose, over simulation time.
+#[derive(Component, Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub enum NozzleMotion {
+    /// No motion.
+    #[default]
+    Fixed,
+    /// Constant translation velocity in the world frame.
+    Linear { velocity_m_s: (f64, f64, f64) },
+    /// A serpentine raster centred on the pose: passes of `width_m` along `u_axis`, stepping
+    /// `pass_spacing_m` along `v_axis` from `-height_m/2` to `+height_m/2` (bottom up), at `speed_m_s`
+    /// along the path; at the end it runs the path back, and so on. Axes are world directions.
+    Raster {
+        width_m: f64,
+        height_m: f64,
+        pass_spacing_m: f64,
+        speed_m_s: f64,
+        #[serde(default = "x_axis")]
+        u_axis: (f64, f64, f64),
+        #[serde(default = "y_axis")]
+        v_axis: (f64, f64, f64),
+    },
+    /// Swings the spray direction about a world `axis` through the nozzle tip, between `from_deg` and
+    /// `to_deg` and back at `rate_deg_s`, while the tip moves at `advance_m_s` (world frame).
+    Sweep {
+        axis: (f64, f64, f64),
+        from_deg: f64,
+        to_deg: f64,
+        rate_deg_s: f64,
+        #[serde(default)]
+        advance_m_s: (f64, f64, f64),
+    },
+}
+
+fn x_axis() -> (f64, f64, f64) {
+    (1.0, 0.0, 0.0)
+}
+fn y_axis() -> (f64, f64, f64) {
+    (0.0, 1.0, 0.0)
+}
+
+fn v3(t: (f64, f64, f64)) -> DVec3 {
+    DVec3::new(t.0, t.1, t.2)
+}
+
+/// Position along a back-and-forth path of one-way length `length` after travelling `s`.
+fn ping_pong(s: f64, length: f64) -> f64 {
+    if length <= 0.0 {
+        return 0.0;
+    }
+    let m = s.rem_euclid(2.0 * length);
+    if m <= length { m } else { 2.0 * length - m }
+}
+
+impl NozzleMotion {
+    /// The offset at time `t`: a world translation of the tip and a world rotation about the tip.
+    pub fn offset(&self, t: f64) -> (DVec3, DQuat) {
+        match *self {
+            NozzleMotion::Fixed => (DVec3::ZERO, DQuat::IDENTITY),
+            NozzleMotion::Linear { velocity_m_s } => (v3(velocity_m_s) * t, DQuat::IDENTITY),
+            NozzleMotion::Raster { width_m, height_m, pass_spacing_m, speed_m_s, u_axis, v_axis } => {
+                let passes = (height_m / pass_spacing_m + 1e-9).floor() + 1.0;
+                let one_way = passes * width_m + (passes - 1.0) * pass_spacing_m;
+                let s = ping_pong(speed_m_s * t, one_way);
+                let leg = width_m + pass_spacing_m;
+                let k = (s / leg).floor().min(passes - 1.0);
+                let within = s - k * leg;
+                let forward = (k as i64) % 2 == 0;
+                let (u, v) = if within <= width_m {
+                    let u = if forward { within } else { width_m - within };
+                    (u, k * pass_spacing_m)
+                } else {
+                    let u = if forward { width_m } else { 0.0 };
+                    (u, k * pass_spacing_m + (within - width_m))
+                };
+                let offset =
+                    v3(u_axis).normalize() * (u - 0.5 * width_m) + v3(v_axis).normalize() * (v - 0.5 * height_m);
+                (offset, DQuat::IDENTITY)
+            }
+            NozzleMotion::Sweep { axis, from_deg, to_deg, rate_deg_s, advance_m_s } => {
+                let span = to_deg - from_deg;
+                let angle = from_deg + span.signum() * ping_pong(rate_deg_s * t, span.abs());
+                (v3(advance_m_s) * t, DQuat::from_axis_angle(v3(axis).normalize(), angle.to_radians()))
+            }
+        }
+    }
+
+    /// The pose of the spray at time `t` given the entity's pose.
+    pub fn pose_at(&self, base_position: DVec3, base_rotation: DQuat, t: f64) -> (DVec3, DQuat) {
+        let (dp, dq) = self.offset(t);
+        (base_position + dp, dq * base_rotation)
+    }
+}
+
+/// Draws a spray direction in the nozzle's local frame (axis -Z).
+pub fn sample_direction(nozzle: &Nozzle, rng: &mut impl RngCore) -> DVec3 {
+    let half = (nozzle.spread_deg * 0.5).to_radians();
+    let (theta, azimuth) = match nozzle.cone {
+        ConeDistribution::Uniform => {
+            let cos_theta = 1.0 - rng.random::<f64>() * (1.0 - half.cos());
+            (cos_theta.clamp(-1.0, 1.0).acos(), rng.random::<f64>() * std::f64::consts::TAU)
+        }
+        ConeDistribution::Gaussian { sigma_deg } => {
+            let sigma = sigma_deg.to_radians();
+            loop {
+                // Box-Muller: two independent normal deflections.
+                let r = (-2.0 * (1.0 - rng.random::<f64>()).ln()).sqrt() * sigma;
+                let phi = rng.random::<f64>() * std::f64::consts::TAU;
+                if r <= half {
+                    break (r, phi);
+                }
+            }
+        }
+    };
+    let (s, c) = theta.sin_cos();
+    DVec3::new(s * azimuth.cos(), s * azimuth.sin(), -c)
+}
+
+/// Draws a start point on the aperture disc, in the nozzle's local frame.
+pub fn sample_origin(nozzle: &Nozzle, rng: &mut impl RngCore) -> DVec3 {
+    let r = 0.5 * nozzle.aperture_diameter_m * rng.random::<f64>().sqrt();
+    let phi = rng.random::<f64>() * std::f64::consts::TAU;
+    DVec3::new(r * phi.cos(), r * phi.sin(), 0.0)
+}
+
+/// Draws one particle leaving a nozzle at `pose`: its world position and velocity, and its own random seed.
+pub fn sample_particle(
+    nozzle: &Nozzle,
+    position: DVec3,
+    rotation: DQuat,
+    rng: &mut impl RngCore,
+) -> (DVec3, DVec3, u64) {
+    let origin = position + rotation * sample_origin(nozzle, rng);
+    let direction = rotation * sample_direction(nozzle, rng);
+    let speed = nozzle.speed_m_s.min + rng.random::<f64>() * (nozzle.speed_m_s.max - nozzle.speed_m_s.min);
+    (origin, direction * speed, rng.next_u64())
+}
+
+/// How many particles a nozzle emits in a step of `dt` seconds, and how long before the end of the step
+/// the first of them leaves: returns `(count, remaining_time_of_first)`; particle `j` has
+/// `remaining_time_of_first - j / rate` left to fly. Updates the carried fraction.
+pub fn emission_count(carry: &mut f64, rate_per_s: f64, dt: f64) -> (u64, f64) {
+    if rate_per_s <= 0.0 {
+        return (0, 0.0);
+    }
+    *carry += rate_per_s * dt;
+    let n = carry.floor();
+    *carry -= n;
+    if n < 1.0 {
+        return (0, 0.0);
+    }
+    (n as u64, (*carry + n - 1.0) / rate_per_s)
+}
+
+/// The emission system: every enabled nozzle emits its particles for this step.
+pub fn emit_particles(
+    clock: Res<SimulationClock>,
+    settings: Res<SimulationSettings>,
+    mut pool: ResMut<ParticlePool>,
+    mut ledger: ResMut<MassLedger>,
+    mut nozzles: Query<(&Nozzle, &mut NozzleEmitter, &GlobalTransform, Option<&NozzleMotion>)>,
+) {
+    let dt = settings.dt_s;
+    let t_end = clock.time_s + dt;
+    for (nozzle, mut emitter, global, motion) in &mut nozzles {
+        if !nozzle.enabled {
+            continue;
+        }
+        let emitter = &mut *emitter;
+        let (count, first_remaining) = emission_count(&mut emitter.carry, nozzle.rate_per_s, dt);
+        if count == 0 {
+            continue;
+        }
+        let rng = emitter.rng.get_or_insert_with(|| stream_rng(settings.seed, nozzle.stream));
+        let (_, rot, pos) = global.to_scale_rotation_translation();
+        let base_position = pos.as_dvec3();
+        let base_rotation = rot.as_dquat();
+        let mass = nozzle.particle_mass_kg();
+        let interval = 1.0 / nozzle.rate_per_s;
+        for j in 0..count {
+            if pool.free() == 0 {
+                let skipped = count - j;
+                emitter.held_back += skipped;
+                emitter.held_back_mass_kg += skipped as f64 * mass;
+                ledger.held_back_particles += skipped;
+                ledger.held_back_mass_kg += skipped as f64 * mass;
+                break;
+            }
+            let remaining = (first_remaining - j as f64 * interval).max(0.0);
+            let (position, rotation) = match motion {
+                Some(m) => m.pose_at(base_position, base_rotation, t_end - remaining),
+                None => (base_position, base_rotation),
+            };
+            let (position, velocity, seed) = sample_particle(nozzle, position, rotation, rng);
+            pool.push(NewParticle { position, velocity, mass_kg: mass, rng: seed, step_time_s: remaining });
+            emitter.emitted += 1;
+            ledger.emitted_particles += 1;
+            ledger.emitted_mass_kg += mass;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn rng() -> ChaCha8Rng {
+        ChaCha8Rng::seed_from_u64(3)
+    }
+
+    #[test]
+    fn directions_stay_in_the_cone_and_fill_its_solid_angle_evenly() {
+        let nozzle = Nozzle { spread_deg: 30.0, ..Default::default() };
+        let half = 15f64.to_radians();
+        let mut r = rng();
+        let n = 100_000;
+        let bins = 10;
+        let mut counts = vec![0usize; bins];
+        let mut azimuth_sum = bevy::math::DVec2::ZERO;
+        for _ in 0..n {
+            let d = sample_direction(&nozzle, &mut r);
+            assert!((d.length() - 1.0).abs() < 1e-12);
+            let theta = (-d.z).acos();
+            assert!(theta <= half + 1e-12, "outside the cone: {theta}");
+            // Uniform over solid angle: (1 - cos θ) / (1 - cos half) is uniform on [0, 1].
+            let x = (1.0 + d.z) / (1.0 - half.cos());
+            counts[((x * bins as f64) as usize).min(bins - 1)] += 1;
+            azimuth_sum += bevy::math::DVec2::new(d.x, d.y);
+        }
+        // Chi-square with 9 degrees of freedom: the 99.9 % point is 27.9.
+        let expected = n as f64 / bins as f64;
+        let chi2: f64 = counts.iter().map(|&c| (c as f64 - expected).powi(2) / expected).sum();
+        assert!(chi2 < 27.9, "cone not filled evenly: chi2 = {chi2}, {counts:?}");
+        // No azimuthal bias: the mean transverse component is within 5 sigma of zero.
+        let sigma = (half.sin() / (n as f64).sqrt()).max(1e-9);
+        assert!(azimuth_sum.length() / (n as f64) < 5.0 * sigma);
+    }
+
+    #[test]
+    fn gaussian_cone_is_denser_on_the_axis_and_truncated() {
+        let nozzle =
+            Nozzle { spread_deg: 20.0, cone: ConeDistribution::Gaussian { sigma_deg: 3.0 }, ..Default::default() };
+        let mut r = rng();
+        let mut inner = 0;
+        for _ in 0..20_000 {
+            let theta = (-sample_direction(&nozzle, &mut r).z).acos().to_degrees();
+            assert!(theta <= 10.0 + 1e-9);
+            if theta <= 3.0 {
+                inner += 1;
+            }
+        }
+        // P(r <= sigma) for a 2D normal is 1 - e^{-1/2} = 0.393 (truncation at 3.3 sigma changes it by < 0.5 %).
+        let f = inner as f64 / 20_000.0;
+        assert!((f - 0.3935).abs() < 0.015, "{f}");
+    }
+
+    #[test]
+    fn origins_lie_on_the_disc_with_uniform_area_density() {
+        let nozzle = Nozzle { aperture_diameter_m: 0.06, ..Default::default() };
+        let mut r = rng();
+        let n = 50_000;
+        let mut inside_half_radius = 0;
+        for _ in 0..n {
+            let o = sample_origin(&nozzle, &mut r);
+            assert_eq!(o.z, 0.0);
+            assert!(o.length() <= 0.03 + 1e-15);
+            if o.length() <= 0.015 {
+                inside_half_radius += 1;
+            }
+        }
+        // A quarter of the area lies within half the radius; binomial sigma = sqrt(n p q).
+        let sigma = (n as f64 * 0.25 * 0.75).sqrt();
+        assert!(((inside_half_radius as f64) - 0.25 * n as f64).abs() < 5.0 * sigma);
+    }
+
+    #[test]
+    fn speeds_stay_in_range_and_cover_it() {
+        let nozzle = Nozzle { speed_m_s: SpeedRange { min: 20.0, max: 40.0 }, ..Default::default() };
+        let mut r = rng();
+        let (mut lo, mut hi) = (f64::MAX, f64::MIN);
+        for _ in 0..10_000 {
+            let (_, v, _) = sample_particle(&nozzle, DVec3::ZERO, DQuat::IDENTITY, &mut r);
+            let s = v.length();
+            assert!((20.0 - 1e-9..=40.0 + 1e-9).contains(&s));
+            lo = lo.min(s);
+            hi = hi.max(s);
+        }
+        assert!(lo < 20.1 && hi > 39.9);
+    }
+
+    #[test]
+    fn emission_carries_fractions_and_spaces_particles_evenly() {
+        let mut carry = 0.0;
+        let mut total = 0;
+        for _ in 0..1000 {
+            let (n, first) = emission_count(&mut carry, 2_500.0, 0.0013);
+            assert!(first < 0.0013 + 1e-12 && first >= 0.0);
+            total += n;
+        }
+        // 2500/s for 1.3 s = 3250 particles, give or take the carried fraction.
+        assert!((3249..=3250).contains(&total), "{total}");
+    }
+
+    #[test]
+    fn raster_motion_covers_its_rectangle_and_returns() {
+        let m = NozzleMotion::Raster {
+            width_m: 2.0,
+            height_m: 1.0,
+            pass_spacing_m: 0.5,
+            speed_m_s: 1.0,
+            u_axis: (1.0, 0.0, 0.0),
+            v_axis: (0.0, 1.0, 0.0),
+        };
+        // Three passes: one way is 3 * 2 + 2 * 0.5 = 7 m.
+        let at = |t: f64| m.offset(t).0;
+        assert!((at(0.0) - DVec3::new(-1.0, -0.5, 0.0)).length() < 1e-12);
+        assert!((at(2.0) - DVec3::new(1.0, -0.5, 0.0)).length() < 1e-12);
+        assert!((at(2.5) - DVec3::new(1.0, 0.0, 0.0)).length() < 1e-12);
+        assert!((at(3.5) - DVec3::new(0.0, 0.0, 0.0)).length() < 1e-12);
+        assert!((at(7.0) - DVec3::new(1.0, 0.5, 0.0)).length() < 1e-12);
+        assert!((at(14.0) - at(0.0)).length() < 1e-12);
+        for k in 0..1000 {
+            let p = at(k as f64 * 0.0137);
+            assert!(p.x.abs() <= 1.0 + 1e-12 && p.y.abs() <= 0.5 + 1e-12);
+        }
+    }
+
+    #[test]
+    fn sweep_swings_between_its_angles() {
+        let m = NozzleMotion::Sweep {
+            axis: (0.0, 0.0, 1.0),
+            from_deg: -30.0,
+            to_deg: 90.0,
+            rate_deg_s: 60.0,
+            advance_m_s: (0.0, 0.0, 0.1),
+        };
+        let dir = |t: f64| m.offset(t).1 * DVec3::X;
+        assert!((dir(0.0) - DQuat::from_rotation_z(-30f64.to_radians()) * DVec3::X).length() < 1e-12);
+        assert!((dir(2.0) - DVec3::Y).length() < 1e-12);
+        assert!((dir(4.0) - dir(0.0)).length() < 1e-12);
+        assert!((m.offset(3.0).0 - DVec3::new(0.0, 0.0, 0.3)).length() < 1e-12);
+    }
+}

@@ -1,0 +1,153 @@
+//! Heightfields: the deposited layer on each surface, and how an adhered particle is added to it.
+//!
+//! A [`Heightfield`] is a regular grid over a surface's (u, v) coordinates (see [`crate::geometry`]):
+//! `nu x nv` cells of `du x dv` metres, where `nu = max(1, round(extent_u / cell_size))` and likewise for v,
+//! so the cells tile the surface exactly and stay within rounding of the requested size. Cell `(i, j)` covers
+//! `u` in `[i du, (i+1) du)` and `v` in `[j dv, (j+1) dv)`; arrays are row-major with `v` rows:
+//! index `j * nu + i`.
+//!
+//! An adhered particle of volume `V = m / ρ` (ρ the surface material's density) adds `V / (du dv)` metres
+//! of thickness:
+//! - [`Splat::Nearest`]: all of it to the cell containing the hit;
+//! - [`Splat::Bilinear`] (default): shared between the four cells whose centres surround the hit, with
+//!   bilinear weights; a share that would fall outside the grid goes to the nearest edge cell instead, so
+//!   the volume added is exactly `V` either way.
+//!
+//! Each adhesion also adds one to the hit-count grid at the nearest cell (the paper's integer heightfield).
+
+use bevy::ecs::prelude::*;
+use bevy::math::DVec2;
+use serde::{Deserialize, Serialize};
+
+/// How an adhered particle's volume is spread over heightfield cells.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Splat {
+    Nearest,
+    #[default]
+    Bilinear,
+}
+
+/// The deposited layer on one surface.
+#[derive(Component, Clone, Debug, Default, PartialEq)]
+pub struct Heightfield {
+    pub nu: usize,
+    pub nv: usize,
+    /// Cell size along u and v, in metres.
+    pub du: f64,
+    pub dv: f64,
+    /// Layer thickness per cell, in metres.
+    pub thickness: Vec<f64>,
+    /// Adhered particles per cell.
+    pub hits: Vec<u32>,
+}
+
+/// The grid dimensions for an extent and a requested cell size.
+pub fn grid_size(extent: DVec2, cell_size_m: f64) -> (usize, usize) {
+    let n = |e: f64| ((e / cell_size_m).round() as usize).max(1);
+    (n(extent.x), n(extent.y))
+}
+
+impl Heightfield {
+    /// An empty heightfield over `extent` (u, v) metres with cells close to `cell_size_m`.
+    pub fn new(extent: DVec2, cell_size_m: f64) -> Self {
+        let (nu, nv) = grid_size(extent, cell_size_m);
+        Self {
+            nu,
+            nv,
+            du: extent.x / nu as f64,
+            dv: extent.y / nv as f64,
+            thickness: vec![0.0; nu * nv],
+            hits: vec![0; nu * nv],
+        }
+    }
+
+    pub fn cell_area(&self) -> f64 {
+        self.du * self.dv
+    }
+
+    /// The deposited volume in cubic metres.
+    pub fn volume(&self) -> f64 {
+        self.thickness.iter().sum::<f64>() * self.cell_area()
+    }
+
+    pub fn max_thickness(&self) -> f64 {
+        self.thickness.iter().copied().fold(0.0, f64::max)
+    }
+
+    pub fn mean_thickness(&self) -> f64 {
+        if self.thickness.is_empty() { 0.0 } else { self.thickness.iter().sum::<f64>() / self.thickness.len() as f64 }
+    }
+
+    /// The cell containing `uv`, clamped to the grid.
+    #[inline]
+    pub fn cell_of(&self, uv: DVec2) -> (usize, usize) {
+        let i = ((uv.x / self.du).floor().max(0.0) as usize).min(self.nu - 1);
+        let j = ((uv.y / self.dv).floor().max(0.0) as usize).min(self.nv - 1);
+        (i, j)
+    }
+
+    /// Adds `volume` cubic metres at `uv`.
+    pub fn deposit(&mut self, uv: DVec2, volume: f64, splat: Splat) {
+        let (ci, cj) = self.cell_of(uv);
+        self.hits[cj * self.nu + ci] = self.hits[cj * self.nu + ci].saturating_add(1);
+        let h = volume / self.cell_area();
+        match splat {
+            Splat::Nearest => self.thickness[cj * self.nu + ci] += h,
+            Splat::Bilinear => {
+                // Position in cell-centre coordinates.
+                let x = uv.x / self.du - 0.5;
+                let y = uv.y / self.dv - 0.5;
+                let (x0, y0) = (x.floor(), y.floor());
+                let (fx, fy) = (x - x0, y - y0);
+                let clamp_i = |k: f64| (k.max(0.0) as usize).min(self.nu - 1);
+                let clamp_j = |k: f64| (k.max(0.0) as usize).min(self.nv - 1);
+                let (i0, i1) = (clamp_i(x0), clamp_i(x0 + 1.0));
+                let (j0, j1) = (clamp_j(y0), clamp_j(y0 + 1.0));
+                let nu = self.nu;
+                self.thickness[j0 * nu + i0] += h * (1.0 - fx) * (1.0 - fy);
+                self.thickness[j0 * nu + i1] += h * fx * (1.0 - fy);
+                self.thickness[j1 * nu + i0] += h * (1.0 - fx) * fy;
+                self.thickness[j1 * nu + i1] += h * fx * fy;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grid_tiles_the_extent() {
+        let hf = Heightfield::new(DVec2::new(3.0, 2.5), 0.02);
+        assert_eq!((hf.nu, hf.nv), (150, 125));
+        assert!((hf.du * hf.nu as f64 - 3.0).abs() < 1e-12);
+        let odd = Heightfield::new(DVec2::new(1.0, 0.001), 0.3);
+        assert_eq!((odd.nu, odd.nv), (3, 1));
+        assert!((odd.du - 1.0 / 3.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn both_splats_conserve_volume_everywhere_including_edges() {
+        for splat in [Splat::Nearest, Splat::Bilinear] {
+            let mut hf = Heightfield::new(DVec2::new(1.0, 0.5), 0.1);
+            let points = [(0.0, 0.0), (1.0, 0.5), (0.55, 0.25), (0.999, 0.001), (0.03, 0.47)];
+            for &(u, v) in &points {
+                hf.deposit(DVec2::new(u, v), 1e-4, splat);
+            }
+            assert!((hf.volume() - 5e-4).abs() < 1e-18, "{splat:?}: {}", hf.volume());
+            assert_eq!(hf.hits.iter().sum::<u32>(), 5);
+        }
+    }
+
+    #[test]
+    fn bilinear_at_a_cell_centre_is_nearest_and_between_centres_splits_evenly() {
+        let mut hf = Heightfield::new(DVec2::new(1.0, 1.0), 0.1);
+        hf.deposit(DVec2::new(0.35, 0.45), 0.01, Splat::Bilinear);
+        assert!((hf.thickness[4 * 10 + 3] - 1.0).abs() < 1e-12);
+        let mut hf = Heightfield::new(DVec2::new(1.0, 1.0), 0.1);
+        hf.deposit(DVec2::new(0.4, 0.45), 0.01, Splat::Bilinear);
+        assert!((hf.thickness[4 * 10 + 3] - 0.5).abs() < 1e-12);
+        assert!((hf.thickness[4 * 10 + 4] - 0.5).abs() < 1e-12);
+    }
+}

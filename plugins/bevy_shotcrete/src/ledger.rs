@@ -1,0 +1,54 @@
+//! The mass ledger, and retirement of particles that leave the air.
+//!
+//! Every kilogram emitted is in exactly one place: deposited on a surface, airborne in the pool, or
+//! escaped (left the scene's bounds, or outlived `max_lifetime_s`). After each step
+//! `emitted = Σ deposited + airborne + escaped` holds to floating-point rounding; [`MassLedger::residual`]
+//! gives the difference given the pool's airborne mass. Particles held back because the pool was full were
+//! never emitted and are counted apart.
+
+use crate::particles::{Fate, ParticlePool};
+use bevy::ecs::prelude::*;
+
+/// Running totals of the run.
+#[derive(Resource, Clone, Debug, Default, PartialEq)]
+pub struct MassLedger {
+    pub emitted_particles: u64,
+    pub emitted_mass_kg: f64,
+    pub held_back_particles: u64,
+    pub held_back_mass_kg: f64,
+    /// Mass on all surfaces together.
+    pub deposited_mass_kg: f64,
+    /// Escaped: out of bounds plus expired.
+    pub escaped_particles: u64,
+    pub escaped_mass_kg: f64,
+    pub out_of_bounds_particles: u64,
+    pub expired_particles: u64,
+    pub rebound_events: u64,
+}
+
+impl MassLedger {
+    /// `emitted - (deposited + airborne + escaped)`, in kg.
+    pub fn residual(&self, airborne_mass_kg: f64) -> f64 {
+        self.emitted_mass_kg - (self.deposited_mass_kg + airborne_mass_kg + self.escaped_mass_kg)
+    }
+}
+
+/// The retirement system: removes the particles whose fate collision settled this step, counting the
+/// escaped and expired ones (adhered mass was counted by deposition).
+pub fn retire_particles(mut pool: ResMut<ParticlePool>, mut ledger: ResMut<MassLedger>) {
+    let pool = &mut *pool;
+    for &i in &pool.retiring {
+        let i = i as usize;
+        let fate = pool.fate[i];
+        if matches!(fate, Fate::OutOfBounds | Fate::Expired) {
+            ledger.escaped_particles += 1;
+            ledger.escaped_mass_kg += pool.mass[i];
+            if fate == Fate::OutOfBounds {
+                ledger.out_of_bounds_particles += 1;
+            } else {
+                ledger.expired_particles += 1;
+            }
+        }
+    }
+    pool.remove_retiring();
+}

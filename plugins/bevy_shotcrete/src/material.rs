@@ -1,0 +1,170 @@
+//! What happens at an impact: the rebound curve, restitution, and the deposited layer's density.
+//!
+//! A [`SurfaceMaterial`] belongs to a surface. When a particle strikes it, the impact angle `α` (between the
+//! particle's velocity and the surface normal: 0° perpendicular, 90° grazing) gives the rebound probability
+//! `p(α)` from the material's [`ReboundCurve`], a Melbye-style table interpolated linearly in angle. The
+//! particle adheres with probability `1 - p(α)` (the reference paper's Table 1 has this branch inverted) and
+//! otherwise rebounds: its velocity is reflected about the normal, the normal part scaled by
+//! `restitution.normal` and the tangential part by `restitution.tangential`. [`Rebound::AlwaysAdhere`]
+//! catches everything, like the paper's ground plane.
+//!
+//! Presets ([`MaterialPreset`]) are read from the RON files in `assets/materials/`, whose comments give
+//! their sources. The rebound numbers are editable defaults consistent with the published ranges, not
+//! calibrated measurements: Melbye's own curve is not public.
+
+use serde::{Deserialize, Serialize};
+
+/// Rebound probability against impact angle: `(angle_deg, fraction)` points, angles strictly increasing
+/// within [0, 90], fractions within [0, 1]. Between points the probability is linear in angle; outside the
+/// table it holds the end values.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct ReboundCurve(pub Vec<(f64, f64)>);
+
+impl ReboundCurve {
+    /// The rebound probability at `angle_deg`.
+    pub fn probability(&self, angle_deg: f64) -> f64 {
+        let pts = &self.0;
+        let Some(first) = pts.first() else { return 0.0 };
+        if angle_deg <= first.0 {
+            return first.1;
+        }
+        for w in pts.windows(2) {
+            let ((a0, p0), (a1, p1)) = (w[0], w[1]);
+            if angle_deg <= a1 {
+                return p0 + (p1 - p0) * (angle_deg - a0) / (a1 - a0);
+            }
+        }
+        pts[pts.len() - 1].1
+    }
+
+    /// Why this table is not usable, if it is not.
+    pub fn check(&self) -> Result<(), String> {
+        if self.0.is_empty() {
+            return Err("needs at least one (angle_deg, fraction) point".into());
+        }
+        let mut last = f64::NEG_INFINITY;
+        for (i, &(a, p)) in self.0.iter().enumerate() {
+            if !(0.0..=90.0).contains(&a) {
+                return Err(format!("point {i}: angle {a} deg is outside [0, 90]"));
+            }
+            if !(0.0..=1.0).contains(&p) {
+                return Err(format!("point {i}: fraction {p} is outside [0, 1]"));
+            }
+            if a <= last {
+                return Err(format!("point {i}: angles must increase strictly ({a} after {last})"));
+            }
+            last = a;
+        }
+        Ok(())
+    }
+}
+
+/// Whether and how particles rebound from a surface.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Rebound {
+    /// Rebound probability from the impact angle.
+    Curve(ReboundCurve),
+    /// Every particle that strikes the surface stays there (a catch plane).
+    AlwaysAdhere,
+}
+
+/// Velocity scaling of a rebound, each factor within [0, 1].
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Restitution {
+    /// Factor on the velocity component along the normal.
+    pub normal: f64,
+    /// Factor on the component in the surface's tangent plane.
+    pub tangential: f64,
+}
+
+/// The material of a spray surface.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SurfaceMaterial {
+    /// Density of the deposited layer in kg/m^3: turns deposited mass into thickness.
+    pub density_kg_m3: f64,
+    pub rebound: Rebound,
+    pub restitution: Restitution,
+}
+
+impl SurfaceMaterial {
+    /// The probability that a particle striking at `angle_deg` rebounds.
+    #[inline]
+    pub fn rebound_probability(&self, angle_deg: f64) -> f64 {
+        match &self.rebound {
+            Rebound::Curve(curve) => curve.probability(angle_deg),
+            Rebound::AlwaysAdhere => 0.0,
+        }
+    }
+}
+
+/// Materials shipped with the project, read from `assets/materials/*.ron`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum MaterialPreset {
+    /// Wet-mix shotcrete on rock or concrete.
+    WetMix,
+    /// Dry-mix shotcrete: 2-4 times the rebound of wet-mix.
+    DryMix,
+    /// A catch plane: everything that lands stays (the paper's ground plane).
+    CatchPlane,
+}
+
+impl MaterialPreset {
+    pub const ALL: [MaterialPreset; 3] = [MaterialPreset::WetMix, MaterialPreset::DryMix, MaterialPreset::CatchPlane];
+
+    /// The preset's RON source.
+    pub fn source(self) -> &'static str {
+        match self {
+            MaterialPreset::WetMix => include_str!("../../../assets/materials/wet_mix.ron"),
+            MaterialPreset::DryMix => include_str!("../../../assets/materials/dry_mix.ron"),
+            MaterialPreset::CatchPlane => include_str!("../../../assets/materials/catch_plane.ron"),
+        }
+    }
+
+    /// The preset's material.
+    pub fn material(self) -> SurfaceMaterial {
+        // The files are part of the crate and covered by a test; a parse failure is a build defect.
+        ron::from_str(self.source()).expect("bundled material preset parses")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_parse_and_are_valid() {
+        for preset in MaterialPreset::ALL {
+            let m: SurfaceMaterial = ron::from_str(preset.source()).unwrap_or_else(|e| panic!("{preset:?}: {e}"));
+            if let Rebound::Curve(c) = &m.rebound {
+                c.check().unwrap();
+            }
+            assert!(m.density_kg_m3 > 0.0);
+        }
+    }
+
+    #[test]
+    fn dry_mix_rebounds_two_to_four_times_wet_mix_near_perpendicular() {
+        let wet = MaterialPreset::WetMix.material();
+        let dry = MaterialPreset::DryMix.material();
+        for a in [0.0, 10.0, 20.0] {
+            let ratio = dry.rebound_probability(a) / wet.rebound_probability(a);
+            assert!((2.0..=4.0).contains(&ratio), "ratio {ratio} at {a} deg");
+        }
+    }
+
+    #[test]
+    fn curve_interpolates_linearly_and_clamps() {
+        let c = ReboundCurve(vec![(10.0, 0.1), (50.0, 0.5), (90.0, 0.9)]);
+        assert_eq!(c.probability(0.0), 0.1);
+        assert!((c.probability(30.0) - 0.3).abs() < 1e-15);
+        assert!((c.probability(70.0) - 0.7).abs() < 1e-15);
+        assert_eq!(c.probability(90.0), 0.9);
+        assert!(ReboundCurve(vec![(10.0, 0.1), (10.0, 0.2)]).check().is_err());
+        assert!(ReboundCurve(vec![(95.0, 0.1)]).check().is_err());
+        assert!(ReboundCurve(vec![(5.0, 1.5)]).check().is_err());
+        assert!(ReboundCurve(vec![]).check().is_err());
+    }
+}

@@ -1,0 +1,205 @@
+//! The particle pool: every airborne particle of the simulation, in structure-of-arrays form.
+//!
+//! Particles are not entities. The pool holds one array per attribute, all the same length, in a fixed
+//! capacity allocated once. A particle's index is its slot for the current step only: retirement compacts
+//! the arrays in order, so the arrangement (and with it every result) depends on nothing but the seed.
+
+use bevy::ecs::resource::Resource;
+use bevy::math::DVec3;
+
+/// A particle's fate within the current step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+pub enum Fate {
+    Flying = 0,
+    /// Stuck to a surface this step.
+    Adhered = 1,
+    /// Left the scene's bounds (or its state stopped being finite) this step.
+    OutOfBounds = 2,
+    /// Outlived the maximum lifetime this step.
+    Expired = 3,
+}
+
+/// The state of one new particle.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NewParticle {
+    pub position: DVec3,
+    pub velocity: DVec3,
+    pub mass_kg: f64,
+    pub rng: u64,
+    /// How much of the current step the particle still has to fly (it was emitted part-way through).
+    pub step_time_s: f64,
+}
+
+/// All airborne particles.
+#[derive(Resource, Debug, Default)]
+pub struct ParticlePool {
+    capacity: usize,
+    pub position: Vec<DVec3>,
+    pub velocity: Vec<DVec3>,
+    pub mass: Vec<f64>,
+    /// Seconds since emission.
+    pub age: Vec<f64>,
+    /// Per-particle random stream ([`crate::rng::ParticleRng`] state).
+    pub rng: Vec<u64>,
+    pub fate: Vec<Fate>,
+    /// Flight time during which the particle provably cannot reach any surface (see
+    /// [`crate::surface::SurfaceIndex::time_to_reach`]); collision tests are skipped while it lasts.
+    pub safe_time: Vec<f64>,
+    /// Integration result for this step: where the particle would be with no collision.
+    pub end_position: Vec<DVec3>,
+    pub end_velocity: Vec<DVec3>,
+    /// Particles from this index on were emitted during the current step.
+    pub first_new: usize,
+    /// Their remaining flight time in the current step, indexed from `first_new`.
+    pub new_step_time: Vec<f64>,
+    /// Indices of the particles whose fate was settled this step, in increasing order.
+    pub retiring: Vec<u32>,
+}
+
+impl ParticlePool {
+    pub fn with_capacity(capacity: usize) -> Self {
+        Self {
+            capacity,
+            position: Vec::with_capacity(capacity),
+            velocity: Vec::with_capacity(capacity),
+            mass: Vec::with_capacity(capacity),
+            age: Vec::with_capacity(capacity),
+            rng: Vec::with_capacity(capacity),
+            fate: Vec::with_capacity(capacity),
+            safe_time: Vec::with_capacity(capacity),
+            end_position: Vec::with_capacity(capacity),
+            end_velocity: Vec::with_capacity(capacity),
+            first_new: 0,
+            new_step_time: Vec::new(),
+            retiring: Vec::new(),
+        }
+    }
+
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// Changes the capacity; it never drops below the particles already airborne.
+    pub fn set_capacity(&mut self, capacity: usize) {
+        self.capacity = capacity.max(self.len());
+        let extra = self.capacity - self.len();
+        for v in [&mut self.position, &mut self.velocity, &mut self.end_position, &mut self.end_velocity] {
+            v.reserve_exact(extra);
+        }
+        for v in [&mut self.mass, &mut self.age, &mut self.safe_time] {
+            v.reserve_exact(extra);
+        }
+        self.rng.reserve_exact(extra);
+        self.fate.reserve_exact(extra);
+    }
+
+    pub fn len(&self) -> usize {
+        self.position.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.position.is_empty()
+    }
+
+    pub fn free(&self) -> usize {
+        self.capacity - self.len()
+    }
+
+    /// Marks the start of a step: particles pushed from now on are this step's new ones.
+    pub fn begin_step(&mut self) {
+        self.first_new = self.len();
+        self.new_step_time.clear();
+    }
+
+    /// Adds a particle; returns false (and adds nothing) when the pool is full.
+    pub fn push(&mut self, p: NewParticle) -> bool {
+        if self.len() >= self.capacity {
+            return false;
+        }
+        self.position.push(p.position);
+        self.velocity.push(p.velocity);
+        self.mass.push(p.mass_kg);
+        self.age.push(0.0);
+        self.rng.push(p.rng);
+        self.fate.push(Fate::Flying);
+        self.safe_time.push(0.0);
+        self.end_position.push(p.position);
+        self.end_velocity.push(p.velocity);
+        self.new_step_time.push(p.step_time_s);
+        true
+    }
+
+    /// How long particle `i` flies in the current step of length `dt`.
+    #[inline]
+    pub fn step_time(&self, i: usize, dt: f64) -> f64 {
+        if i >= self.first_new { self.new_step_time[i - self.first_new] } else { dt }
+    }
+
+    /// Total mass of the airborne particles.
+    pub fn total_mass(&self) -> f64 {
+        self.mass.iter().sum()
+    }
+
+    /// Removes the particles listed in `retiring` (increasing indices), each by moving the last particle
+    /// into its slot: the work is proportional to the number removed, and the arrangement afterwards
+    /// depends only on which particles went, so it is deterministic.
+    pub fn remove_retiring(&mut self) {
+        let retiring = std::mem::take(&mut self.retiring);
+        for &i in retiring.iter().rev() {
+            let i = i as usize;
+            self.position.swap_remove(i);
+            self.velocity.swap_remove(i);
+            self.mass.swap_remove(i);
+            self.age.swap_remove(i);
+            self.rng.swap_remove(i);
+            self.fate.swap_remove(i);
+            self.safe_time.swap_remove(i);
+            self.end_position.swap_remove(i);
+            self.end_velocity.swap_remove(i);
+        }
+        self.retiring = retiring;
+        self.retiring.clear();
+        self.first_new = self.len();
+        self.new_step_time.clear();
+    }
+}
+
+/// Brings the pool's capacity up to date with the settings and opens the step.
+pub fn prepare_pool(
+    settings: bevy::ecs::system::Res<crate::schedule::SimulationSettings>,
+    mut pool: bevy::ecs::system::ResMut<ParticlePool>,
+) {
+    if pool.capacity() != settings.pool_capacity {
+        pool.set_capacity(settings.pool_capacity);
+    }
+    pool.begin_step();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn particle(x: f64) -> NewParticle {
+        NewParticle { position: DVec3::splat(x), velocity: DVec3::ZERO, mass_kg: x, rng: 0, step_time_s: 0.0 }
+    }
+
+    #[test]
+    fn push_stops_at_capacity_and_removal_keeps_the_others() {
+        let mut pool = ParticlePool::with_capacity(5);
+        for i in 0..7 {
+            assert_eq!(pool.push(particle(i as f64)), i < 5);
+        }
+        assert_eq!(pool.len(), 5);
+        pool.retiring.extend([0, 2, 4]);
+        pool.remove_retiring();
+        let mut left = pool.mass.clone();
+        left.sort_by(f64::total_cmp);
+        assert_eq!(left, vec![1.0, 3.0]);
+        for (k, &m) in pool.mass.iter().enumerate() {
+            assert_eq!(pool.position[k], DVec3::splat(m), "attributes move together");
+        }
+        assert_eq!(pool.free(), 3);
+        assert!(pool.retiring.is_empty());
+    }
+}

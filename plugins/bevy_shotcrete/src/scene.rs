@@ -1,0 +1,622 @@
+//! Scene files: a whole simulation set-up as RON, loaded into typed structs, validated, and spawned.
+//!
+//! A scene names its materials, lists surfaces (and rebar grids that expand into bars), nozzles with an
+//! optional scripted motion, and the simulation settings. Every struct rejects unknown fields. Loading
+//! reports a syntax error with the file, line and column; [`Scene::validate`] reports every out-of-range
+//! value with the field's path and the allowed range. See `scenes/*.ron` and the README for the format.
+//!
+//! Poses: `translation` in metres; `rotation_deg` = (x, y, z) angles in degrees, composed as Bevy's
+//! `Quat::from_euler(EulerRot::XYZ, x, y, z)` (rotate about X, then about the new Y, then the new Z): a ground
+//! plane facing up is `rotation_deg: (-90, 0, 0)`, a tunnel along +Z with its crown at θ = 90° is
+//! `(90, 0, 0)`. Or `look_at`, which turns the local -Z axis toward a point (with +Y up, or +Z up when
+//! looking straight up or down) and overrides `rotation_deg`.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use bevy::ecs::name::Name;
+use bevy::ecs::prelude::*;
+use bevy::math::{DQuat, DVec3, EulerRot, Vec3};
+use bevy::transform::components::{GlobalTransform, Transform};
+use serde::{Deserialize, Serialize};
+
+use crate::emission::{ConeDistribution, Flow, Nozzle, NozzleMotion};
+use crate::geometry::SurfaceShape;
+use crate::heightfield::{Splat, grid_size};
+use crate::integrator::{Drag, Gravity, Integrator};
+use crate::material::{MaterialPreset, Rebound, ReboundCurve, Restitution, SurfaceMaterial};
+use crate::schedule::{Bounds, SimulationSettings};
+use crate::surface::SpraySurface;
+
+/// The most cells one heightfield may have (4096 x 4096).
+pub const MAX_CELLS_PER_SURFACE: f64 = 16_777_216.0;
+/// The most cells all heightfields of a scene may have together (about 800 MB).
+pub const MAX_CELLS_TOTAL: f64 = 67_108_864.0;
+/// The largest particle pool a scene may ask for (about 1.5 GB).
+pub const MAX_POOL_CAPACITY: usize = 20_000_000;
+
+/// A whole scene.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scene {
+    #[serde(default)]
+    pub simulation: SimulationSpec,
+    #[serde(default)]
+    pub materials: BTreeMap<String, MaterialSpec>,
+    #[serde(default)]
+    pub surfaces: Vec<SurfaceSpec>,
+    #[serde(default)]
+    pub rebar_grids: Vec<RebarGridSpec>,
+    #[serde(default)]
+    pub nozzles: Vec<NozzleSpec>,
+}
+
+/// The simulation settings of a scene.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimulationSpec {
+    pub dt_s: f64,
+    pub duration_s: f64,
+    pub seed: u64,
+    pub pool_capacity: usize,
+    pub integrator: Integrator,
+    pub gravity: (f64, f64, f64),
+    pub drag: Drag,
+    pub bounds: Option<Bounds>,
+    pub max_lifetime_s: f64,
+    pub splat: Splat,
+    pub max_impacts_per_step: u32,
+}
+
+impl Default for SimulationSpec {
+    fn default() -> Self {
+        let s = SimulationSettings::default();
+        let g = Gravity::default().0;
+        Self {
+            dt_s: s.dt_s,
+            duration_s: 10.0,
+            seed: s.seed,
+            pool_capacity: s.pool_capacity,
+            integrator: s.integrator,
+            gravity: (g.x, g.y, g.z),
+            drag: s.drag,
+            bounds: s.bounds,
+            max_lifetime_s: s.max_lifetime_s,
+            splat: s.splat,
+            max_impacts_per_step: s.max_impacts_per_step,
+        }
+    }
+}
+
+impl SimulationSpec {
+    pub fn settings(&self) -> SimulationSettings {
+        SimulationSettings {
+            dt_s: self.dt_s,
+            integrator: self.integrator,
+            drag: self.drag,
+            bounds: self.bounds,
+            max_lifetime_s: self.max_lifetime_s,
+            pool_capacity: self.pool_capacity,
+            seed: self.seed,
+            splat: self.splat,
+            max_impacts_per_step: self.max_impacts_per_step,
+        }
+    }
+
+    /// Whole steps in the duration.
+    pub fn step_count(&self) -> u64 {
+        (self.duration_s / self.dt_s).round().max(0.0) as u64
+    }
+}
+
+/// A material: a bundled preset or one given in full.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub enum MaterialSpec {
+    Preset(MaterialPreset),
+    Custom { density_kg_m3: f64, rebound: Rebound, restitution: Restitution },
+}
+
+impl MaterialSpec {
+    pub fn material(&self) -> SurfaceMaterial {
+        match self {
+            MaterialSpec::Preset(p) => p.material(),
+            MaterialSpec::Custom { density_kg_m3, rebound, restitution } => {
+                SurfaceMaterial { density_kg_m3: *density_kg_m3, rebound: rebound.clone(), restitution: *restitution }
+            }
+        }
+    }
+}
+
+/// A placement in the world.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Pose {
+    pub translation: (f64, f64, f64),
+    pub rotation_deg: (f64, f64, f64),
+    pub look_at: Option<(f64, f64, f64)>,
+}
+
+impl Pose {
+    pub fn rotation(&self) -> DQuat {
+        if let Some(target) = self.look_at {
+            let dir = (DVec3::from(target) - DVec3::from(self.translation)).normalize();
+            let up = if dir.cross(DVec3::Y).length_squared() < 1e-12 { DVec3::Z } else { DVec3::Y };
+            // Local -Z toward dir, local +Y as close to `up` as possible.
+            let back = -dir;
+            let right = up.cross(back).normalize();
+            let true_up = back.cross(right);
+            return DQuat::from_mat3(&bevy::math::DMat3::from_cols(right, true_up, back));
+        }
+        let (x, y, z) = self.rotation_deg;
+        DQuat::from_euler(EulerRot::XYZ, x.to_radians(), y.to_radians(), z.to_radians())
+    }
+
+    pub fn transform(&self) -> Transform {
+        let (x, y, z) = self.translation;
+        Transform {
+            translation: Vec3::new(x as f32, y as f32, z as f32),
+            rotation: self.rotation().as_quat(),
+            scale: Vec3::ONE,
+        }
+    }
+}
+
+/// A spray surface.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SurfaceSpec {
+    /// Unique; also the base of its output file names (letters, digits, `_`, `-`).
+    pub name: String,
+    pub shape: SurfaceShape,
+    #[serde(default)]
+    pub pose: Pose,
+    /// A key of the scene's `materials`.
+    pub material: String,
+    pub cell_size_m: f64,
+}
+
+/// A grid of reinforcement bars in a plane (the local XY plane of its pose): vertical bars (along local Y)
+/// at local z = 0 and horizontal bars (along local X) in front of them at local z = one bar diameter,
+/// as two tied layers of a mesh. Each bar becomes a cylinder surface `<name>_v<k>` or `<name>_h<k>`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RebarGridSpec {
+    pub name: String,
+    #[serde(default)]
+    pub pose: Pose,
+    /// Width (local X) and height (local Y) of the grid, in metres.
+    pub size_m: (f64, f64),
+    /// Spacing of the vertical bars (along X) and of the horizontal bars (along Y).
+    pub spacing_m: (f64, f64),
+    pub bar_diameter_m: f64,
+    pub material: String,
+    pub cell_size_m: f64,
+}
+
+impl RebarGridSpec {
+    /// The bars as surfaces.
+    pub fn bars(&self) -> Vec<SurfaceSpec> {
+        let (w, h) = self.size_m;
+        let (sx, sy) = self.spacing_m;
+        let r = 0.5 * self.bar_diameter_m;
+        let base = DVec3::from(self.pose.translation);
+        let rot = self.pose.rotation();
+        let count = |extent: f64, spacing: f64| (extent / spacing + 1e-9).floor() as usize + 1;
+        let mut bars = Vec::new();
+        let mut push = |name: String, local: DVec3, local_rot: DQuat, length: f64| {
+            let translation = base + rot * local;
+            let q = rot * local_rot;
+            let (ax, ay, az) = q.to_euler(EulerRot::XYZ);
+            bars.push(SurfaceSpec {
+                name,
+                shape: SurfaceShape::Cylinder { radius_m: r, length_m: length, arc_deg: (0.0, 360.0) },
+                pose: Pose {
+                    translation: (translation.x, translation.y, translation.z),
+                    rotation_deg: (ax.to_degrees(), ay.to_degrees(), az.to_degrees()),
+                    look_at: None,
+                },
+                material: self.material.clone(),
+                cell_size_m: self.cell_size_m,
+            });
+        };
+        let nx = count(w, sx);
+        let x0 = -0.5 * (nx - 1) as f64 * sx;
+        for k in 0..nx {
+            push(format!("{}_v{k}", self.name), DVec3::new(x0 + k as f64 * sx, 0.0, 0.0), DQuat::IDENTITY, h);
+        }
+        let ny = count(h, sy);
+        let y0 = -0.5 * (ny - 1) as f64 * sy;
+        for k in 0..ny {
+            let along_x = DQuat::from_rotation_z(std::f64::consts::FRAC_PI_2);
+            push(format!("{}_h{k}", self.name), DVec3::new(0.0, y0 + k as f64 * sy, 2.0 * r), along_x, w);
+        }
+        bars
+    }
+}
+
+/// A nozzle in the scene.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NozzleSpec {
+    pub name: String,
+    /// The nozzle tip; its local -Z is the spray axis.
+    #[serde(default)]
+    pub pose: Pose,
+    pub nozzle: Nozzle,
+    #[serde(default)]
+    pub motion: NozzleMotion,
+}
+
+/// A value out of its allowed range, by the path of its field.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct FieldError {
+    pub field: String,
+    pub message: String,
+}
+
+impl fmt::Display for FieldError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}: {}", self.field, self.message)
+    }
+}
+
+/// Why a scene could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum SceneError {
+    #[error("cannot read scene file {}: {source}", path.display())]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error("{}:{line}:{col}: {message}", path.display())]
+    Syntax { path: PathBuf, line: usize, col: usize, message: String },
+    #[error("{}: invalid scene ({} problem{}):\n{}", path.display(), errors.len(), if errors.len() == 1 { "" } else { "s" },
+        errors.iter().map(|e| format!("  - {e}")).collect::<Vec<_>>().join("\n"))]
+    Invalid { path: PathBuf, errors: Vec<FieldError> },
+}
+
+impl Scene {
+    /// Parses and validates RON text; `path` names the source in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneError> {
+        let scene = Self::parse_unvalidated(text, path)?;
+        scene.validate().map_err(|errors| SceneError::Invalid { path: path.to_owned(), errors })?;
+        Ok(scene)
+    }
+
+    /// Parses RON text without range checks (call [`Scene::validate`] before use).
+    pub fn parse_unvalidated(text: &str, path: &Path) -> Result<Scene, SceneError> {
+        ron::Options::default().from_str(text).map_err(|e| SceneError::Syntax {
+            path: path.to_owned(),
+            line: e.span.start.line,
+            col: e.span.start.col,
+            message: e.code.to_string(),
+        })
+    }
+
+    /// Reads a scene file's text.
+    pub fn read(path: &Path) -> Result<String, SceneError> {
+        std::fs::read_to_string(path).map_err(|source| SceneError::Read { path: path.to_owned(), source })
+    }
+
+    /// Reads, parses and validates a scene file.
+    pub fn load(path: &Path) -> Result<Scene, SceneError> {
+        Self::parse(&Self::read(path)?, path)
+    }
+
+    /// The scene as RON text.
+    pub fn to_ron(&self) -> String {
+        ron::ser::to_string_pretty(self, ron::ser::PrettyConfig::default().struct_names(true))
+            .expect("scene serialises")
+    }
+
+    /// Every surface, rebar grids expanded into bars.
+    pub fn all_surfaces(&self) -> Vec<SurfaceSpec> {
+        let mut all = self.surfaces.clone();
+        for grid in &self.rebar_grids {
+            all.extend(grid.bars());
+        }
+        all
+    }
+
+    /// Checks every value against its allowed range.
+    pub fn validate(&self) -> Result<(), Vec<FieldError>> {
+        let mut v = Validator::default();
+        self.validate_simulation(&mut v);
+        for (name, m) in &self.materials {
+            let f = format!("materials[\"{name}\"]");
+            if let MaterialSpec::Custom { density_kg_m3, rebound, restitution } = m {
+                v.range(&format!("{f}.density_kg_m3"), *density_kg_m3, 1.0, 100_000.0, "kg/m^3");
+                if let Rebound::Curve(curve) = rebound {
+                    v.curve(&format!("{f}.rebound"), curve);
+                }
+                v.range(&format!("{f}.restitution.normal"), restitution.normal, 0.0, 1.0, "");
+                v.range(&format!("{f}.restitution.tangential"), restitution.tangential, 0.0, 1.0, "");
+            }
+        }
+        let mut names = BTreeSet::new();
+        let mut total_cells = 0.0;
+        for (i, s) in self.surfaces.iter().enumerate() {
+            total_cells += self.validate_surface(&mut v, &format!("surfaces[{i}]"), s, &mut names);
+        }
+        for (i, g) in self.rebar_grids.iter().enumerate() {
+            let f = format!("rebar_grids[{i}]");
+            v.name(&format!("{f}.name"), &g.name);
+            v.pose(&format!("{f}.pose"), &g.pose);
+            v.range(&format!("{f}.size_m.0"), g.size_m.0, 1e-3, 1e4, "m");
+            v.range(&format!("{f}.size_m.1"), g.size_m.1, 1e-3, 1e4, "m");
+            v.range(&format!("{f}.spacing_m.0"), g.spacing_m.0, 1e-3, 1e4, "m");
+            v.range(&format!("{f}.spacing_m.1"), g.spacing_m.1, 1e-3, 1e4, "m");
+            v.range(&format!("{f}.bar_diameter_m"), g.bar_diameter_m, 1e-4, 1.0, "m");
+            if v.errors.is_empty() {
+                let bars = (g.size_m.0 / g.spacing_m.0).floor() + (g.size_m.1 / g.spacing_m.1).floor() + 2.0;
+                if bars > 10_000.0 {
+                    v.push(&format!("{f}.spacing_m"), format!("makes {bars} bars; at most 10000 are allowed"));
+                } else {
+                    for bar in g.bars() {
+                        total_cells += self.validate_surface(&mut v, &f, &bar, &mut names);
+                    }
+                }
+            }
+        }
+        if total_cells > MAX_CELLS_TOTAL {
+            v.push("surfaces", format!("heightfields need {total_cells:.0} cells in all; at most {MAX_CELLS_TOTAL:.0} fit in memory (use larger cell_size_m)"));
+        }
+        let mut nozzle_names = BTreeSet::new();
+        for (i, n) in self.nozzles.iter().enumerate() {
+            let f = format!("nozzles[{i}]");
+            v.name(&format!("{f}.name"), &n.name);
+            if !nozzle_names.insert(n.name.clone()) {
+                v.push(&format!("{f}.name"), format!("\"{}\" is used by another nozzle", n.name));
+            }
+            v.pose(&format!("{f}.pose"), &n.pose);
+            validate_nozzle(&mut v, &format!("{f}.nozzle"), &n.nozzle);
+            validate_motion(&mut v, &format!("{f}.motion"), &n.motion);
+        }
+        if v.errors.is_empty() { Ok(()) } else { Err(v.errors) }
+    }
+
+    fn validate_simulation(&self, v: &mut Validator) {
+        let s = &self.simulation;
+        v.range("simulation.dt_s", s.dt_s, 1e-6, 0.05, "s");
+        v.range("simulation.duration_s", s.duration_s, 0.0, 1e6, "s");
+        v.range("simulation.max_lifetime_s", s.max_lifetime_s, 1e-3, 1e6, "s");
+        if s.pool_capacity < 1 || s.pool_capacity > MAX_POOL_CAPACITY {
+            v.push("simulation.pool_capacity", format!("{} is outside [1, {MAX_POOL_CAPACITY}]", s.pool_capacity));
+        }
+        if s.max_impacts_per_step < 1 || s.max_impacts_per_step > 1000 {
+            v.push("simulation.max_impacts_per_step", format!("{} is outside [1, 1000]", s.max_impacts_per_step));
+        }
+        v.vec3("simulation.gravity", s.gravity, 1000.0);
+        match s.drag {
+            Drag::None => {}
+            Drag::Linear { rate_per_s } => v.range("simulation.drag.rate_per_s", rate_per_s, 0.0, 1e6, "1/s"),
+            Drag::Quadratic { coefficient_per_m } => {
+                v.range("simulation.drag.coefficient_per_m", coefficient_per_m, 0.0, 1e3, "1/m")
+            }
+        }
+        if let Some(b) = s.bounds {
+            v.vec3("simulation.bounds.min", b.min, 1e7);
+            v.vec3("simulation.bounds.max", b.max, 1e7);
+            if !(b.min.0 < b.max.0 && b.min.1 < b.max.1 && b.min.2 < b.max.2) {
+                v.push("simulation.bounds", "min must be below max on every axis".into());
+            }
+        }
+    }
+
+    /// Validates one surface; returns its cell count (0 when it is invalid).
+    fn validate_surface(&self, v: &mut Validator, f: &str, s: &SurfaceSpec, names: &mut BTreeSet<String>) -> f64 {
+        let before = v.errors.len();
+        v.name(&format!("{f}.name"), &s.name);
+        if !names.insert(s.name.clone()) {
+            v.push(&format!("{f}.name"), format!("\"{}\" is used by another surface", s.name));
+        }
+        if !self.materials.contains_key(&s.material) {
+            let known: Vec<_> = self.materials.keys().map(|k| format!("\"{k}\"")).collect();
+            v.push(
+                &format!("{f}.material"),
+                format!("\"{}\" is not in materials (known: {})", s.material, known.join(", ")),
+            );
+        }
+        v.pose(&format!("{f}.pose"), &s.pose);
+        match s.shape {
+            SurfaceShape::Rectangle { size_m } => {
+                v.range(&format!("{f}.shape.size_m.0"), size_m.0, 1e-4, 1e5, "m");
+                v.range(&format!("{f}.shape.size_m.1"), size_m.1, 1e-4, 1e5, "m");
+            }
+            SurfaceShape::Cylinder { radius_m, length_m, arc_deg } => {
+                v.range(&format!("{f}.shape.radius_m"), radius_m, 1e-5, 1e4, "m");
+                v.range(&format!("{f}.shape.length_m"), length_m, 1e-4, 1e5, "m");
+                v.range(&format!("{f}.shape.arc_deg.0"), arc_deg.0, -360.0, 360.0, "deg");
+                let span = arc_deg.1 - arc_deg.0;
+                if !(span > 0.0 && span <= 360.0) {
+                    v.push(&format!("{f}.shape.arc_deg"), format!("end - start = {span} deg is outside (0, 360]"));
+                }
+            }
+        }
+        v.range(&format!("{f}.cell_size_m"), s.cell_size_m, 1e-5, 1e3, "m");
+        if v.errors.len() > before {
+            return 0.0;
+        }
+        let e = s.shape.extent();
+        let cells = (e.x / s.cell_size_m).round().max(1.0) * (e.y / s.cell_size_m).round().max(1.0);
+        if cells > MAX_CELLS_PER_SURFACE {
+            v.push(
+                &format!("{f}.cell_size_m"),
+                format!(
+                    "{} m gives {cells:.0} cells; at most {MAX_CELLS_PER_SURFACE:.0} are allowed per surface",
+                    s.cell_size_m
+                ),
+            );
+            return 0.0;
+        }
+        let (nu, nv) = grid_size(e, s.cell_size_m);
+        (nu * nv) as f64
+    }
+}
+
+fn validate_nozzle(v: &mut Validator, f: &str, n: &Nozzle) {
+    v.range(&format!("{f}.aperture_diameter_m"), n.aperture_diameter_m, 0.0, 1.0, "m");
+    if !(n.spread_deg.is_finite() && n.spread_deg >= 0.0 && n.spread_deg < 180.0) {
+        v.push(&format!("{f}.spread_deg"), format!("{} is outside [0, 180) deg", n.spread_deg));
+    }
+    if let ConeDistribution::Gaussian { sigma_deg } = n.cone {
+        v.range(&format!("{f}.cone.sigma_deg"), sigma_deg, 1e-3, 90.0, "deg");
+    }
+    v.range(&format!("{f}.speed_m_s.min"), n.speed_m_s.min, 0.0, 1000.0, "m/s");
+    v.range(&format!("{f}.speed_m_s.max"), n.speed_m_s.max, 0.0, 1000.0, "m/s");
+    if n.speed_m_s.min > n.speed_m_s.max {
+        v.push(&format!("{f}.speed_m_s"), format!("min {} exceeds max {}", n.speed_m_s.min, n.speed_m_s.max));
+    }
+    v.range(&format!("{f}.rate_per_s"), n.rate_per_s, 0.0, 1e8, "particles/s");
+    match n.flow {
+        Flow::MassPerSecond { kg_per_s } => v.range(&format!("{f}.flow.kg_per_s"), kg_per_s, 0.0, 1e3, "kg/s"),
+        Flow::VolumePerHour { m3_per_h, density_kg_m3 } => {
+            v.range(&format!("{f}.flow.m3_per_h"), m3_per_h, 0.0, 1e3, "m^3/h");
+            v.range(&format!("{f}.flow.density_kg_m3"), density_kg_m3, 1.0, 1e5, "kg/m^3");
+        }
+    }
+}
+
+fn validate_motion(v: &mut Validator, f: &str, m: &NozzleMotion) {
+    match *m {
+        NozzleMotion::Fixed => {}
+        NozzleMotion::Linear { velocity_m_s } => v.vec3(&format!("{f}.velocity_m_s"), velocity_m_s, 1e3),
+        NozzleMotion::Raster { width_m, height_m, pass_spacing_m, speed_m_s, u_axis, v_axis } => {
+            v.range(&format!("{f}.width_m"), width_m, 0.0, 1e4, "m");
+            v.range(&format!("{f}.height_m"), height_m, 0.0, 1e4, "m");
+            v.range(&format!("{f}.pass_spacing_m"), pass_spacing_m, 1e-3, 1e4, "m");
+            v.range(&format!("{f}.speed_m_s"), speed_m_s, 0.0, 1e3, "m/s");
+            v.axis(&format!("{f}.u_axis"), u_axis);
+            v.axis(&format!("{f}.v_axis"), v_axis);
+            if height_m.is_finite() && pass_spacing_m > 0.0 && height_m / pass_spacing_m > 1e6 {
+                v.push(&format!("{f}.pass_spacing_m"), "gives more than 10^6 passes".into());
+            }
+        }
+        NozzleMotion::Sweep { axis, from_deg, to_deg, rate_deg_s, advance_m_s } => {
+            v.axis(&format!("{f}.axis"), axis);
+            v.range(&format!("{f}.from_deg"), from_deg, -3600.0, 3600.0, "deg");
+            v.range(&format!("{f}.to_deg"), to_deg, -3600.0, 3600.0, "deg");
+            v.range(&format!("{f}.rate_deg_s"), rate_deg_s, 0.0, 1e5, "deg/s");
+            v.vec3(&format!("{f}.advance_m_s"), advance_m_s, 1e3);
+        }
+    }
+}
+
+#[derive(Default)]
+struct Validator {
+    errors: Vec<FieldError>,
+}
+
+impl Validator {
+    fn push(&mut self, field: &str, message: String) {
+        self.errors.push(FieldError { field: field.to_owned(), message });
+    }
+
+    fn range(&mut self, field: &str, value: f64, lo: f64, hi: f64, unit: &str) {
+        if !(value.is_finite() && value >= lo && value <= hi) {
+            let unit = if unit.is_empty() { String::new() } else { format!(" {unit}") };
+            self.push(field, format!("{value} is outside [{lo}, {hi}]{unit}"));
+        }
+    }
+
+    fn vec3(&mut self, field: &str, value: (f64, f64, f64), limit: f64) {
+        for (c, x) in [("x", value.0), ("y", value.1), ("z", value.2)] {
+            if !(x.is_finite() && x.abs() <= limit) {
+                self.push(&format!("{field}.{c}"), format!("{x} is outside [-{limit}, {limit}]"));
+            }
+        }
+    }
+
+    fn axis(&mut self, field: &str, value: (f64, f64, f64)) {
+        let before = self.errors.len();
+        self.vec3(field, value, 1e6);
+        if self.errors.len() == before && DVec3::from(value).length() < 1e-9 {
+            self.push(field, "must be a non-zero direction".into());
+        }
+    }
+
+    fn name(&mut self, field: &str, name: &str) {
+        let ok = !name.is_empty()
+            && name.len() <= 100
+            && name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+            && !name.starts_with('-');
+        if !ok {
+            self.push(field, format!("\"{name}\" must be 1-100 letters, digits, '_' or '-' (it names output files)"));
+        }
+    }
+
+    fn pose(&mut self, field: &str, pose: &Pose) {
+        self.vec3(&format!("{field}.translation"), pose.translation, 1e7);
+        self.vec3(&format!("{field}.rotation_deg"), pose.rotation_deg, 1e5);
+        if let Some(target) = pose.look_at {
+            let before = self.errors.len();
+            self.vec3(&format!("{field}.look_at"), target, 1e7);
+            if self.errors.len() == before && (DVec3::from(target) - DVec3::from(pose.translation)).length() < 1e-9 {
+                self.push(&format!("{field}.look_at"), "must differ from translation".into());
+            }
+        }
+    }
+
+    fn curve(&mut self, field: &str, curve: &ReboundCurve) {
+        if let Err(e) = curve.check() {
+            self.push(field, e);
+        }
+    }
+}
+
+/// The entities a scene spawned.
+#[derive(Clone, Debug, Default)]
+pub struct SpawnedScene {
+    pub surfaces: Vec<Entity>,
+    pub nozzles: Vec<Entity>,
+}
+
+/// Inserts the scene's settings and gravity and spawns its surfaces and nozzles (root entities whose
+/// `GlobalTransform` is set at once, so a step can run before the next transform propagation).
+/// The scene must have passed [`Scene::validate`].
+pub fn spawn_scene(world: &mut World, scene: &Scene) -> SpawnedScene {
+    world.insert_resource(scene.simulation.settings());
+    world.insert_resource(Gravity(DVec3::from(scene.simulation.gravity)));
+    let materials: BTreeMap<&str, SurfaceMaterial> =
+        scene.materials.iter().map(|(k, m)| (k.as_str(), m.material())).collect();
+    let mut spawned = SpawnedScene::default();
+    for s in scene.all_surfaces() {
+        let transform = s.pose.transform();
+        let entity = world
+            .spawn((
+                Name::new(s.name.clone()),
+                SpraySurface {
+                    shape: s.shape.clone(),
+                    material: materials[s.material.as_str()].clone(),
+                    cell_size_m: s.cell_size_m,
+                },
+                transform,
+                GlobalTransform::from(transform),
+            ))
+            .id();
+        spawned.surfaces.push(entity);
+    }
+    for (i, n) in scene.nozzles.iter().enumerate() {
+        let transform = n.pose.transform();
+        let nozzle = Nozzle { stream: i as u64, ..n.nozzle.clone() };
+        let entity = world
+            .spawn((Name::new(n.name.clone()), nozzle, n.motion.clone(), transform, GlobalTransform::from(transform)))
+            .id();
+        spawned.nozzles.push(entity);
+    }
+    spawned
+}
+
+/// A headless app (`MinimalPlugins`, `TransformPlugin`, [`ShotcretePlugins`](crate::ShotcretePlugins))
+/// with the scene spawned and [`SimulationDrive::Manual`](crate::SimulationDrive::Manual): run it with
+/// [`steps`](crate::steps) on `app.world_mut()`.
+pub fn headless_app(scene: &Scene) -> bevy::app::App {
+    use bevy::prelude::{MinimalPlugins, TransformPlugin};
+    let mut app = bevy::app::App::new();
+    app.add_plugins((MinimalPlugins, TransformPlugin, crate::ShotcretePlugins))
+        .insert_resource(crate::SimulationDrive::Manual);
+    spawn_scene(app.world_mut(), scene);
+    app.finish();
+    app.cleanup();
+    app.update();
+    app
+}

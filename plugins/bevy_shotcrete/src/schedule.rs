@@ -1,0 +1,196 @@
+//! The simulation's own schedule, its system sets, its settings and its clock.
+//!
+//! The per-step chain runs in [`ShotcreteSchedule`], a schedule with a single-threaded executor (Bevy's
+//! multi-threaded `FixedUpdate` costs tens of microseconds a run even when idle, which at a 1 ms step would
+//! cap the simulation near 30x real time). Work inside the systems is spread over threads instead.
+//!
+//! One run of the schedule is one step of [`SimulationSettings::dt_s`]. Who runs it is set by
+//! [`SimulationDrive`]:
+//! - [`SimulationDrive::FollowTime`] (the default): a driver system in `PostUpdate`, after transforms have
+//!   propagated, runs as many steps as the frame's virtual time covers, at most `max_steps_per_update`
+//!   (the backlog beyond is dropped, so a slow frame slows the simulation instead of stalling the app);
+//! - [`SimulationDrive::Manual`]: nothing runs by itself; call [`step`] (headless batches do this to run as
+//!   fast as the machine allows).
+
+use bevy::app::{App, Plugin, PostUpdate};
+use bevy::ecs::prelude::*;
+use bevy::ecs::schedule::{ScheduleLabel, SingleThreadedExecutor};
+use bevy::time::Time;
+use bevy::transform::TransformSystems;
+use serde::{Deserialize, Serialize};
+
+use crate::heightfield::Splat;
+use crate::integrator::{Drag, Integrator};
+
+/// The schedule that runs one simulation step.
+#[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
+pub struct ShotcreteSchedule;
+
+/// The simulation's system sets, chained in this order within [`ShotcreteSchedule`].
+#[derive(SystemSet, Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum ShotcreteSystems {
+    /// Surfaces and pool are brought up to date with their settings.
+    Prepare,
+    /// Nozzles emit new particles.
+    Emit,
+    /// Every particle's flight over the step is integrated.
+    Integrate,
+    /// Flight segments are tested against surfaces; particles rebound or adhere.
+    Collide,
+    /// Adhered particles are added to the heightfields.
+    Deposit,
+    /// Adhered, escaped and expired particles leave the pool; the clock advances.
+    Retire,
+}
+
+/// An axis-aligned box of the world in metres: particles leaving it are retired as escaped.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Bounds {
+    pub min: (f64, f64, f64),
+    pub max: (f64, f64, f64),
+}
+
+/// Settings of the simulation (serialisable data; runtime state lives in [`SimulationClock`] and the pool).
+#[derive(Resource, Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimulationSettings {
+    /// Time step in seconds.
+    pub dt_s: f64,
+    pub integrator: Integrator,
+    pub drag: Drag,
+    /// Particles leaving these bounds are retired as escaped. `None`: no bounds.
+    pub bounds: Option<Bounds>,
+    /// Particles older than this are retired as expired.
+    pub max_lifetime_s: f64,
+    /// The most particles airborne at once.
+    pub pool_capacity: usize,
+    /// Seed of every random stream of the run.
+    pub seed: u64,
+    /// How an adhered particle's volume is spread onto the heightfield.
+    pub splat: Splat,
+    /// Impacts one particle may have in one step; at the last one it adheres.
+    pub max_impacts_per_step: u32,
+}
+
+impl Default for SimulationSettings {
+    fn default() -> Self {
+        Self {
+            dt_s: 0.001,
+            integrator: Integrator::Analytic,
+            drag: Drag::None,
+            bounds: None,
+            max_lifetime_s: 10.0,
+            pool_capacity: 1_000_000,
+            seed: 0,
+            splat: Splat::Bilinear,
+            max_impacts_per_step: 16,
+        }
+    }
+}
+
+/// Simulation time.
+#[derive(Resource, Clone, Debug, Default, PartialEq)]
+pub struct SimulationClock {
+    /// Simulated time at the start of the next step, in seconds.
+    pub time_s: f64,
+    /// Steps completed.
+    pub steps: u64,
+    /// Virtual time not yet simulated (for [`SimulationDrive::FollowTime`]).
+    pub backlog_s: f64,
+}
+
+/// Who runs the simulation steps.
+#[derive(Resource, Clone, Copy, Debug, PartialEq)]
+pub enum SimulationDrive {
+    /// Follow the app's virtual time, at most this many steps per update.
+    FollowTime { max_steps_per_update: u32 },
+    /// Steps run only when [`step`] is called.
+    Manual,
+}
+
+impl Default for SimulationDrive {
+    fn default() -> Self {
+        SimulationDrive::FollowTime { max_steps_per_update: 200 }
+    }
+}
+
+/// Runs one simulation step now.
+pub fn step(world: &mut World) {
+    world.run_schedule(ShotcreteSchedule);
+}
+
+/// Runs `n` simulation steps now.
+pub fn steps(world: &mut World, n: u64) {
+    if n == 0 {
+        return;
+    }
+    world.schedule_scope(ShotcreteSchedule, |world, schedule| {
+        for _ in 0..n {
+            schedule.run(world);
+        }
+    });
+}
+
+fn advance_clock(mut clock: ResMut<SimulationClock>, settings: Res<SimulationSettings>) {
+    clock.time_s += settings.dt_s;
+    clock.steps += 1;
+}
+
+/// Runs the steps the frame's virtual time covers.
+fn drive_simulation(world: &mut World) {
+    let SimulationDrive::FollowTime { max_steps_per_update } = *world.resource::<SimulationDrive>() else {
+        return;
+    };
+    let Some(delta) = world.get_resource::<Time>().map(|t| t.delta_secs_f64()) else {
+        return;
+    };
+    let dt = world.resource::<SimulationSettings>().dt_s;
+    if !(dt > 0.0) {
+        return;
+    }
+    let n = {
+        let mut clock = world.resource_mut::<SimulationClock>();
+        clock.backlog_s += delta;
+        let mut n = (clock.backlog_s / dt + 1e-9).floor() as u64;
+        if n > max_steps_per_update as u64 {
+            n = max_steps_per_update as u64;
+            clock.backlog_s = 0.0;
+        } else {
+            clock.backlog_s = (clock.backlog_s - n as f64 * dt).max(0.0);
+        }
+        n
+    };
+    steps(world, n);
+}
+
+/// Creates [`ShotcreteSchedule`] with its chained sets, the settings, the clock and the driver.
+pub struct ShotcreteSchedulePlugin;
+
+impl Plugin for ShotcreteSchedulePlugin {
+    fn build(&self, app: &mut App) {
+        let mut schedule = Schedule::new(ShotcreteSchedule);
+        schedule.set_executor(SingleThreadedExecutor::new());
+        app.add_schedule(schedule)
+            .configure_sets(
+                ShotcreteSchedule,
+                (
+                    ShotcreteSystems::Prepare,
+                    ShotcreteSystems::Emit,
+                    ShotcreteSystems::Integrate,
+                    ShotcreteSystems::Collide,
+                    ShotcreteSystems::Deposit,
+                    ShotcreteSystems::Retire,
+                )
+                    .chain(),
+            )
+            .init_resource::<SimulationSettings>()
+            .init_resource::<SimulationClock>()
+            .init_resource::<SimulationDrive>()
+            .add_systems(
+                ShotcreteSchedule,
+                advance_clock.in_set(ShotcreteSystems::Retire).after(crate::ledger::retire_particles),
+            )
+            .add_systems(PostUpdate, drive_simulation.after(TransformSystems::Propagate));
+    }
+}

@@ -1,0 +1,171 @@
+//! Spray surfaces as entities, and the index the collision system tests particles against.
+//!
+//! Put a [`SpraySurface`] on any entity with a transform: a wall, a ground plane, a tunnel lining, a bar.
+//! Its [`Heightfield`] and [`SurfaceTally`] come with it (required components) and are sized in
+//! [`ShotcreteSystems::Prepare`](crate::schedule::ShotcreteSystems::Prepare). The [`SurfaceIndex`] is rebuilt
+//! there whenever a surface is added, removed, moved or edited, and is sorted by entity so the order of
+//! the tests (and with it every tie between equal hits) does not depend on query order.
+
+use bevy::ecs::prelude::*;
+use bevy::math::DVec3;
+use bevy::transform::components::{GlobalTransform, Transform};
+
+use crate::geometry::{Aabb, Frame, PlacedShape, SurfaceShape};
+use crate::heightfield::{Heightfield, grid_size};
+use crate::material::SurfaceMaterial;
+
+/// A surface that particles strike and deposit on.
+#[derive(Component, Clone, Debug, PartialEq)]
+#[require(Heightfield, SurfaceTally, Transform)]
+pub struct SpraySurface {
+    pub shape: SurfaceShape,
+    pub material: SurfaceMaterial,
+    /// Requested heightfield cell size in metres.
+    pub cell_size_m: f64,
+}
+
+/// What has happened on one surface.
+#[derive(Component, Clone, Debug, Default, PartialEq)]
+pub struct SurfaceTally {
+    /// Particles that struck the surface (adhered or rebounded).
+    pub impacts: u64,
+    pub rebounds: u64,
+    /// Adhered particles and their mass.
+    pub deposited_particles: u64,
+    pub deposited_mass_kg: f64,
+}
+
+/// One surface ready for segment tests.
+#[derive(Clone, Debug, PartialEq)]
+pub struct IndexedSurface {
+    pub entity: Entity,
+    pub shape: PlacedShape,
+    pub aabb: Aabb,
+    pub material: SurfaceMaterial,
+    /// Deposited volume per kilogram, 1 / density.
+    pub volume_per_kg: f64,
+}
+
+/// Every surface, in entity order, with a compact copy of what the per-particle rejection test reads.
+#[derive(Resource, Clone, Debug, Default)]
+pub struct SurfaceIndex {
+    pub surfaces: Vec<IndexedSurface>,
+    /// (origin, normal) of every rectangle.
+    pub planes: Vec<(DVec3, DVec3)>,
+    /// Bounding boxes of every cylinder.
+    pub cylinder_boxes: Vec<Aabb>,
+    /// (origin, unit axis, radius) of every cylinder.
+    pub cylinders: Vec<(DVec3, DVec3, f64)>,
+}
+
+impl SurfaceIndex {
+    /// True when the segment `p0 -> p1` cannot hit any surface: it crosses no rectangle's plane (signed
+    /// distances computed exactly as the full test computes them) and overlaps no cylinder's box.
+    #[inline]
+    pub fn cannot_hit(&self, p0: DVec3, p1: DVec3) -> bool {
+        for &(origin, normal) in &self.planes {
+            let d0 = (p0 - origin).dot(normal);
+            let d1 = (p1 - origin).dot(normal);
+            if (d0 > 0.0 && d1 <= 0.0) || (d0 < 0.0 && d1 >= 0.0) {
+                return false;
+            }
+        }
+        if !self.cylinder_boxes.is_empty() {
+            let seg = Aabb::of_segment(p0, p1);
+            if self.cylinder_boxes.iter().any(|b| b.overlaps(&seg)) {
+                return false;
+            }
+        }
+        true
+    }
+
+    /// A lower bound on the time a particle at `p` with velocity `v` needs to reach any surface, assuming
+    /// its velocity changes by at most `|g| t` in time `t` (true of the exact flight under gravity and any
+    /// drag, and of explicit Euler without drag). For a plane the bound uses the distance to the infinite
+    /// plane and the normal components; for a cylinder the distance to the infinite cylinder and the full
+    /// speed, less one step `dt` when the particle is outside it (a segment between two points outside a
+    /// cylinder can still cut it; inside, the solid cylinder is convex). Shrunk by a
+    /// relative 1e-6 so that a step is skipped only when it ends strictly before any contact.
+    pub fn time_to_reach(&self, p: DVec3, v: DVec3, g: DVec3, dt: f64) -> f64 {
+        // Smallest t >= 0 with a t^2 / 2 + b t >= d.
+        let reach = |d: f64, b: f64, a: f64| {
+            if d <= 0.0 {
+                0.0
+            } else if a > 0.0 {
+                2.0 * d / (b + (b * b + 2.0 * a * d).sqrt())
+            } else if b > 0.0 {
+                d / b
+            } else {
+                f64::INFINITY
+            }
+        };
+        let mut t = f64::INFINITY;
+        for &(origin, normal) in &self.planes {
+            t = t.min(reach((p - origin).dot(normal).abs(), v.dot(normal).abs(), g.dot(normal).abs()));
+        }
+        if !self.cylinders.is_empty() {
+            let (speed, accel) = (v.length(), g.length());
+            for &(origin, axis, radius) in &self.cylinders {
+                let r = p - origin;
+                let radial = (r - axis * r.dot(axis)).length();
+                let margin = if radial > radius { dt } else { 0.0 };
+                t = t.min(reach((radial - radius).abs(), speed, accel) - margin);
+            }
+        }
+        (t * (1.0 - 1e-6)).max(0.0)
+    }
+
+    /// Rebuilds the compact lists from `surfaces`.
+    pub fn refresh_broad_phase(&mut self) {
+        self.planes.clear();
+        self.cylinder_boxes.clear();
+        self.cylinders.clear();
+        for s in &self.surfaces {
+            match &s.shape {
+                PlacedShape::Rectangle { frame, .. } => self.planes.push((frame.origin, frame.z)),
+                PlacedShape::Cylinder { frame, radius, .. } => {
+                    self.cylinder_boxes.push(s.aabb);
+                    self.cylinders.push((frame.origin, frame.y, *radius));
+                }
+            }
+        }
+    }
+
+    /// Builds the entry of one surface.
+    pub fn entry(entity: Entity, surface: &SpraySurface, global: &GlobalTransform) -> IndexedSurface {
+        let (_, rotation, translation) = global.to_scale_rotation_translation();
+        let frame = Frame::new(translation.as_dvec3(), rotation.as_dquat());
+        let shape = PlacedShape::new(&surface.shape, frame);
+        IndexedSurface {
+            entity,
+            aabb: shape.aabb(),
+            shape,
+            material: surface.material.clone(),
+            volume_per_kg: 1.0 / surface.material.density_kg_m3,
+        }
+    }
+}
+
+/// Rebuilds the index when surfaces change, and sizes heightfields to their surfaces.
+pub fn sync_surfaces(
+    mut index: ResMut<SurfaceIndex>,
+    mut removed: RemovedComponents<SpraySurface>,
+    changed: Query<(), (With<SpraySurface>, Or<(Changed<SpraySurface>, Changed<GlobalTransform>)>)>,
+    mut surfaces: Query<(Entity, &SpraySurface, &GlobalTransform, &mut Heightfield)>,
+) {
+    let any_removed = removed.read().count() > 0;
+    if !any_removed && changed.is_empty() && index.surfaces.len() == surfaces.iter().len() {
+        return;
+    }
+    index.surfaces.clear();
+    for (entity, surface, global, mut heightfield) in &mut surfaces {
+        let extent = surface.shape.extent();
+        let (nu, nv) = grid_size(extent, surface.cell_size_m);
+        if heightfield.nu != nu || heightfield.nv != nv || heightfield.thickness.len() != nu * nv {
+            *heightfield = Heightfield::new(extent, surface.cell_size_m);
+        }
+        index.surfaces.push(SurfaceIndex::entry(entity, surface, global));
+    }
+    index.surfaces.sort_by_key(|s| s.entity);
+    index.refresh_broad_phase();
+}

@@ -1,0 +1,80 @@
+//! `shotcrete`: the command-line runner of the bevy_shotcrete simulation.
+//!
+//! - `shotcrete run [SCENE] [--out DIR]` simulates a scene headless and writes its results;
+//! - `shotcrete bench [SCENE]` times a scene's simulation (release builds) without writing files.
+//!
+//! Exit status: 0 on success, 2 for bad input (arguments or scene), 1 when results cannot be written.
+
+mod runner;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// The bundled default scene.
+pub const DEFAULT_SCENE: &str = "scenes/wall.ron";
+
+#[derive(Parser, Debug)]
+#[command(name = "shotcrete", version, about = "Shotcrete process simulation: spray, rebound, deposition")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+/// Values that override the scene's simulation settings.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct Overrides {
+    /// Random seed (overrides simulation.seed).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Simulated duration in seconds (overrides simulation.duration_s).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Time step in seconds (overrides simulation.dt_s).
+    #[arg(long)]
+    pub dt: Option<f64>,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Simulate a scene headless and write report.json, heightfields (.npy) and heat maps (.png).
+    Run {
+        /// Scene file (RON).
+        #[arg(default_value = DEFAULT_SCENE)]
+        scene: PathBuf,
+        /// Output folder [default: out/<scene name>].
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[command(flatten)]
+        overrides: Overrides,
+        /// No progress bar.
+        #[arg(long, short)]
+        quiet: bool,
+    },
+    /// Time a scene's simulation: prints the real-time factor of each repeat and the median.
+    Bench {
+        #[arg(default_value = DEFAULT_SCENE)]
+        scene: PathBuf,
+        /// How many times to run it.
+        #[arg(long, default_value_t = 3)]
+        repeat: u32,
+        #[command(flatten)]
+        overrides: Overrides,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Run { scene, out, overrides, quiet } => runner::run(&scene, out, &overrides, quiet),
+        Command::Bench { scene, repeat, overrides } => runner::bench(&scene, repeat, &overrides),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(e.exit_code())
+        }
+    }
+}

@@ -1,0 +1,149 @@
+//! The `run` and `bench` commands.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use bevy_shotcrete::export::{ExportError, RunReport, prepare_output_dir, write_results};
+use bevy_shotcrete::scene::{FieldError, Scene, SceneError, headless_app};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+use crate::Overrides;
+
+/// What can go wrong in a command.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error("{0}")]
+    Scene(#[from] SceneError),
+    #[error("{0}")]
+    Export(#[from] ExportError),
+}
+
+impl RunError {
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            RunError::Scene(_) => 2,
+            RunError::Export(_) => 1,
+        }
+    }
+}
+
+/// Finds the scene file: as given, or for the bundled default, beside this crate's sources too.
+fn resolve(path: &Path) -> PathBuf {
+    if !path.exists() && path == Path::new(crate::DEFAULT_SCENE) {
+        let bundled = Path::new(env!("CARGO_MANIFEST_DIR")).join(path);
+        if bundled.exists() {
+            return bundled;
+        }
+    }
+    path.to_owned()
+}
+
+/// Loads a scene and applies command-line overrides, validating the result.
+pub fn load(path: &Path, overrides: &Overrides) -> Result<Scene, SceneError> {
+    let path = resolve(path);
+    let mut scene = Scene::parse_unvalidated(&Scene::read(&path)?, &path)?;
+    let sim = &mut scene.simulation;
+    if let Some(seed) = overrides.seed {
+        sim.seed = seed;
+    }
+    if let Some(d) = overrides.duration {
+        sim.duration_s = d;
+    }
+    if let Some(dt) = overrides.dt {
+        sim.dt_s = dt;
+    }
+    scene.validate().map_err(|errors| SceneError::Invalid {
+        path: path.clone(),
+        errors: errors
+            .into_iter()
+            .map(|e| match e.field.as_str() {
+                "simulation.seed" | "simulation.duration_s" | "simulation.dt_s" => {
+                    let flag = e.field.trim_start_matches("simulation.").trim_end_matches("_s");
+                    FieldError { field: format!("{} (or --{flag})", e.field), message: e.message }
+                }
+                _ => e,
+            })
+            .collect(),
+    })?;
+    Ok(scene)
+}
+
+/// Simulates the scene to its duration; returns the app and the wall time of the steps.
+fn simulate(scene: &Scene, progress: Option<&ProgressBar>) -> (bevy::app::App, f64) {
+    let mut app = headless_app(scene);
+    let total = scene.simulation.step_count();
+    let chunk = 50;
+    let start = Instant::now();
+    let mut done = 0;
+    while done < total {
+        let n = chunk.min(total - done);
+        bevy_shotcrete::steps(app.world_mut(), n);
+        done += n;
+        if let Some(bar) = progress {
+            if bar.is_hidden() && start.elapsed() > Duration::from_secs(1) {
+                bar.set_draw_target(ProgressDrawTarget::stderr());
+            }
+            bar.set_position(done);
+        }
+    }
+    (app, start.elapsed().as_secs_f64())
+}
+
+pub fn run(scene_path: &Path, out: Option<PathBuf>, overrides: &Overrides, quiet: bool) -> Result<(), RunError> {
+    let scene = load(scene_path, overrides)?;
+    let stem = scene_path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "scene".into());
+    let out = out.unwrap_or_else(|| PathBuf::from("out").join(stem));
+    // Fail on an unwritable folder now, not after the simulation.
+    prepare_output_dir(&out)?;
+    let bar = (!quiet).then(|| {
+        let bar = ProgressBar::with_draw_target(Some(scene.simulation.step_count()), ProgressDrawTarget::hidden());
+        bar.set_style(
+            ProgressStyle::with_template("{bar:40} {pos}/{len} steps  {elapsed_precise} elapsed, {eta} left")
+                .expect("valid template"),
+        );
+        bar
+    });
+    let (mut app, wall) = simulate(&scene, bar.as_ref());
+    if let Some(bar) = &bar {
+        bar.finish_and_clear();
+    }
+    let report = RunReport::from_world(app.world_mut(), &scene_path.display().to_string(), wall);
+    write_results(app.world_mut(), &report, &out)?;
+    if !quiet {
+        let deposited: f64 = report.surfaces.iter().map(|s| s.deposited_mass_kg).sum();
+        eprintln!(
+            "simulated {:.3} s in {:.3} s ({:.1}x real time): {} particles, {:.2} kg emitted, {:.2} kg deposited, {} rebounds; results in {}",
+            report.sim_time_s,
+            report.wall_time_s,
+            report.realtime_factor,
+            report.emitted.particles,
+            report.emitted.mass_kg,
+            deposited,
+            report.rebound_events,
+            out.display()
+        );
+    }
+    Ok(())
+}
+
+pub fn bench(scene_path: &Path, repeat: u32, overrides: &Overrides) -> Result<(), RunError> {
+    let scene = load(scene_path, overrides)?;
+    let mut factors = Vec::new();
+    for k in 0..repeat.max(1) {
+        let (mut app, wall) = simulate(&scene, None);
+        let report = RunReport::from_world(app.world_mut(), &scene_path.display().to_string(), wall);
+        println!(
+            "run {}: {:.3} s simulated in {:.3} s: {:.1}x real time, {} particles ({:.0} particles/s of wall time)",
+            k + 1,
+            report.sim_time_s,
+            wall,
+            report.realtime_factor,
+            report.emitted.particles,
+            report.emitted.particles as f64 / wall
+        );
+        factors.push(report.realtime_factor);
+    }
+    factors.sort_by(f64::total_cmp);
+    println!("median real-time factor: {:.1}x ({})", factors[factors.len() / 2], scene_path.display());
+    Ok(())
+}

@@ -1,0 +1,156 @@
+//! The `shotcrete` command end to end: outputs, their formats, and errors with their exit codes.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn shotcrete() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_shotcrete"));
+    c.current_dir(env!("CARGO_MANIFEST_DIR"));
+    c
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("shotcrete-test-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn read_npy(path: &Path) -> (Vec<usize>, Vec<f32>) {
+    let b = std::fs::read(path).unwrap();
+    assert_eq!(&b[..8], b"\x93NUMPY\x01\x00");
+    let n = u16::from_le_bytes([b[8], b[9]]) as usize;
+    let header = std::str::from_utf8(&b[10..10 + n]).unwrap();
+    let shape = header.split("'shape': (").nth(1).unwrap().split(')').next().unwrap();
+    let shape: Vec<usize> =
+        shape.split(',').filter(|s| !s.trim().is_empty()).map(|s| s.trim().parse().unwrap()).collect();
+    let data = b[10 + n..].chunks(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
+    (shape, data)
+}
+
+#[test]
+fn run_writes_a_report_heightfields_and_heat_maps() {
+    let out = temp_dir("run");
+    let status = shotcrete()
+        .args(["run", "scenes/wall.ron", "--duration", "0.3", "--seed", "5", "--quiet", "--out"])
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    for key in [
+        "seed",
+        "dt_s",
+        "sim_time_s",
+        "wall_time_s",
+        "realtime_factor",
+        "held_back_particles",
+        "airborne_mass_kg",
+        "escaped_mass_kg",
+        "rebound_events",
+    ] {
+        assert!(report.get(key).is_some(), "report lacks {key}");
+    }
+    assert_eq!(report["seed"], 5);
+    assert!((report["sim_time_s"].as_f64().unwrap() - 0.3).abs() < 1e-9);
+    let emitted = report["emitted"]["mass_kg"].as_f64().unwrap();
+    assert!(report["emitted"]["particles"].as_u64().unwrap() == 30_000);
+    let surfaces = report["surfaces"].as_array().unwrap();
+    let mut deposited = 0.0;
+    for s in surfaces {
+        let name = s["name"].as_str().unwrap();
+        let [nu, nv] = [s["grid"][0].as_u64().unwrap() as usize, s["grid"][1].as_u64().unwrap() as usize];
+        let (shape, data) = read_npy(&out.join(s["heightfield"].as_str().unwrap()));
+        assert_eq!(shape, vec![nv, nu], "{name}");
+        let cell = s["cell_size_m"][0].as_f64().unwrap() * s["cell_size_m"][1].as_f64().unwrap();
+        let volume: f64 = data.iter().map(|&h| h as f64).sum::<f64>() * cell;
+        // float32 storage: the volume agrees with the deposited mass to single precision.
+        let mass = s["deposited_mass_kg"].as_f64().unwrap();
+        assert!((volume * 2300.0 - mass).abs() <= 1e-5 * mass.max(1e-9), "{name}: {volume} m^3 vs {mass} kg");
+        let max = data.iter().copied().fold(0.0f32, f32::max) as f64;
+        assert!((max - s["max_thickness_m"].as_f64().unwrap()).abs() <= 1e-6 * max.max(1e-12));
+        deposited += mass;
+        let heat = image::open(out.join(s["heat_map"].as_str().unwrap())).unwrap();
+        assert!(heat.width() as usize >= nu && heat.height() as usize >= nv);
+        let hits = image::open(out.join(s["hit_counts"].as_str().unwrap())).unwrap().into_luma16();
+        assert_eq!((hits.width() as usize, hits.height() as usize), (nu, nv));
+        let total: u64 = hits.pixels().map(|p| p.0[0] as u64).sum();
+        assert_eq!(total, s["deposited_particles"].as_u64().unwrap(), "{name}: hit counts");
+    }
+    let balance = emitted
+        - deposited
+        - report["airborne_mass_kg"].as_f64().unwrap()
+        - report["escaped_mass_kg"].as_f64().unwrap();
+    assert!(balance.abs() < 1e-9 * emitted);
+    let leftovers: Vec<_> = std::fs::read_dir(&out)
+        .unwrap()
+        .filter_map(|e| {
+            let n = e.unwrap().file_name().to_string_lossy().into_owned();
+            n.ends_with(".tmp").then_some(n)
+        })
+        .collect();
+    assert!(leftovers.is_empty(), "temporary files left: {leftovers:?}");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn the_same_seed_gives_the_same_report_and_files() {
+    let strip = |mut v: serde_json::Value| {
+        v.as_object_mut().unwrap().remove("wall_time_s");
+        v.as_object_mut().unwrap().remove("realtime_factor");
+        v
+    };
+    let mut reports = Vec::new();
+    let mut npys = Vec::new();
+    for k in 0..2 {
+        let out = temp_dir(&format!("det{k}"));
+        let ok = shotcrete()
+            .args(["run", "scenes/tunnel.ron", "--duration", "0.2", "--quiet", "--out"])
+            .arg(&out)
+            .status()
+            .unwrap();
+        assert!(ok.success());
+        reports.push(strip(serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap()));
+        npys.push(std::fs::read(out.join("lining.npy")).unwrap());
+        let _ = std::fs::remove_dir_all(&out);
+    }
+    assert_eq!(reports[0], reports[1]);
+    assert!(npys[0] == npys[1]);
+}
+
+#[test]
+fn bad_scenes_exit_2_with_the_reason() {
+    let dir = temp_dir("bad");
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("bad.ron");
+    std::fs::write(&bad, "Scene(simulation: (dt_s: -1.0))").unwrap();
+    let out = shotcrete().arg("run").arg(&bad).arg("--out").arg(dir.join("o")).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("simulation.dt_s") && err.contains("--dt"), "{err}");
+    assert!(!dir.join("o").exists(), "no output folder for a scene that did not load");
+
+    let out = shotcrete().args(["run", "scenes/no-such-scene.ron"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no-such-scene.ron"));
+
+    let out = shotcrete().args(["run", "scenes/wall.ron", "--dt", "0.5", "--quiet"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("simulation.dt_s (or --dt): 0.5 is outside"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn an_unwritable_output_folder_fails_before_the_simulation() {
+    let dir = temp_dir("unwritable");
+    std::fs::create_dir_all(&dir).unwrap();
+    // A file where the output folder should be.
+    let blocker = dir.join("file");
+    std::fs::write(&blocker, "x").unwrap();
+    let out =
+        shotcrete().args(["run", "scenes/wall.ron", "--quiet", "--out"]).arg(blocker.join("out")).output().unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("cannot write"), "{}", String::from_utf8_lossy(&out.stderr));
+    // Nothing was simulated: the run stopped before the progress of any step was reported.
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("simulated"));
+    let _ = std::fs::remove_dir_all(&dir);
+}

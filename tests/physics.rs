@@ -1,0 +1,260 @@
+//! Physics through the running app, against analytic answers and statistical bounds.
+
+mod common;
+
+use bevy::prelude::*;
+use bevy_shotcrete::prelude::*;
+use bevy_shotcrete::steps;
+use common::*;
+
+fn no_gravity_settings(dt: f64) -> SimulationSettings {
+    SimulationSettings {
+        dt_s: dt,
+        bounds: Some(bevy_shotcrete::schedule::Bounds { min: (-10.0, -10.0, -10.0), max: (10.0, 10.0, 10.0) }),
+        ..Default::default()
+    }
+}
+
+#[test]
+fn gravity_flight_follows_the_parabola_with_the_exact_integrator() {
+    let mut app =
+        app(SimulationSettings { dt_s: 0.001, ..Default::default() }, bevy::math::DVec3::new(0.0, -9.81, 0.0));
+    // 1000 particles/s at dt = 1 ms: one particle at the very end of the first step.
+    let origin = Vec3::new(0.5, 1.0, -2.0);
+    let aim = Transform::from_translation(origin).looking_at(origin + Vec3::new(1.0, 1.0, 0.3), Vec3::Y);
+    let nozzle = spawn_at(&mut app, aim, pencil(20.0, 1000.0));
+    steps(app.world_mut(), 1);
+    app.world_mut().get_mut::<Nozzle>(nozzle).unwrap().enabled = false;
+    steps(app.world_mut(), 700);
+    let pool = app.world().resource::<ParticlePool>();
+    assert_eq!(pool.len(), 1);
+    let t = 0.7;
+    // The spray axis as the emitter sees it: the global transform's rotation, taken to f64.
+    let axis = GlobalTransform::from(aim).to_scale_rotation_translation().1.as_dquat() * bevy::math::DVec3::NEG_Z;
+    let v0 = axis * 20.0;
+    let g = bevy::math::DVec3::new(0.0, -9.81, 0.0);
+    let expected = origin.as_dvec3() + v0 * t + g * (0.5 * t * t);
+    let err = (pool.position[0] - expected).length();
+    assert!(err < 1e-6, "position off the parabola by {err} m");
+    let verr = (pool.velocity[0] - (v0 + g * t)).length();
+    assert!(verr < 1e-9, "velocity off by {verr} m/s (position {err} m)");
+}
+
+/// Fires `n` particles at `angle_deg` from the normal at a wall with no gravity and returns the wall's
+/// tally (rebounded particles fly away for good).
+fn fire_at_wall(angle_deg: f32, material: SurfaceMaterial, n: u64) -> (SurfaceTally, App) {
+    let mut app = app(no_gravity_settings(0.001), bevy::math::DVec3::ZERO);
+    let wall = spawn_at(
+        &mut app,
+        Transform::IDENTITY,
+        SpraySurface { shape: SurfaceShape::Rectangle { size_m: (4.0, 4.0) }, material, cell_size_m: 0.1 },
+    );
+    let dir = Vec3::new(angle_deg.to_radians().sin(), 0.0, -angle_deg.to_radians().cos());
+    let start = -dir * 1.0;
+    let tip = Transform::from_translation(start).looking_to(dir, Vec3::Y);
+    let nozzle = spawn_at(&mut app, tip, pencil(30.0, n as f64 * 10.0));
+    steps(app.world_mut(), 100);
+    app.world_mut().get_mut::<Nozzle>(nozzle).unwrap().enabled = false;
+    steps(app.world_mut(), 200);
+    let tally = app.world().get::<SurfaceTally>(wall).unwrap().clone();
+    (tally, app)
+}
+
+#[test]
+fn rebound_fraction_matches_the_table_within_a_99_percent_binomial_interval() {
+    let curve = vec![(0.0, 0.1), (45.0, 0.3), (90.0, 0.7)];
+    for (angle, expected) in [(0.0f32, 0.1), (30.0, 0.1 + 0.2 * 30.0 / 45.0), (60.0, 0.3 + 0.4 * 15.0 / 45.0)] {
+        let (tally, _) = fire_at_wall(angle, material(curve.clone(), 0.5, 0.5), 20_000);
+        assert_eq!(tally.impacts, 20_000, "every particle strikes the wall once");
+        let fraction = tally.rebounds as f64 / tally.impacts as f64;
+        let half_width = 2.576 * (expected * (1.0 - expected) / tally.impacts as f64).sqrt();
+        assert!(
+            (fraction - expected).abs() <= half_width,
+            "at {angle} deg: rebound fraction {fraction:.4}, table {expected:.4} +- {half_width:.4}"
+        );
+        // Adhesion is the complement: 1 - p of the particles stay.
+        assert_eq!(tally.deposited_particles + tally.rebounds, tally.impacts);
+    }
+}
+
+#[test]
+fn restitution_scales_the_normal_and_tangential_parts() {
+    // Always rebound: every particle leaves with (e_t v_t, -e_n v_n).
+    let (tally, app) = fire_at_wall(40.0, material(vec![(0.0, 1.0)], 0.3, 0.8), 200);
+    assert_eq!(tally.rebounds, 200);
+    let pool = app.world().resource::<ParticlePool>();
+    assert!(!pool.is_empty());
+    let dir = Vec3::new(40f32.to_radians().sin(), 0.0, -40f32.to_radians().cos());
+    let tip = Transform::from_translation(-dir).looking_to(dir, Vec3::Y);
+    let v_in =
+        GlobalTransform::from(tip).to_scale_rotation_translation().1.as_dquat() * bevy::math::DVec3::NEG_Z * 30.0;
+    let expected = bevy::math::DVec3::new(v_in.x * 0.8, v_in.y * 0.8, -v_in.z * 0.3);
+    for v in &pool.velocity {
+        assert!((*v - expected).length() < 1e-9, "{v} vs {expected}");
+    }
+}
+
+#[test]
+fn no_tunnelling_through_an_8_mm_bar_at_10_ms_and_40_m_per_s() {
+    let mut app = app(no_gravity_settings(0.01), bevy::math::DVec3::ZERO);
+    let bar = spawn_at(
+        &mut app,
+        Transform::IDENTITY,
+        SpraySurface {
+            shape: SurfaceShape::Cylinder { radius_m: 0.004, length_m: 1.0, arc_deg: (0.0, 360.0) },
+            material: MaterialPreset::CatchPlane.material(),
+            cell_size_m: 0.001,
+        },
+    );
+    // Aimed at the bar from 1.37 m with a 4 mm aperture: every particle's line passes through the bar.
+    let tip = Transform::from_xyz(0.0, 0.0, 1.37).looking_at(Vec3::ZERO, Vec3::Y);
+    let mut nozzle = pencil(40.0, 10_000.0);
+    nozzle.aperture_diameter_m = 0.004;
+    let nozzle = spawn_at(&mut app, tip, nozzle);
+    steps(app.world_mut(), 10);
+    app.world_mut().get_mut::<Nozzle>(nozzle).unwrap().enabled = false;
+    steps(app.world_mut(), 20);
+    let ledger = app.world().resource::<MassLedger>().clone();
+    let tally = app.world().get::<SurfaceTally>(bar).unwrap();
+    assert_eq!(ledger.emitted_particles, 1000);
+    assert_eq!(tally.deposited_particles, 1000, "particles passed through the bar");
+    assert_eq!(ledger.escaped_particles, 0);
+}
+
+#[test]
+fn no_tunnelling_through_a_thin_wall_however_long_the_step() {
+    // Rebounding (restitution 1) between two walls 5 cm apart at 40 m/s with dt = 10 ms: each 40 cm
+    // segment bounces several times within one step, and no particle may ever leave the gap.
+    let mut app = app(no_gravity_settings(0.01), bevy::math::DVec3::ZERO);
+    let bouncy = material(vec![(0.0, 1.0)], 1.0, 1.0);
+    for z in [-0.025f32, 0.025] {
+        spawn_at(
+            &mut app,
+            Transform::from_xyz(0.0, 0.0, z),
+            SpraySurface {
+                shape: SurfaceShape::Rectangle { size_m: (100.0, 100.0) },
+                material: bouncy.clone(),
+                cell_size_m: 1.0,
+            },
+        );
+    }
+    app.world_mut().resource_mut::<SimulationSettings>().max_impacts_per_step = 1000;
+    let tip = Transform::from_xyz(0.0, 0.0, 0.0).looking_to(Vec3::new(0.05, 0.0, -1.0), Vec3::Y);
+    spawn_at(&mut app, tip, pencil(40.0, 1000.0));
+    for _ in 0..20 {
+        steps(app.world_mut(), 1);
+        let pool = app.world().resource::<ParticlePool>();
+        for p in &pool.position {
+            assert!(p.z.abs() < 0.025, "a particle escaped the gap: {p}");
+        }
+    }
+    assert!(app.world().resource::<MassLedger>().rebound_events > 100);
+}
+
+#[test]
+fn ledger_balances_every_step_from_heightfields_pool_and_escapes() {
+    let scene = quick(scene("wall.ron"), 0.4, 0.2);
+    let mut app = bevy_shotcrete::scene::headless_app(&scene);
+    let mut surfaces = app.world_mut().query::<(&SpraySurface, &Heightfield)>();
+    for _ in 0..400 {
+        steps(app.world_mut(), 1);
+        let world = app.world_mut();
+        let on_surfaces: f64 = surfaces.iter(world).map(|(s, hf)| hf.volume() * s.material.density_kg_m3).sum();
+        let airborne = world.resource::<ParticlePool>().total_mass();
+        let ledger = world.resource::<MassLedger>();
+        let emitted = ledger.emitted_mass_kg;
+        let residual = emitted - (on_surfaces + airborne + ledger.escaped_mass_kg);
+        assert!(residual.abs() <= 1e-9 * emitted.max(1e-12), "residual {residual} kg of {emitted} kg");
+        assert!((ledger.deposited_mass_kg - on_surfaces).abs() <= 1e-9 * emitted.max(1e-12));
+    }
+    let ledger = app.world().resource::<MassLedger>();
+    assert!(ledger.deposited_mass_kg > 0.0 && ledger.rebound_events > 0);
+}
+
+#[test]
+fn a_full_pool_holds_emission_back_and_counts_it() {
+    let mut app = app(SimulationSettings { pool_capacity: 50, ..Default::default() }, bevy::math::DVec3::ZERO);
+    spawn_at(&mut app, Transform::IDENTITY, pencil(1.0, 10_000.0));
+    steps(app.world_mut(), 10);
+    let ledger = app.world().resource::<MassLedger>();
+    assert_eq!(app.world().resource::<ParticlePool>().len(), 50);
+    assert_eq!(ledger.emitted_particles, 50);
+    assert_eq!(ledger.held_back_particles, 100 - 50);
+    assert!((ledger.emitted_mass_kg - 50.0 * 1e-4).abs() < 1e-15);
+}
+
+#[test]
+fn the_simulation_follows_virtual_time_when_driven_by_the_app() {
+    use bevy::time::TimeUpdateStrategy;
+    let mut app = App::new();
+    app.add_plugins((MinimalPlugins, TransformPlugin, ShotcretePlugins))
+        .insert_resource(TimeUpdateStrategy::ManualDuration(std::time::Duration::from_millis(16)));
+    app.world_mut().spawn((pencil(10.0, 1000.0), Transform::IDENTITY));
+    for _ in 0..11 {
+        app.update();
+    }
+    // The first update advances time by zero; ten more cover 160 ms: 160 steps of 1 ms.
+    let clock = app.world().resource::<SimulationClock>();
+    assert_eq!(clock.steps, 160);
+    assert_eq!(app.world().resource::<MassLedger>().emitted_particles, 160);
+}
+
+#[test]
+fn the_same_seed_gives_bit_identical_heightfields() {
+    let run = |seed: u64| {
+        let mut scene = quick(scene("rebar.ron"), 0.3, 0.2);
+        scene.simulation.seed = seed;
+        let mut app = bevy_shotcrete::scene::headless_app(&scene);
+        steps(app.world_mut(), scene.simulation.step_count());
+        let world = app.world_mut();
+        let mut q = world.query::<(&Name, &Heightfield)>();
+        let mut fields: Vec<(String, Vec<u64>, Vec<u32>)> = q
+            .iter(world)
+            .map(|(n, hf)| (n.to_string(), hf.thickness.iter().map(|t| t.to_bits()).collect(), hf.hits.clone()))
+            .collect();
+        fields.sort();
+        (fields, world.resource::<MassLedger>().clone())
+    };
+    let (a, la) = run(7);
+    let (b, lb) = run(7);
+    let (c, _) = run(8);
+    assert_eq!(la, lb);
+    assert!(a == b, "same seed, different heightfields");
+    assert!(a != c, "a different seed should change the result");
+}
+
+#[test]
+fn rebar_casts_a_shadow_on_the_wall_behind_it() {
+    // One horizontal bar 25 mm thick, 5 cm in front of a wall, sprayed perpendicular from 1 m with no
+    // gravity: the wall cells right behind it get far less than those beside them.
+    let mut app = app(no_gravity_settings(0.001), bevy::math::DVec3::ZERO);
+    let wall = spawn_at(
+        &mut app,
+        Transform::IDENTITY,
+        SpraySurface {
+            shape: SurfaceShape::Rectangle { size_m: (1.0, 1.0) },
+            material: MaterialPreset::CatchPlane.material(),
+            cell_size_m: 0.01,
+        },
+    );
+    spawn_at(
+        &mut app,
+        Transform::from_xyz(0.0, 0.0, 0.05).with_rotation(Quat::from_rotation_z(std::f32::consts::FRAC_PI_2)),
+        SpraySurface {
+            shape: SurfaceShape::Cylinder { radius_m: 0.0125, length_m: 1.0, arc_deg: (0.0, 360.0) },
+            material: MaterialPreset::CatchPlane.material(),
+            cell_size_m: 0.005,
+        },
+    );
+    let mut nozzle = pencil(30.0, 100_000.0);
+    nozzle.spread_deg = 20.0;
+    spawn_at(&mut app, Transform::from_xyz(0.0, 0.0, 1.0).looking_at(Vec3::ZERO, Vec3::Y), nozzle);
+    steps(app.world_mut(), 200);
+    let hf = app.world().get::<Heightfield>(wall).unwrap();
+    // Row j covers v in [j, j+1) cm; the bar's axis is at v = 50 cm. Its shadow from a point 1 m away is
+    // 25 * 1.0 / 0.95 = 26 mm wide: rows 49 and 50 lie inside it; rows 44 and 56 are clear.
+    let row = |j: usize| (45..55).map(|i| hf.thickness[j * hf.nu + i]).sum::<f64>();
+    let (shadow, beside) = (row(49) + row(50), row(44) + row(56));
+    assert!(beside > 0.0);
+    assert!(shadow < 0.02 * beside, "shadow {shadow}, beside {beside}");
+}
