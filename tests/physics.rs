@@ -258,3 +258,26 @@ fn rebar_casts_a_shadow_on_the_wall_behind_it() {
     assert!(beside > 0.0);
     assert!(shadow < 0.02 * beside, "shadow {shadow}, beside {beside}");
 }
+
+#[test]
+fn skipping_provably_free_flight_changes_no_result() {
+    let run = |skip: bool| {
+        let mut scene = quick(scene("rebar.ron"), 0.4, 0.2);
+        scene.simulation.skip_free_flight = skip;
+        let mut app = bevy_shotcrete::scene::headless_app(&scene);
+        steps(app.world_mut(), scene.simulation.step_count());
+        let world = app.world_mut();
+        let mut q = world.query::<(&Name, &Heightfield)>();
+        let mut fields: Vec<(String, Vec<u64>)> =
+            q.iter(world).map(|(n, hf)| (n.to_string(), hf.thickness.iter().map(|t| t.to_bits()).collect())).collect();
+        fields.sort();
+        let pool = world.resource::<ParticlePool>();
+        let mut airborne: Vec<[u64; 3]> = pool.position.iter().map(|p| p.to_array().map(f64::to_bits)).collect();
+        airborne.sort();
+        (fields, world.resource::<MassLedger>().clone(), airborne)
+    };
+    let (with, without) = (run(true), run(false));
+    assert!(with.1 == without.1, "ledgers differ: {:?} vs {:?}", with.1, without.1);
+    assert!(with.2 == without.2, "airborne particles differ");
+    assert!(with.0 == without.0, "heightfields differ");
+}

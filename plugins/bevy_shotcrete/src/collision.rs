@@ -140,25 +140,18 @@ pub fn collide_particles(
         None => (DVec3::NEG_INFINITY, DVec3::INFINITY),
     };
     let max_age = settings.max_lifetime_s;
-    // The skip over provably collision-free steps relies on |v(t) - v(0)| <= |g| t, which the exact flight
-    // keeps with any drag and explicit Euler keeps without drag; the others are tested every step.
-    let can_skip = matches!(
-        (settings.integrator, settings.drag),
-        (crate::integrator::Integrator::Analytic, _)
-            | (crate::integrator::Integrator::ExplicitEuler, crate::integrator::Drag::None)
-    );
+    let can_skip = settings.skip_free_flight && flight.velocity_change_is_bounded_by_gravity();
+    let bounds = settings.bounds.map(|_| (lo, hi));
     let g = gravity.0;
     let pool = &mut *pool;
     pool.retiring.clear();
     let mut rebound_events = 0u64;
-    for i in 0..pool.len() {
+    let candidates = std::mem::take(&mut pool.candidates);
+    for &i in &candidates {
+        let i = i as usize;
         let tau = pool.step_time(i, dt);
         let (p0, p1) = (pool.position[i], pool.end_position[i]);
-        let skip = can_skip && pool.safe_time[i] > tau;
-        let out = if skip || index.cannot_hit(p0, p1) {
-            if skip {
-                pool.safe_time[i] -= tau;
-            }
+        let out = if index.cannot_hit(p0, p1) {
             StepOutcome { position: p1, velocity: pool.end_velocity[i], adhered: None }
         } else {
             let mut rng = ParticleRng(pool.rng[i]);
@@ -183,8 +176,9 @@ pub fn collide_particles(
         pool.position[i] = out.position;
         pool.velocity[i] = out.velocity;
         pool.age[i] += tau;
-        if can_skip && !skip && out.adhered.is_none() {
-            pool.safe_time[i] = index.time_to_reach(out.position, out.velocity, g, dt);
+        if can_skip && out.adhered.is_none() {
+            let to_expiry = max_age - pool.age[i];
+            pool.safe_time[i] = index.time_to_reach(out.position, out.velocity, g, dt, bounds).min(to_expiry);
         }
         let fate = if let Some((surface, uv)) = out.adhered {
             pending.deposits.push(Deposit { surface, uv, mass_kg: pool.mass[i] });
@@ -200,6 +194,7 @@ pub fn collide_particles(
         pool.fate[i] = fate;
         pool.retiring.push(i as u32);
     }
+    pool.candidates = candidates;
     ledger.rebound_events += rebound_events;
 }
 

@@ -231,10 +231,10 @@ impl NozzleMotion {
 /// Draws a spray direction in the nozzle's local frame (axis -Z).
 pub fn sample_direction(nozzle: &Nozzle, rng: &mut impl RngCore) -> DVec3 {
     let half = (nozzle.spread_deg * 0.5).to_radians();
-    let (theta, azimuth) = match nozzle.cone {
+    let (cos_theta, sin_theta, azimuth) = match nozzle.cone {
         ConeDistribution::Uniform => {
-            let cos_theta = 1.0 - rng.random::<f64>() * (1.0 - half.cos());
-            (cos_theta.clamp(-1.0, 1.0).acos(), rng.random::<f64>() * std::f64::consts::TAU)
+            let c = (1.0 - rng.random::<f64>() * (1.0 - half.cos())).clamp(-1.0, 1.0);
+            (c, (1.0 - c * c).max(0.0).sqrt(), rng.random::<f64>() * std::f64::consts::TAU)
         }
         ConeDistribution::Gaussian { sigma_deg } => {
             let sigma = sigma_deg.to_radians();
@@ -243,13 +243,14 @@ pub fn sample_direction(nozzle: &Nozzle, rng: &mut impl RngCore) -> DVec3 {
                 let r = (-2.0 * (1.0 - rng.random::<f64>()).ln()).sqrt() * sigma;
                 let phi = rng.random::<f64>() * std::f64::consts::TAU;
                 if r <= half {
-                    break (r, phi);
+                    let (s, c) = r.sin_cos();
+                    break (c, s, phi);
                 }
             }
         }
     };
-    let (s, c) = theta.sin_cos();
-    DVec3::new(s * azimuth.cos(), s * azimuth.sin(), -c)
+    let (sa, ca) = azimuth.sin_cos();
+    DVec3::new(sin_theta * ca, sin_theta * sa, -cos_theta)
 }
 
 /// Draws a start point on the aperture disc, in the nozzle's local frame.

@@ -111,9 +111,19 @@ pub fn linear_drag_exact(g: DVec3, k: f64, p: DVec3, v: DVec3, tau: f64) -> (DVe
     (p + v_inf * tau + dv * (one_minus / k), v_inf + dv * decay)
 }
 
-/// The integration system: every particle's collision-free flight over this step, into the pool's
-/// `end_position` / `end_velocity`. Newly emitted particles fly only the part of the step after their
-/// emission.
+impl Flight {
+    /// Whether the velocity provably changes by at most `|g| t` over a flight of `t` (true of the exact
+    /// flight with any drag, and of explicit Euler without drag): what skipping collision tests relies on.
+    pub fn velocity_change_is_bounded_by_gravity(&self) -> bool {
+        matches!((self.integrator, self.drag), (Integrator::Analytic, _) | (Integrator::ExplicitEuler, Drag::None))
+    }
+}
+
+/// The integration system: every particle's flight over this step. A particle whose `safe_time` covers the
+/// whole step (it provably reaches no surface, no bound and not its lifetime: see
+/// [`crate::surface::SurfaceIndex::time_to_reach`]) is moved at once; every other particle's collision-free
+/// end state goes to `end_position` / `end_velocity` and its index to `candidates` for the collision
+/// system. Newly emitted particles fly only the part of the step after their emission.
 pub fn integrate_particles(
     settings: bevy::ecs::system::Res<crate::schedule::SimulationSettings>,
     gravity: bevy::ecs::system::Res<Gravity>,
@@ -122,40 +132,51 @@ pub fn integrate_particles(
     let flight = Flight { integrator: settings.integrator, gravity: gravity.0, drag: settings.drag };
     let dt = settings.dt_s;
     let pool = &mut *pool;
-    let first_new = pool.first_new.min(pool.len());
+    pool.candidates.clear();
+    let can_skip = settings.skip_free_flight && flight.velocity_change_is_bounded_by_gravity();
     // Particles from earlier steps all fly the full step. The loop is specialised for the common cases so
     // that a scene without drag does no drag work and the per-step constants are computed once.
-    let (old_p, old_v) = (&pool.position[..first_new], &pool.velocity[..first_new]);
-    let (end_p, end_v) = (&mut pool.end_position[..first_new], &mut pool.end_velocity[..first_new]);
     match (flight.integrator, flight.drag) {
         (Integrator::Analytic, Drag::None) => {
             let (dp, dv) = (flight.gravity * (0.5 * dt * dt), flight.gravity * dt);
-            advance_all(old_p, old_v, end_p, end_v, |p, v| (p + v * dt + dp, v + dv));
+            advance_old(pool, dt, can_skip, |p, v| (p + v * dt + dp, v + dv));
         }
         (Integrator::ExplicitEuler, Drag::None) => {
             let dv = flight.gravity * dt;
-            advance_all(old_p, old_v, end_p, end_v, |p, v| (p + v * dt, v + dv));
+            advance_old(pool, dt, can_skip, |p, v| (p + v * dt, v + dv));
         }
-        _ => advance_all(old_p, old_v, end_p, end_v, |p, v| flight.advance(p, v, dt)),
+        _ => advance_old(pool, dt, can_skip, |p, v| flight.advance(p, v, dt)),
     }
+    let first_new = pool.first_new.min(pool.len());
     for i in first_new..pool.len() {
         let tau = pool.new_step_time[i - first_new];
         let (p, v) = flight.advance(pool.position[i], pool.velocity[i], tau);
         pool.end_position[i] = p;
         pool.end_velocity[i] = v;
+        pool.candidates.push(i as u32);
     }
 }
 
 #[inline(always)]
-fn advance_all(
-    p: &[DVec3],
-    v: &[DVec3],
-    end_p: &mut [DVec3],
-    end_v: &mut [DVec3],
+fn advance_old(
+    pool: &mut crate::particles::ParticlePool,
+    dt: f64,
+    can_skip: bool,
     f: impl Fn(DVec3, DVec3) -> (DVec3, DVec3),
 ) {
-    for (((p, v), ep), ev) in p.iter().zip(v).zip(end_p.iter_mut()).zip(end_v.iter_mut()) {
-        (*ep, *ev) = f(*p, *v);
+    let n = pool.first_new.min(pool.len());
+    for i in 0..n {
+        let (p, v) = f(pool.position[i], pool.velocity[i]);
+        if can_skip && pool.safe_time[i] > dt {
+            pool.position[i] = p;
+            pool.velocity[i] = v;
+            pool.safe_time[i] -= dt;
+            pool.age[i] += dt;
+        } else {
+            pool.end_position[i] = p;
+            pool.end_velocity[i] = v;
+            pool.candidates.push(i as u32);
+        }
     }
 }
 

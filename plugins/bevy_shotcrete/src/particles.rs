@@ -55,6 +55,8 @@ pub struct ParticlePool {
     pub new_step_time: Vec<f64>,
     /// Indices of the particles whose fate was settled this step, in increasing order.
     pub retiring: Vec<u32>,
+    /// Indices of the particles the collision system must test this step, in increasing order.
+    pub candidates: Vec<u32>,
 }
 
 impl ParticlePool {
@@ -73,6 +75,7 @@ impl ParticlePool {
             first_new: 0,
             new_step_time: Vec::new(),
             retiring: Vec::new(),
+            candidates: Vec::new(),
         }
     }
 

@@ -67,6 +67,7 @@ pub struct SimulationSpec {
     pub max_lifetime_s: f64,
     pub splat: Splat,
     pub max_impacts_per_step: u32,
+    pub skip_free_flight: bool,
 }
 
 impl Default for SimulationSpec {
@@ -85,6 +86,7 @@ impl Default for SimulationSpec {
             max_lifetime_s: s.max_lifetime_s,
             splat: s.splat,
             max_impacts_per_step: s.max_impacts_per_step,
+            skip_free_flight: s.skip_free_flight,
         }
     }
 }
@@ -101,6 +103,7 @@ impl SimulationSpec {
             seed: self.seed,
             splat: self.splat,
             max_impacts_per_step: self.max_impacts_per_step,
+            skip_free_flight: self.skip_free_flight,
         }
     }
 

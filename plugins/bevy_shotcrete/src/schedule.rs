@@ -71,6 +71,9 @@ pub struct SimulationSettings {
     pub splat: Splat,
     /// Impacts one particle may have in one step; at the last one it adheres.
     pub max_impacts_per_step: u32,
+    /// Skip the collision test of steps a particle provably cannot end near any surface, bound or its
+    /// lifetime in (a conservative time-to-contact bound; results are identical either way, only faster).
+    pub skip_free_flight: bool,
 }
 
 impl Default for SimulationSettings {
@@ -85,6 +88,7 @@ impl Default for SimulationSettings {
             seed: 0,
             splat: Splat::Bilinear,
             max_impacts_per_step: 16,
+            skip_free_flight: true,
         }
     }
 }

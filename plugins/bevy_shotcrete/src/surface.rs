@@ -86,7 +86,8 @@ impl SurfaceIndex {
     /// speed, less one step `dt` when the particle is outside it (a segment between two points outside a
     /// cylinder can still cut it; inside, the solid cylinder is convex). Shrunk by a
     /// relative 1e-6 so that a step is skipped only when it ends strictly before any contact.
-    pub fn time_to_reach(&self, p: DVec3, v: DVec3, g: DVec3, dt: f64) -> f64 {
+    /// `bounds`, when given, counts as a surface too (from inside the box, per axis).
+    pub fn time_to_reach(&self, p: DVec3, v: DVec3, g: DVec3, dt: f64, bounds: Option<(DVec3, DVec3)>) -> f64 {
         // Smallest t >= 0 with a t^2 / 2 + b t >= d.
         let reach = |d: f64, b: f64, a: f64| {
             if d <= 0.0 {
@@ -100,6 +101,11 @@ impl SurfaceIndex {
             }
         };
         let mut t = f64::INFINITY;
+        if let Some((lo, hi)) = bounds {
+            let d = (p - lo).min(hi - p);
+            let (va, ga) = (v.abs(), g.abs());
+            t = reach(d.x, va.x, ga.x).min(reach(d.y, va.y, ga.y)).min(reach(d.z, va.z, ga.z));
+        }
         for &(origin, normal) in &self.planes {
             t = t.min(reach((p - origin).dot(normal).abs(), v.dot(normal).abs(), g.dot(normal).abs()));
         }
