@@ -204,16 +204,8 @@ fn the_same_seed_gives_bit_identical_heightfields() {
     let run = |seed: u64| {
         let mut scene = quick(scene("rebar.ron"), 0.3, 0.2);
         scene.simulation.seed = seed;
-        let mut app = bevy_shotcrete::scene::headless_app(&scene);
-        steps(app.world_mut(), scene.simulation.step_count());
-        let world = app.world_mut();
-        let mut q = world.query::<(&Name, &Heightfield)>();
-        let mut fields: Vec<(String, Vec<u64>, Vec<u32>)> = q
-            .iter(world)
-            .map(|(n, hf)| (n.to_string(), hf.thickness.iter().map(|t| t.to_bits()).collect(), hf.hits.clone()))
-            .collect();
-        fields.sort();
-        (fields, world.resource::<MassLedger>().clone())
+        let mut app = simulated(&scene);
+        (heightfield_bits(app.world_mut()), app.world().resource::<MassLedger>().clone())
     };
     let (a, la) = run(7);
     let (b, lb) = run(7);
@@ -264,13 +256,9 @@ fn skipping_provably_free_flight_changes_no_result() {
     let run = |skip: bool| {
         let mut scene = quick(scene("rebar.ron"), 0.4, 0.2);
         scene.simulation.skip_free_flight = skip;
-        let mut app = bevy_shotcrete::scene::headless_app(&scene);
-        steps(app.world_mut(), scene.simulation.step_count());
+        let mut app = simulated(&scene);
         let world = app.world_mut();
-        let mut q = world.query::<(&Name, &Heightfield)>();
-        let mut fields: Vec<(String, Vec<u64>)> =
-            q.iter(world).map(|(n, hf)| (n.to_string(), hf.thickness.iter().map(|t| t.to_bits()).collect())).collect();
-        fields.sort();
+        let fields = heightfield_bits(world);
         let pool = world.resource::<ParticlePool>();
         let mut airborne: Vec<[u64; 3]> = pool.position.iter().map(|p| p.to_array().map(f64::to_bits)).collect();
         airborne.sort();

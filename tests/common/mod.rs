@@ -58,3 +58,21 @@ pub fn quick(mut scene: Scene, duration_s: f64, rate_scale: f64) -> Scene {
     }
     scene
 }
+
+/// A headless app that has simulated the whole scene.
+pub fn simulated(scene: &Scene) -> App {
+    let mut app = bevy_shotcrete::scene::headless_app(scene);
+    bevy_shotcrete::steps(app.world_mut(), scene.simulation.step_count());
+    app
+}
+
+/// Every heightfield's thickness and hit counts, bit for bit, by surface name.
+pub fn heightfield_bits(world: &mut World) -> Vec<(String, Vec<u64>, Vec<u32>)> {
+    let mut q = world.query::<(&Name, &Heightfield)>();
+    let mut fields: Vec<_> = q
+        .iter(world)
+        .map(|(n, hf)| (n.to_string(), hf.thickness.iter().map(|t| t.to_bits()).collect(), hf.hits.clone()))
+        .collect();
+    fields.sort();
+    fields
+}
