@@ -61,10 +61,10 @@ pub fn earliest_hit(surfaces: &[IndexedSurface], p0: DVec3, p1: DVec3) -> Option
                 }
             }
         }
-        if let Some(hit) = s.shape.intersect(p0, p1) {
-            if best.is_none_or(|(_, b)| hit.t < b.t) {
-                best = Some((k as u32, hit));
-            }
+        if let Some(hit) = s.shape.intersect(p0, p1)
+            && best.is_none_or(|(_, b)| hit.t < b.t)
+        {
+            best = Some((k as u32, hit));
         }
     }
     best
@@ -208,11 +208,11 @@ pub fn deposit_particles(
 ) {
     let pending = &mut *pending;
     for (k, &rebounds) in pending.rebounds.iter().enumerate() {
-        if rebounds > 0 {
-            if let Ok((_, mut tally)) = surfaces.get_mut(index.surfaces[k].entity) {
-                tally.rebounds += rebounds;
-                tally.impacts += rebounds;
-            }
+        if rebounds > 0
+            && let Ok((_, mut tally)) = surfaces.get_mut(index.surfaces[k].entity)
+        {
+            tally.rebounds += rebounds;
+            tally.impacts += rebounds;
         }
     }
     for d in pending.deposits.drain(..) {

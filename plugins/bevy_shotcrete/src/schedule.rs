@@ -150,7 +150,7 @@ fn drive_simulation(world: &mut World) {
         return;
     };
     let dt = world.resource::<SimulationSettings>().dt_s;
-    if !(dt > 0.0) {
+    if dt.is_nan() || dt <= 0.0 {
         return;
     }
     let n = {

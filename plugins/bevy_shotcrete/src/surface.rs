@@ -152,11 +152,14 @@ impl SurfaceIndex {
     }
 }
 
+/// Surfaces whose settings or pose changed since the index was last built.
+type SurfaceChanged = (With<SpraySurface>, Or<(Changed<SpraySurface>, Changed<GlobalTransform>)>);
+
 /// Rebuilds the index when surfaces change, and sizes heightfields to their surfaces.
 pub fn sync_surfaces(
     mut index: ResMut<SurfaceIndex>,
     mut removed: RemovedComponents<SpraySurface>,
-    changed: Query<(), (With<SpraySurface>, Or<(Changed<SpraySurface>, Changed<GlobalTransform>)>)>,
+    changed: Query<(), SurfaceChanged>,
     mut surfaces: Query<(Entity, &SpraySurface, &GlobalTransform, &mut Heightfield)>,
 ) {
     let any_removed = removed.read().count() > 0;
