@@ -29,6 +29,8 @@ pub fn material(curve: Vec<(f64, f64)>, normal: f64, tangential: f64) -> Surface
         density_kg_m3: 2300.0,
         rebound: Rebound::Curve(ReboundCurve(curve)),
         restitution: Restitution { normal, tangential },
+        cohesion: None,
+        cushion: None,
     }
 }
 

@@ -29,6 +29,8 @@ pub struct Deposit {
     pub surface: u32,
     pub uv: DVec2,
     pub mass_kg: f64,
+    /// Struck the surface's front.
+    pub front: bool,
 }
 
 /// This step's adhesions and per-surface impact counts, filled by collision and drained by deposition.
@@ -75,12 +77,13 @@ pub fn earliest_hit(surfaces: &[IndexedSurface], p0: DVec3, p1: DVec3) -> Option
 pub struct StepOutcome {
     pub position: DVec3,
     pub velocity: DVec3,
-    /// Where it adhered, if it did: surface index and heightfield coordinates.
-    pub adhered: Option<(u32, DVec2)>,
+    /// Where it adhered, if it did: surface index, heightfield coordinates, front or back.
+    pub adhered: Option<(u32, DVec2, bool)>,
 }
 
 /// Flies one particle through one step of `tau` seconds starting at (`p`, `v`), whose collision-free end
-/// is (`end_p`, `end_v`), resolving every impact. `on_rebound` is told the surface of each rebound.
+/// is (`end_p`, `end_v`), resolving every impact. `thickness_at(k, uv)` gives the local layer thickness
+/// for a material with a cushion; `on_rebound` is told the surface of each rebound.
 #[allow(clippy::too_many_arguments)]
 #[inline]
 pub fn resolve_step(
@@ -93,6 +96,7 @@ pub fn resolve_step(
     mut tau: f64,
     rng: &mut ParticleRng,
     max_impacts: u32,
+    thickness_at: impl Fn(u32, DVec2) -> f64,
     mut on_rebound: impl FnMut(u32),
 ) -> StepOutcome {
     let mut impacts = 0;
@@ -104,10 +108,14 @@ pub fn resolve_step(
         let t_hit = hit.t * tau;
         let (_, v_hit) = flight.advance(p, v, t_hit);
         let material = &surfaces[k as usize].material;
-        let p_rebound = material.rebound_probability(impact_angle_deg(v_hit, hit.normal));
+        let angle = impact_angle_deg(v_hit, hit.normal);
+        let p_rebound = match material.cushion {
+            None => material.rebound_probability(angle),
+            Some(_) => material.rebound_probability_on(angle, thickness_at(k, hit.uv)),
+        };
         let draw = rng.next_f64();
         if impacts >= max_impacts || draw >= p_rebound {
-            return StepOutcome { position: hit.point, velocity: v_hit, adhered: Some((k, hit.uv)) };
+            return StepOutcome { position: hit.point, velocity: v_hit, adhered: Some((k, hit.uv, hit.front)) };
         }
         on_rebound(k);
         v = reflect(v_hit, hit.normal, material.restitution.normal, material.restitution.tangential);
@@ -117,9 +125,9 @@ pub fn resolve_step(
     }
 }
 
-/// The collision system. It also settles every other fate of the step: a particle's age advances by
-/// its flight time, and one that ends the step outside the bounds (or with a non-finite state) or past
-/// its lifetime is marked for retirement.
+/// The collision system, over the particles integration left as candidates. It also settles every
+/// other fate of the step: a particle that ends the step outside the bounds (or with a non-finite state)
+/// or older than its lifetime is marked for retirement, and the others get a new `safe_time`.
 pub fn collide_particles(
     settings: Res<SimulationSettings>,
     gravity: Res<Gravity>,
@@ -127,6 +135,8 @@ pub fn collide_particles(
     mut pool: ResMut<ParticlePool>,
     mut pending: ResMut<PendingDeposits>,
     mut ledger: ResMut<MassLedger>,
+    clock: Res<crate::schedule::SimulationClock>,
+    heightfields: Query<&Heightfield>,
 ) {
     let flight = Flight { integrator: settings.integrator, gravity: gravity.0, drag: settings.drag };
     let surfaces = &index.surfaces[..];
@@ -140,6 +150,7 @@ pub fn collide_particles(
         None => (DVec3::NEG_INFINITY, DVec3::INFINITY),
     };
     let max_age = settings.max_lifetime_s;
+    let t_end = clock.time_s + settings.dt_s;
     let can_skip = settings.skip_free_flight && flight.velocity_change_is_bounded_by_gravity();
     let bounds = settings.bounds.map(|_| (lo, hi));
     let g = gravity.0;
@@ -165,6 +176,12 @@ pub fn collide_particles(
                 tau,
                 &mut rng,
                 max_impacts,
+                |k, uv| {
+                    heightfields.get(surfaces[k as usize].entity).map_or(0.0, |hf| {
+                        let (ci, cj) = hf.cell_of(uv);
+                        hf.thickness[cj * hf.nu + ci]
+                    })
+                },
                 |k| {
                     pending.rebounds[k as usize] += 1;
                     rebound_events += 1;
@@ -175,18 +192,18 @@ pub fn collide_particles(
         };
         pool.position[i] = out.position;
         pool.velocity[i] = out.velocity;
-        pool.age[i] += tau;
+        let age = t_end - pool.birth_s[i];
         if can_skip && out.adhered.is_none() {
-            let to_expiry = max_age - pool.age[i];
+            let to_expiry = max_age - age;
             pool.safe_time[i] = index.time_to_reach(out.position, out.velocity, g, dt, bounds).min(to_expiry);
         }
-        let fate = if let Some((surface, uv)) = out.adhered {
-            pending.deposits.push(Deposit { surface, uv, mass_kg: pool.mass[i] });
+        let fate = if let Some((surface, uv, front)) = out.adhered {
+            pending.deposits.push(Deposit { surface, uv, mass_kg: pool.mass[i], front });
             Fate::Adhered
         } else if !(out.position.cmpge(lo).all() && out.position.cmple(hi).all() && out.velocity.is_finite()) {
             // Comparisons with NaN fail, so a non-finite position is out of bounds too.
             Fate::OutOfBounds
-        } else if pool.age[i] > max_age {
+        } else if age > max_age {
             Fate::Expired
         } else {
             continue;
@@ -201,6 +218,7 @@ pub fn collide_particles(
 /// The deposition system: adds this step's adhered particles to their heightfields.
 pub fn deposit_particles(
     settings: Res<SimulationSettings>,
+    clock: Res<crate::schedule::SimulationClock>,
     index: Res<SurfaceIndex>,
     mut pending: ResMut<PendingDeposits>,
     mut ledger: ResMut<MassLedger>,
@@ -218,7 +236,12 @@ pub fn deposit_particles(
     for d in pending.deposits.drain(..) {
         let s = &index.surfaces[d.surface as usize];
         if let Ok((mut heightfield, mut tally)) = surfaces.get_mut(s.entity) {
-            heightfield.deposit(d.uv, d.mass_kg * s.volume_per_kg, settings.splat);
+            heightfield.deposit(d.uv, d.mass_kg * s.volume_per_kg, settings.splat, clock.time_s);
+            if d.front {
+                tally.front_deposits += 1;
+            } else {
+                tally.back_deposits += 1;
+            }
             tally.impacts += 1;
             tally.deposited_particles += 1;
             tally.deposited_mass_kg += d.mass_kg;

@@ -88,6 +88,9 @@ pub struct Nozzle {
     pub flow: Flow,
     #[serde(default = "yes")]
     pub enabled: bool,
+    /// If set, the nozzle sprays only in steps that start within `[on, off)` seconds of simulated time.
+    #[serde(default)]
+    pub active_s: Option<(f64, f64)>,
     /// Random stream number: nozzles of one run must have distinct streams to spray independently.
     /// Scene files do not carry it: the loader numbers nozzles in order.
     #[serde(skip)]
@@ -110,6 +113,7 @@ impl Default for Nozzle {
             rate_per_s: 100_000.0,
             flow: Flow::VolumePerHour { m3_per_h: 10.0, density_kg_m3: 2300.0 },
             enabled: true,
+            active_s: None,
             stream: 0,
         }
     }
@@ -300,7 +304,7 @@ pub fn emit_particles(
     let dt = settings.dt_s;
     let t_end = clock.time_s + dt;
     for (nozzle, mut emitter, global, motion) in &mut nozzles {
-        if !nozzle.enabled {
+        if !nozzle.enabled || nozzle.active_s.is_some_and(|(on, off)| clock.time_s < on || clock.time_s >= off) {
             continue;
         }
         let emitter = &mut *emitter;
@@ -329,7 +333,14 @@ pub fn emit_particles(
                 None => (base_position, base_rotation),
             };
             let (position, velocity, seed) = sample_particle(nozzle, position, rotation, rng);
-            pool.push(NewParticle { position, velocity, mass_kg: mass, rng: seed, step_time_s: remaining });
+            pool.push(NewParticle {
+                position,
+                velocity,
+                mass_kg: mass,
+                rng: seed,
+                step_time_s: remaining,
+                birth_s: t_end - remaining,
+            });
             emitter.emitted += 1;
             ledger.emitted_particles += 1;
             ledger.emitted_mass_kg += mass;

@@ -46,6 +46,9 @@ pub struct SurfaceReport {
     /// Particles that struck it (adhered or rebounded) and the rebounds among them.
     pub impacts: u64,
     pub rebounds: u64,
+    /// Cohesion failures on this surface and the mass they shed.
+    pub detachment_events: u64,
+    pub detached_mass_kg: f64,
     pub mean_thickness_m: f64,
     pub max_thickness_m: f64,
     /// Cells along u and v.
@@ -86,6 +89,9 @@ pub struct RunReport {
     pub out_of_bounds_particles: u64,
     pub expired_particles: u64,
     pub rebound_events: u64,
+    /// Mass shed by cohesion failure (counted as airborne while it falls, deposited where it lands).
+    pub fallout_mass_kg: f64,
+    pub detachment_events: u64,
     /// `emitted - (deposited + airborne + escaped)`, kg: zero to rounding.
     pub mass_balance_residual_kg: f64,
     pub surfaces: Vec<SurfaceReport>,
@@ -118,6 +124,8 @@ impl RunReport {
                     deposited_particles: tally.deposited_particles,
                     impacts: tally.impacts,
                     rebounds: tally.rebounds,
+                    detachment_events: tally.detachment_events,
+                    detached_mass_kg: tally.detached_mass_kg,
                     mean_thickness_m: hf.mean_thickness(),
                     max_thickness_m: hf.max_thickness(),
                     grid: [hf.nu, hf.nv],
@@ -151,6 +159,8 @@ impl RunReport {
             out_of_bounds_particles: ledger.out_of_bounds_particles,
             expired_particles: ledger.expired_particles,
             rebound_events: ledger.rebound_events,
+            fallout_mass_kg: ledger.fallout_mass_kg,
+            detachment_events: ledger.detachment_events,
             mass_balance_residual_kg: ledger.residual(airborne_mass_kg),
             surfaces,
         }

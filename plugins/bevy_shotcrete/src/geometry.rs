@@ -102,6 +102,8 @@ pub struct Hit {
     pub normal: DVec3,
     /// Heightfield coordinates of the hit, in metres (see the module docs).
     pub uv: DVec2,
+    /// Whether the particle struck the front (a rectangle's +Z side, a cylinder's outside).
+    pub front: bool,
 }
 
 /// An axis-aligned box, for cheap rejection before the exact test.
@@ -178,6 +180,21 @@ impl PlacedShape {
         }
     }
 
+    /// The surface point at heightfield coordinates `uv` and the unit normal of its front (a rectangle's +Z,
+    /// a cylinder's outward radial direction).
+    pub fn point_at(&self, uv: DVec2) -> (DVec3, DVec3) {
+        match self {
+            PlacedShape::Rectangle { frame, half } => {
+                (frame.origin + frame.x * (uv.x - half.x) + frame.y * (uv.y - half.y), frame.z)
+            }
+            PlacedShape::Cylinder { frame, radius, half_length, theta_start, .. } => {
+                let theta = theta_start + uv.x / radius;
+                let radial = frame.x * theta.cos() - frame.z * theta.sin();
+                (frame.origin + frame.y * (uv.y - half_length) + radial * *radius, radial)
+            }
+        }
+    }
+
     pub fn frame(&self) -> &Frame {
         match self {
             PlacedShape::Rectangle { frame, .. } | PlacedShape::Cylinder { frame, .. } => frame,
@@ -209,6 +226,7 @@ pub fn intersect_rectangle(frame: &Frame, half: DVec2, p0: DVec3, p1: DVec3) -> 
         point: frame.origin + frame.x * lx + frame.y * ly,
         normal: if d0 > 0.0 { frame.z } else { -frame.z },
         uv: DVec2::new(lx + half.x, ly + half.y),
+        front: d0 > 0.0,
     })
 }
 
@@ -273,6 +291,7 @@ pub fn intersect_cylinder(
             point: frame.origin + frame.y * axial + radial * radius,
             normal: radial * side,
             uv: DVec2::new(radius * along, axial + half_length),
+            front: side > 0.0,
         });
     }
     None
@@ -444,6 +463,23 @@ mod tests {
         let b = bar(0.004);
         let hit = b.intersect(DVec3::new(0.001, 0.0, 0.2), DVec3::new(0.001, 0.0, -0.2)).unwrap();
         assert!(hit.point.z > 0.0 && (hit.point.length() - 0.004).abs() < 1e-12);
+    }
+
+    #[test]
+    fn point_at_inverts_the_hit_coordinates() {
+        let frame = Frame::new(DVec3::new(3.0, -1.0, 2.0), DQuat::from_rotation_x(1.1) * DQuat::from_rotation_z(0.4));
+        let shapes = [
+            PlacedShape::new(&SurfaceShape::Rectangle { size_m: (2.0, 1.0) }, frame),
+            PlacedShape::new(&SurfaceShape::Cylinder { radius_m: 1.5, length_m: 2.0, arc_deg: (-30.0, 210.0) }, frame),
+        ];
+        for shape in &shapes {
+            for uv in [DVec2::new(0.3, 0.2), DVec2::new(1.7, 0.9)] {
+                let (p, n) = shape.point_at(uv);
+                let hit = shape.intersect(p + n * 0.1, p - n * 0.1).expect("a segment through the point hits");
+                assert!((hit.uv - uv).length() < 1e-9, "{:?} vs {uv}", hit.uv);
+                assert!(hit.front && (hit.normal - n).length() < 1e-9);
+            }
+        }
     }
 
     #[test]

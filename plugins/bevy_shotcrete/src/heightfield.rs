@@ -39,6 +39,12 @@ pub struct Heightfield {
     pub thickness: Vec<f64>,
     /// Adhered particles per cell.
     pub hits: Vec<u32>,
+    /// Cells changed since the last cohesion scan: `(i0, j0, i1, j1)` inclusive, `None` when none.
+    pub dirty: Option<(usize, usize, usize, usize)>,
+    /// Simulation time of each cell's last deposit, kept only when `track_deposit_time` is set (for
+    /// the setting accelerator); otherwise empty.
+    pub deposit_time: Vec<f32>,
+    pub track_deposit_time: bool,
 }
 
 /// The grid dimensions for an extent and a requested cell size.
@@ -58,7 +64,19 @@ impl Heightfield {
             dv: extent.y / nv as f64,
             thickness: vec![0.0; nu * nv],
             hits: vec![0; nu * nv],
+            dirty: None,
+            deposit_time: Vec::new(),
+            track_deposit_time: false,
         }
+    }
+
+    /// Adds the cells `i0..=i1` x `j0..=j1` to the dirty box.
+    #[inline]
+    pub fn mark_dirty(&mut self, i0: usize, j0: usize, i1: usize, j1: usize) {
+        self.dirty = Some(match self.dirty {
+            None => (i0, j0, i1, j1),
+            Some((a, b, c, d)) => (a.min(i0), b.min(j0), c.max(i1), d.max(j1)),
+        });
     }
 
     pub fn cell_area(&self) -> f64 {
@@ -86,13 +104,17 @@ impl Heightfield {
         (i, j)
     }
 
-    /// Adds `volume` cubic metres at `uv`.
-    pub fn deposit(&mut self, uv: DVec2, volume: f64, splat: Splat) {
+    /// Adds `volume` cubic metres at `uv`, at simulation time `time_s`.
+    pub fn deposit(&mut self, uv: DVec2, volume: f64, splat: Splat, time_s: f64) {
         let (ci, cj) = self.cell_of(uv);
         self.hits[cj * self.nu + ci] = self.hits[cj * self.nu + ci].saturating_add(1);
         let h = volume / self.cell_area();
         match splat {
-            Splat::Nearest => self.thickness[cj * self.nu + ci] += h,
+            Splat::Nearest => {
+                self.thickness[cj * self.nu + ci] += h;
+                self.mark_dirty(ci, cj, ci, cj);
+                self.stamp(ci, cj, ci, cj, time_s);
+            }
             Splat::Bilinear => {
                 // Position in cell-centre coordinates.
                 let x = uv.x / self.du - 0.5;
@@ -108,6 +130,22 @@ impl Heightfield {
                 self.thickness[j0 * nu + i1] += h * fx * (1.0 - fy);
                 self.thickness[j1 * nu + i0] += h * (1.0 - fx) * fy;
                 self.thickness[j1 * nu + i1] += h * fx * fy;
+                self.mark_dirty(i0, j0, i1, j1);
+                self.stamp(i0, j0, i1, j1, time_s);
+            }
+        }
+    }
+
+    fn stamp(&mut self, i0: usize, j0: usize, i1: usize, j1: usize, time_s: f64) {
+        if !self.track_deposit_time {
+            return;
+        }
+        if self.deposit_time.len() != self.thickness.len() {
+            self.deposit_time = vec![0.0; self.thickness.len()];
+        }
+        for j in j0..=j1 {
+            for i in i0..=i1 {
+                self.deposit_time[j * self.nu + i] = time_s as f32;
             }
         }
     }
@@ -133,7 +171,7 @@ mod tests {
             let mut hf = Heightfield::new(DVec2::new(1.0, 0.5), 0.1);
             let points = [(0.0, 0.0), (1.0, 0.5), (0.55, 0.25), (0.999, 0.001), (0.03, 0.47)];
             for &(u, v) in &points {
-                hf.deposit(DVec2::new(u, v), 1e-4, splat);
+                hf.deposit(DVec2::new(u, v), 1e-4, splat, 0.0);
             }
             assert!((hf.volume() - 5e-4).abs() < 1e-18, "{splat:?}: {}", hf.volume());
             assert_eq!(hf.hits.iter().sum::<u32>(), 5);
@@ -143,10 +181,10 @@ mod tests {
     #[test]
     fn bilinear_at_a_cell_centre_is_nearest_and_between_centres_splits_evenly() {
         let mut hf = Heightfield::new(DVec2::new(1.0, 1.0), 0.1);
-        hf.deposit(DVec2::new(0.35, 0.45), 0.01, Splat::Bilinear);
+        hf.deposit(DVec2::new(0.35, 0.45), 0.01, Splat::Bilinear, 0.0);
         assert!((hf.thickness[4 * 10 + 3] - 1.0).abs() < 1e-12);
         let mut hf = Heightfield::new(DVec2::new(1.0, 1.0), 0.1);
-        hf.deposit(DVec2::new(0.4, 0.45), 0.01, Splat::Bilinear);
+        hf.deposit(DVec2::new(0.4, 0.45), 0.01, Splat::Bilinear, 0.0);
         assert!((hf.thickness[4 * 10 + 3] - 0.5).abs() < 1e-12);
         assert!((hf.thickness[4 * 10 + 4] - 0.5).abs() < 1e-12);
     }

@@ -171,7 +171,6 @@ fn advance_old(
             pool.position[i] = p;
             pool.velocity[i] = v;
             pool.safe_time[i] -= dt;
-            pool.age[i] += dt;
         } else {
             pool.end_position[i] = p;
             pool.end_velocity[i] = v;

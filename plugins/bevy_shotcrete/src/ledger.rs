@@ -24,6 +24,11 @@ pub struct MassLedger {
     pub out_of_bounds_particles: u64,
     pub expired_particles: u64,
     pub rebound_events: u64,
+    /// Cohesion failures, and the mass they shed from surfaces (airborne while it falls, deposited where
+    /// it lands: fall-out is a flow between entries, not an entry of the balance).
+    pub detachment_events: u64,
+    pub fallout_particles: u64,
+    pub fallout_mass_kg: f64,
 }
 
 impl MassLedger {

@@ -35,6 +35,7 @@
 //! ```
 
 pub mod collision;
+pub mod detachment;
 pub mod emission;
 pub mod export;
 pub mod geometry;
@@ -72,7 +73,7 @@ pub mod prelude {
     pub use crate::heightfield::{Heightfield, Splat};
     pub use crate::integrator::{Drag, Gravity, Integrator};
     pub use crate::ledger::MassLedger;
-    pub use crate::material::{MaterialPreset, Rebound, ReboundCurve, Restitution, SurfaceMaterial};
+    pub use crate::material::{Cohesion, Cushion, MaterialPreset, Rebound, ReboundCurve, Restitution, SurfaceMaterial};
     pub use crate::particles::ParticlePool;
     pub use crate::schedule::{
         ShotcreteSchedule, ShotcreteSystems, SimulationClock, SimulationDrive, SimulationSettings,
@@ -90,6 +91,7 @@ impl PluginGroup for ShotcretePlugins {
             .add(EmissionPlugin)
             .add(FlightPlugin)
             .add(CollisionPlugin)
+            .add(DetachmentPlugin)
             .add(LedgerPlugin)
     }
 }
@@ -125,6 +127,16 @@ impl Plugin for CollisionPlugin {
             .add_systems(ShotcreteSchedule, surface::sync_surfaces.in_set(ShotcreteSystems::Prepare))
             .add_systems(ShotcreteSchedule, collision::collide_particles.in_set(ShotcreteSystems::Collide))
             .add_systems(ShotcreteSchedule, collision::deposit_particles.in_set(ShotcreteSystems::Deposit));
+    }
+}
+
+/// Cohesion failure: seed-fill detachment of over-thick layers, re-emitted as falling particles
+/// ([`detachment`]).
+pub struct DetachmentPlugin;
+
+impl Plugin for DetachmentPlugin {
+    fn build(&self, app: &mut App) {
+        app.add_systems(ShotcreteSchedule, detachment::detach_layers.in_set(ShotcreteSystems::Detach));
     }
 }
 

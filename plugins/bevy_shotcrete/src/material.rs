@@ -79,6 +79,54 @@ pub struct Restitution {
     pub tangential: f64,
 }
 
+/// Cohesion failure of the fresh layer (see [`crate::detachment`]): the largest thickness difference
+/// between neighbouring heightfield cells the layer holds, on a wall and overhead.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Cohesion {
+    /// h_max on a vertical surface, metres.
+    pub h_max_wall_m: f64,
+    /// h_max under a ceiling (deposit-side normal pointing straight down), metres.
+    pub h_max_overhead_m: f64,
+    /// Setting accelerator: h_max grows by this fraction per second since the cell's last deposit
+    /// (`h_max (1 + rate t)`). 0 (the default) turns it off.
+    #[serde(default)]
+    pub hardening_per_s: f64,
+}
+
+impl Cohesion {
+    /// h_max for a deposit-side normal at `phi_deg` from the direction of gravity: 0 overhead, 90 a wall,
+    /// linear in between; above 90 (a surface facing upward) `h_wall / cos(phi - 90)`, infinite on a floor.
+    pub fn h_max(&self, phi_deg: f64) -> f64 {
+        if phi_deg <= 90.0 {
+            self.h_max_overhead_m + (self.h_max_wall_m - self.h_max_overhead_m) * phi_deg.max(0.0) / 90.0
+        } else {
+            let c = (phi_deg - 90.0).to_radians().cos();
+            if c <= 1e-9 { f64::INFINITY } else { self.h_max_wall_m / c }
+        }
+    }
+}
+
+/// The "cushion" effect: rebound is higher on bare substrate than on fresh shotcrete. The rebound
+/// probability is multiplied by a factor that moves linearly from `substrate_factor` at zero local
+/// thickness to `layer_factor` at `thickness_m` and beyond (the result is capped at 1).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Cushion {
+    pub thickness_m: f64,
+    pub substrate_factor: f64,
+    pub layer_factor: f64,
+}
+
+impl Cushion {
+    /// The factor at local layer thickness `h` metres.
+    #[inline]
+    pub fn factor(&self, h: f64) -> f64 {
+        let x = (h / self.thickness_m).clamp(0.0, 1.0);
+        self.substrate_factor + (self.layer_factor - self.substrate_factor) * x
+    }
+}
+
 /// The material of a spray surface.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -87,15 +135,32 @@ pub struct SurfaceMaterial {
     pub density_kg_m3: f64,
     pub rebound: Rebound,
     pub restitution: Restitution,
+    /// Cohesion failure; `None`: the layer never falls off.
+    #[serde(default)]
+    pub cohesion: Option<Cohesion>,
+    /// Layer-dependent rebound; `None`: the rebound curve alone (the reference paper's model).
+    #[serde(default)]
+    pub cushion: Option<Cushion>,
 }
 
 impl SurfaceMaterial {
-    /// The probability that a particle striking at `angle_deg` rebounds.
+    /// The probability that a particle striking at `angle_deg` rebounds (on bare substrate if the
+    /// material has a cushion: see [`SurfaceMaterial::rebound_probability_on`]).
     #[inline]
     pub fn rebound_probability(&self, angle_deg: f64) -> f64 {
         match &self.rebound {
             Rebound::Curve(curve) => curve.probability(angle_deg),
             Rebound::AlwaysAdhere => 0.0,
+        }
+    }
+
+    /// The rebound probability at `angle_deg` where the layer is `thickness_m` thick.
+    #[inline]
+    pub fn rebound_probability_on(&self, angle_deg: f64, thickness_m: f64) -> f64 {
+        let p = self.rebound_probability(angle_deg);
+        match &self.cushion {
+            Some(c) => (p * c.factor(thickness_m)).min(1.0),
+            None => p,
         }
     }
 }
@@ -153,6 +218,28 @@ mod tests {
             let ratio = dry.rebound_probability(a) / wet.rebound_probability(a);
             assert!((2.0..=4.0).contains(&ratio), "ratio {ratio} at {a} deg");
         }
+    }
+
+    #[test]
+    fn h_max_runs_from_overhead_to_wall_and_grows_toward_a_floor() {
+        let c = Cohesion { h_max_wall_m: 0.02, h_max_overhead_m: 0.01, hardening_per_s: 0.0 };
+        assert_eq!(c.h_max(0.0), 0.01);
+        assert!((c.h_max(45.0) - 0.015).abs() < 1e-15);
+        assert_eq!(c.h_max(90.0), 0.02);
+        assert!((c.h_max(150.0) - 0.04).abs() < 1e-12);
+        assert_eq!(c.h_max(180.0), f64::INFINITY);
+    }
+
+    #[test]
+    fn cushion_moves_rebound_from_substrate_to_layer_value() {
+        let mut m = MaterialPreset::WetMix.material();
+        m.cushion = Some(Cushion { thickness_m: 0.01, substrate_factor: 1.5, layer_factor: 0.5 });
+        let p = m.rebound_probability(30.0);
+        assert!((m.rebound_probability_on(30.0, 0.0) - 1.5 * p).abs() < 1e-15);
+        assert!((m.rebound_probability_on(30.0, 0.005) - p).abs() < 1e-15);
+        assert!((m.rebound_probability_on(30.0, 0.5) - 0.5 * p).abs() < 1e-15);
+        m.cushion = None;
+        assert_eq!(m.rebound_probability_on(30.0, 0.5), p);
     }
 
     #[test]

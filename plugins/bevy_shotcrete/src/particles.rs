@@ -29,6 +29,8 @@ pub struct NewParticle {
     pub rng: u64,
     /// How much of the current step the particle still has to fly (it was emitted part-way through).
     pub step_time_s: f64,
+    /// Simulation time of emission.
+    pub birth_s: f64,
 }
 
 /// All airborne particles.
@@ -38,8 +40,8 @@ pub struct ParticlePool {
     pub position: Vec<DVec3>,
     pub velocity: Vec<DVec3>,
     pub mass: Vec<f64>,
-    /// Seconds since emission.
-    pub age: Vec<f64>,
+    /// Simulation time of emission (its age is the current time minus this).
+    pub birth_s: Vec<f64>,
     /// Per-particle random stream ([`crate::rng::ParticleRng`] state).
     pub rng: Vec<u64>,
     pub fate: Vec<Fate>,
@@ -66,7 +68,7 @@ impl ParticlePool {
             position: Vec::with_capacity(capacity),
             velocity: Vec::with_capacity(capacity),
             mass: Vec::with_capacity(capacity),
-            age: Vec::with_capacity(capacity),
+            birth_s: Vec::with_capacity(capacity),
             rng: Vec::with_capacity(capacity),
             fate: Vec::with_capacity(capacity),
             safe_time: Vec::with_capacity(capacity),
@@ -90,7 +92,7 @@ impl ParticlePool {
         for v in [&mut self.position, &mut self.velocity, &mut self.end_position, &mut self.end_velocity] {
             v.reserve_exact(extra);
         }
-        for v in [&mut self.mass, &mut self.age, &mut self.safe_time] {
+        for v in [&mut self.mass, &mut self.birth_s, &mut self.safe_time] {
             v.reserve_exact(extra);
         }
         self.rng.reserve_exact(extra);
@@ -123,7 +125,7 @@ impl ParticlePool {
         self.position.push(p.position);
         self.velocity.push(p.velocity);
         self.mass.push(p.mass_kg);
-        self.age.push(0.0);
+        self.birth_s.push(p.birth_s);
         self.rng.push(p.rng);
         self.fate.push(Fate::Flying);
         self.safe_time.push(0.0);
@@ -154,7 +156,7 @@ impl ParticlePool {
             self.position.swap_remove(i);
             self.velocity.swap_remove(i);
             self.mass.swap_remove(i);
-            self.age.swap_remove(i);
+            self.birth_s.swap_remove(i);
             self.rng.swap_remove(i);
             self.fate.swap_remove(i);
             self.safe_time.swap_remove(i);
@@ -184,7 +186,14 @@ mod tests {
     use super::*;
 
     fn particle(x: f64) -> NewParticle {
-        NewParticle { position: DVec3::splat(x), velocity: DVec3::ZERO, mass_kg: x, rng: 0, step_time_s: 0.0 }
+        NewParticle {
+            position: DVec3::splat(x),
+            velocity: DVec3::ZERO,
+            mass_kg: x,
+            rng: 0,
+            step_time_s: 0.0,
+            birth_s: 0.0,
+        }
     }
 
     #[test]

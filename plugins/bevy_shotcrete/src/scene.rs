@@ -25,7 +25,7 @@ use crate::emission::{ConeDistribution, Flow, Nozzle, NozzleMotion};
 use crate::geometry::SurfaceShape;
 use crate::heightfield::{Splat, grid_size};
 use crate::integrator::{Drag, Gravity, Integrator};
-use crate::material::{MaterialPreset, Rebound, ReboundCurve, Restitution, SurfaceMaterial};
+use crate::material::{Cohesion, Cushion, MaterialPreset, Rebound, ReboundCurve, Restitution, SurfaceMaterial};
 use crate::schedule::{Bounds, SimulationSettings};
 use crate::surface::SpraySurface;
 
@@ -68,6 +68,8 @@ pub struct SimulationSpec {
     pub splat: Splat,
     pub max_impacts_per_step: u32,
     pub skip_free_flight: bool,
+    pub detachment_interval_s: f64,
+    pub detach_speed_m_s: f64,
 }
 
 impl Default for SimulationSpec {
@@ -87,6 +89,8 @@ impl Default for SimulationSpec {
             splat: s.splat,
             max_impacts_per_step: s.max_impacts_per_step,
             skip_free_flight: s.skip_free_flight,
+            detachment_interval_s: s.detachment_interval_s,
+            detach_speed_m_s: s.detach_speed_m_s,
         }
     }
 }
@@ -104,6 +108,8 @@ impl SimulationSpec {
             splat: self.splat,
             max_impacts_per_step: self.max_impacts_per_step,
             skip_free_flight: self.skip_free_flight,
+            detachment_interval_s: self.detachment_interval_s,
+            detach_speed_m_s: self.detach_speed_m_s,
         }
     }
 
@@ -118,16 +124,28 @@ impl SimulationSpec {
 #[serde(deny_unknown_fields)]
 pub enum MaterialSpec {
     Preset(MaterialPreset),
-    Custom { density_kg_m3: f64, rebound: Rebound, restitution: Restitution },
+    Custom {
+        density_kg_m3: f64,
+        rebound: Rebound,
+        restitution: Restitution,
+        #[serde(default)]
+        cohesion: Option<Cohesion>,
+        #[serde(default)]
+        cushion: Option<Cushion>,
+    },
 }
 
 impl MaterialSpec {
     pub fn material(&self) -> SurfaceMaterial {
         match self {
             MaterialSpec::Preset(p) => p.material(),
-            MaterialSpec::Custom { density_kg_m3, rebound, restitution } => {
-                SurfaceMaterial { density_kg_m3: *density_kg_m3, rebound: rebound.clone(), restitution: *restitution }
-            }
+            MaterialSpec::Custom { density_kg_m3, rebound, restitution, cohesion, cushion } => SurfaceMaterial {
+                density_kg_m3: *density_kg_m3,
+                rebound: rebound.clone(),
+                restitution: *restitution,
+                cohesion: *cohesion,
+                cushion: *cushion,
+            },
         }
     }
 }
@@ -326,7 +344,24 @@ impl Scene {
         self.validate_simulation(&mut v);
         for (name, m) in &self.materials {
             let f = format!("materials[\"{name}\"]");
-            if let MaterialSpec::Custom { density_kg_m3, rebound, restitution } = m {
+            if let MaterialSpec::Custom { density_kg_m3, rebound, restitution, cohesion, cushion } = m {
+                if let Some(c) = cohesion {
+                    // Infinite h_max is allowed: it switches failure off.
+                    for (k, h) in [("h_max_wall_m", c.h_max_wall_m), ("h_max_overhead_m", c.h_max_overhead_m)] {
+                        if !(h > 0.0) {
+                            v.push(
+                                &format!("{f}.cohesion.{k}"),
+                                format!("{h} must be > 0 m (inf switches failure off)"),
+                            );
+                        }
+                    }
+                    v.range(&format!("{f}.cohesion.hardening_per_s"), c.hardening_per_s, 0.0, 1e3, "1/s");
+                }
+                if let Some(c) = cushion {
+                    v.range(&format!("{f}.cushion.thickness_m"), c.thickness_m, 1e-6, 10.0, "m");
+                    v.range(&format!("{f}.cushion.substrate_factor"), c.substrate_factor, 0.0, 10.0, "");
+                    v.range(&format!("{f}.cushion.layer_factor"), c.layer_factor, 0.0, 10.0, "");
+                }
                 v.range(&format!("{f}.density_kg_m3"), *density_kg_m3, 1.0, 100_000.0, "kg/m^3");
                 if let Rebound::Curve(curve) = rebound {
                     v.curve(&format!("{f}.rebound"), curve);
@@ -382,6 +417,8 @@ impl Scene {
         v.range("simulation.dt_s", s.dt_s, 1e-6, 0.05, "s");
         v.range("simulation.duration_s", s.duration_s, 0.0, 1e6, "s");
         v.range("simulation.max_lifetime_s", s.max_lifetime_s, 1e-3, 1e6, "s");
+        v.range("simulation.detachment_interval_s", s.detachment_interval_s, 0.0, 1e3, "s");
+        v.range("simulation.detach_speed_m_s", s.detach_speed_m_s, 0.0, 100.0, "m/s");
         if s.pool_capacity < 1 || s.pool_capacity > MAX_POOL_CAPACITY {
             v.push("simulation.pool_capacity", format!("{} is outside [1, {MAX_POOL_CAPACITY}]", s.pool_capacity));
         }
@@ -470,6 +507,13 @@ fn validate_nozzle(v: &mut Validator, f: &str, n: &Nozzle) {
         v.push(&format!("{f}.speed_m_s"), format!("min {} exceeds max {}", n.speed_m_s.min, n.speed_m_s.max));
     }
     v.range(&format!("{f}.rate_per_s"), n.rate_per_s, 0.0, 1e8, "particles/s");
+    if let Some((on, off)) = n.active_s {
+        v.range(&format!("{f}.active_s.0"), on, 0.0, 1e6, "s");
+        v.range(&format!("{f}.active_s.1"), off, 0.0, 1e6, "s");
+        if on > off {
+            v.push(&format!("{f}.active_s"), format!("starts at {on} s after it ends at {off} s"));
+        }
+    }
     match n.flow {
         Flow::MassPerSecond { kg_per_s } => v.range(&format!("{f}.flow.kg_per_s"), kg_per_s, 0.0, 1e3, "kg/s"),
         Flow::VolumePerHour { m3_per_h, density_kg_m3 } => {

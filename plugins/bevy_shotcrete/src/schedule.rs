@@ -39,6 +39,8 @@ pub enum ShotcreteSystems {
     Collide,
     /// Adhered particles are added to the heightfields.
     Deposit,
+    /// Layers that grew too thick fall off (cohesion failure).
+    Detach,
     /// Adhered, escaped and expired particles leave the pool; the clock advances.
     Retire,
 }
@@ -74,6 +76,10 @@ pub struct SimulationSettings {
     /// Skip the collision test of steps a particle provably cannot end near any surface, bound or its
     /// lifetime in (a conservative time-to-contact bound; results are identical either way, only faster).
     pub skip_free_flight: bool,
+    /// Simulated time between cohesion scans (rounded to whole steps).
+    pub detachment_interval_s: f64,
+    /// Speed at which detached material leaves the layer, along its normal.
+    pub detach_speed_m_s: f64,
 }
 
 impl Default for SimulationSettings {
@@ -89,6 +95,8 @@ impl Default for SimulationSettings {
             splat: Splat::Bilinear,
             max_impacts_per_step: 16,
             skip_free_flight: true,
+            detachment_interval_s: 0.01,
+            detach_speed_m_s: 0.05,
         }
     }
 }
@@ -184,6 +192,7 @@ impl Plugin for ShotcreteSchedulePlugin {
                     ShotcreteSystems::Integrate,
                     ShotcreteSystems::Collide,
                     ShotcreteSystems::Deposit,
+                    ShotcreteSystems::Detach,
                     ShotcreteSystems::Retire,
                 )
                     .chain(),

@@ -16,7 +16,7 @@ use crate::material::SurfaceMaterial;
 
 /// A surface that particles strike and deposit on.
 #[derive(Component, Clone, Debug, PartialEq)]
-#[require(Heightfield, SurfaceTally, Transform)]
+#[require(Heightfield, SurfaceTally, crate::detachment::SeedFill, Transform)]
 pub struct SpraySurface {
     pub shape: SurfaceShape,
     pub material: SurfaceMaterial,
@@ -32,7 +32,21 @@ pub struct SurfaceTally {
     pub rebounds: u64,
     /// Adhered particles and their mass.
     pub deposited_particles: u64,
+    /// Mass lying on the surface: adhered minus detached.
     pub deposited_mass_kg: f64,
+    /// Adhesions on the front (a rectangle's +Z side, a cylinder's outside) and on the back.
+    pub front_deposits: u64,
+    pub back_deposits: u64,
+    /// Cohesion failures and the mass they shed.
+    pub detachment_events: u64,
+    pub detached_mass_kg: f64,
+}
+
+impl SurfaceTally {
+    /// Whether the layer is on the front: the side that has received most of the deposits.
+    pub fn layer_on_front(&self) -> bool {
+        self.front_deposits >= self.back_deposits
+    }
 }
 
 /// One surface ready for segment tests.

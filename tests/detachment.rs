@@ -1,0 +1,177 @@
+//! Cohesion failure through the running app: fall-out, the ledger, orientation, and the cushion.
+
+mod common;
+
+use bevy::prelude::*;
+use bevy_shotcrete::prelude::*;
+use bevy_shotcrete::scene::{MaterialSpec, Scene};
+use bevy_shotcrete::steps;
+use common::*;
+
+fn wet_mix_with(cohesion: Option<Cohesion>, cushion: Option<Cushion>) -> MaterialSpec {
+    let m = MaterialPreset::WetMix.material();
+    MaterialSpec::Custom {
+        density_kg_m3: m.density_kg_m3,
+        rebound: m.rebound,
+        restitution: m.restitution,
+        cohesion,
+        cushion,
+    }
+}
+
+#[test]
+fn the_ledger_closes_with_fallout_and_every_layer_matches_its_tally() {
+    let mut scene = quick(scene("overspray.ron"), 1.5, 0.5);
+    scene.nozzles[0].nozzle.active_s = None;
+    let mut app = bevy_shotcrete::scene::headless_app(&scene);
+    let mut surfaces = app.world_mut().query::<(&SpraySurface, &Heightfield, &SurfaceTally)>();
+    for _ in 0..1500 {
+        steps(app.world_mut(), 1);
+        let world = app.world_mut();
+        let mut on_surfaces = 0.0;
+        for (s, hf, tally) in surfaces.iter(world) {
+            let layer = hf.volume() * s.material.density_kg_m3;
+            // Detached mass = removed volume x density: each layer holds exactly its tally.
+            assert!(
+                (layer - tally.deposited_mass_kg).abs() <= 1e-9 * tally.deposited_mass_kg.max(1e-9),
+                "layer {layer} kg, tally {} kg, detached {}",
+                tally.deposited_mass_kg,
+                tally.detached_mass_kg
+            );
+            on_surfaces += layer;
+        }
+        let airborne = world.resource::<ParticlePool>().total_mass();
+        let ledger = world.resource::<MassLedger>();
+        let residual = ledger.emitted_mass_kg - (on_surfaces + airborne + ledger.escaped_mass_kg);
+        assert!(residual.abs() <= 1e-9 * ledger.emitted_mass_kg.max(1e-9), "residual {residual}");
+    }
+    let world = app.world_mut();
+    let ledger = world.resource::<MassLedger>().clone();
+    assert!(ledger.detachment_events > 0 && ledger.fallout_mass_kg > 0.0, "the held nozzle makes the layer fail");
+    let detached: f64 = surfaces.iter(world).map(|(_, _, t)| t.detached_mass_kg).sum();
+    assert!((detached - ledger.fallout_mass_kg).abs() <= 1e-12 * detached);
+}
+
+#[test]
+fn fallout_lands_on_the_ground() {
+    // A wall that never rebounds: everything on the ground came down by cohesion failure.
+    let mut scene = scene("overspray.ron");
+    scene.simulation.duration_s = 2.5;
+    let mut wall = MaterialPreset::WetMix.material();
+    scene.materials.insert(
+        "sticky".into(),
+        MaterialSpec::Custom {
+            density_kg_m3: wall.density_kg_m3,
+            rebound: Rebound::AlwaysAdhere,
+            restitution: wall.restitution,
+            cohesion: wall.cohesion.take(),
+            cushion: None,
+        },
+    );
+    scene.surfaces[0].material = "sticky".into();
+    scene.nozzles[0].nozzle.rate_per_s = 20_000.0;
+    let mut app = bevy_shotcrete::scene::headless_app(&scene);
+    steps(app.world_mut(), scene.simulation.step_count());
+    let world = app.world_mut();
+    let ledger = world.resource::<MassLedger>().clone();
+    assert_eq!(world.resource::<ParticlePool>().len(), 0, "everything has landed");
+    let mut q = world.query::<(&Name, &SurfaceTally)>();
+    let ground = q.iter(world).find(|(n, _)| n.as_str() == "ground").unwrap().1.clone();
+    assert!(ledger.fallout_mass_kg > 1.0);
+    assert!(
+        (ground.deposited_mass_kg - ledger.fallout_mass_kg).abs() <= 1e-9 * ledger.fallout_mass_kg,
+        "ground {} kg, fall-out {} kg",
+        ground.deposited_mass_kg,
+        ledger.fallout_mass_kg
+    );
+}
+
+/// The step of the first cohesion failure on the tunnel lining when a fixed nozzle on the axis sprays
+/// toward `target`.
+fn first_failure_in_tunnel(target: (f64, f64, f64)) -> u64 {
+    let mut scene: Scene = scene("tunnel.ron");
+    let n = &mut scene.nozzles[0];
+    n.pose.translation = (0.0, 0.0, 0.0);
+    n.pose.look_at = Some(target);
+    n.motion = NozzleMotion::Fixed;
+    let mut app = bevy_shotcrete::scene::headless_app(&scene);
+    for step in 0..3000 {
+        steps(app.world_mut(), 1);
+        if app.world().resource::<MassLedger>().detachment_events > 0 {
+            return step;
+        }
+    }
+    panic!("no failure within 3 s spraying toward {target:?}");
+}
+
+#[test]
+fn the_tunnel_crown_fails_before_the_wall_for_the_same_spraying() {
+    let crown = first_failure_in_tunnel((0.0, 3.0, 0.0));
+    let wall = first_failure_in_tunnel((3.0, 0.0, 0.0));
+    assert!(crown < wall, "crown failed at step {crown}, wall at step {wall}");
+}
+
+#[test]
+fn rebound_falls_as_the_cushion_builds() {
+    // Wet-mix with its cushion (1.5 x rebound on bare substrate, easing to the table over 10 mm) and no
+    // failure, sprayed on one spot: compare the rebound fraction of the first impacts (the spray reaches
+    // the wall after about 40 ms; by 70 ms the layer is under 2 mm) with that after 1 s.
+    let mut scene = scene("overspray.ron");
+    scene.materials.insert(
+        "wet_mix".into(),
+        wet_mix_with(None, Some(Cushion { thickness_m: 0.01, substrate_factor: 1.5, layer_factor: 1.0 })),
+    );
+    scene.nozzles[0].nozzle.active_s = None;
+    let mut app = bevy_shotcrete::scene::headless_app(&scene);
+    let wall =
+        app.world_mut().query::<(&Name, Entity)>().iter(app.world()).find(|(n, _)| n.as_str() == "wall").unwrap().1;
+    let tally = |app: &App| app.world().get::<SurfaceTally>(wall).unwrap().clone();
+    steps(app.world_mut(), 70);
+    let early = tally(&app);
+    steps(app.world_mut(), 1000);
+    let before = tally(&app);
+    steps(app.world_mut(), 200);
+    let after = tally(&app);
+    let early_fraction = early.rebounds as f64 / early.impacts as f64;
+    let (impacts, rebounds) = (after.impacts - before.impacts, after.rebounds - before.rebounds);
+    let late_fraction = rebounds as f64 / impacts as f64;
+    let sigma = |p: f64, n: u64| (p * (1.0 - p) / n as f64).sqrt();
+    let margin = 2.576 * (sigma(early_fraction, early.impacts) + sigma(late_fraction, impacts));
+    assert!(early_fraction - late_fraction > margin, "early {early_fraction:.4}, late {late_fraction:.4}");
+    // On a thick layer the factor is 1: about two thirds of the bare-substrate rebound.
+    assert!((late_fraction / early_fraction - 1.0 / 1.5).abs() < 0.15, "{late_fraction} / {early_fraction}");
+}
+
+#[test]
+fn no_cushion_and_infinite_h_max_reproduce_the_core_model_bit_for_bit() {
+    let run = |material: MaterialSpec| {
+        let mut scene = quick(scene("overspray.ron"), 0.5, 0.3);
+        scene.materials.insert("wet_mix".into(), material);
+        let mut app = simulated(&scene);
+        (heightfield_bits(app.world_mut()), app.world().resource::<MassLedger>().clone())
+    };
+    let infinite = Cohesion { h_max_wall_m: f64::INFINITY, h_max_overhead_m: f64::INFINITY, hardening_per_s: 0.0 };
+    let core = run(wet_mix_with(None, None));
+    let off = run(wet_mix_with(Some(infinite), None));
+    assert!(core.0 == off.0, "heightfields differ");
+    assert_eq!(core.1, off.1);
+    assert_eq!(core.1.detachment_events, 0);
+}
+
+#[test]
+fn the_setting_accelerator_delays_failure() {
+    let first_failure = |hardening_per_s: f64| {
+        let mut scene = scene("overspray.ron");
+        let c = Cohesion { h_max_wall_m: 0.015, h_max_overhead_m: 0.006, hardening_per_s };
+        scene.materials.insert("wet_mix".into(), wet_mix_with(Some(c), None));
+        scene.nozzles[0].nozzle.active_s = None;
+        let mut app = bevy_shotcrete::scene::headless_app(&scene);
+        (0..3000u64)
+            .find(|_| {
+                steps(app.world_mut(), 1);
+                app.world().resource::<MassLedger>().detachment_events > 0
+            })
+            .expect("fails within 3 s")
+    };
+    assert!(first_failure(50.0) > first_failure(0.0));
+}
