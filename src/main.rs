@@ -3,7 +3,8 @@
 //! - `shotcrete run [SCENE] [--out DIR]` simulates a scene headless and writes its results;
 //! - `shotcrete bench [SCENE]` times a scene's simulation (release builds) without writing files.
 //!
-//! Exit status: 0 on success, 2 for bad input (arguments or scene), 1 when results cannot be written.
+//! Exit status: 0 on success, 2 for bad input (arguments or scene), 1 when results cannot be written,
+//! 130 when Ctrl-C or SIGTERM stopped the run (its results so far are written, the report marked partial).
 
 mod runner;
 
@@ -68,10 +69,11 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Run { scene, out, overrides, quiet } => runner::run(&scene, out, &overrides, quiet),
-        Command::Bench { scene, repeat, overrides } => runner::bench(&scene, repeat, &overrides),
+        Command::Bench { scene, repeat, overrides } => runner::bench(&scene, repeat, &overrides).map(|()| false),
     };
     match result {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(false) => ExitCode::SUCCESS,
+        Ok(true) => ExitCode::from(runner::EXIT_INTERRUPTED),
         Err(e) => {
             eprintln!("error: {e}");
             ExitCode::from(e.exit_code())

@@ -1,6 +1,7 @@
 //! The `run` and `bench` commands.
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use bevy_shotcrete::export::{ExportError, RunReport, prepare_output_dir, write_results};
@@ -8,6 +9,17 @@ use bevy_shotcrete::scene::{FieldError, Scene, SceneError, headless_app};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use crate::Overrides;
+
+/// Set by Ctrl-C (SIGINT) or SIGTERM: the run stops after the step under way and writes what it has.
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+/// Exit status of a run stopped by a signal, after its partial results were written.
+pub const EXIT_INTERRUPTED: u8 = 130;
+
+fn install_interrupt_handler() {
+    // A second handler cannot be installed in one process; the first one is all a run needs.
+    let _ = ctrlc::set_handler(|| INTERRUPTED.store(true, Ordering::SeqCst));
+}
 
 /// What can go wrong in a command.
 #[derive(Debug, thiserror::Error)]
@@ -75,7 +87,7 @@ fn simulate(scene: &Scene, progress: Option<&ProgressBar>) -> (bevy::app::App, f
     let chunk = 50;
     let start = Instant::now();
     let mut done = 0;
-    while done < total {
+    while done < total && !INTERRUPTED.load(Ordering::SeqCst) {
         let n = chunk.min(total - done);
         bevy_shotcrete::steps(app.world_mut(), n);
         done += n;
@@ -89,12 +101,15 @@ fn simulate(scene: &Scene, progress: Option<&ProgressBar>) -> (bevy::app::App, f
     (app, start.elapsed().as_secs_f64())
 }
 
-pub fn run(scene_path: &Path, out: Option<PathBuf>, overrides: &Overrides, quiet: bool) -> Result<(), RunError> {
+/// Runs a scene and writes its results. Returns whether the run was interrupted (its report is then
+/// marked partial).
+pub fn run(scene_path: &Path, out: Option<PathBuf>, overrides: &Overrides, quiet: bool) -> Result<bool, RunError> {
     let scene = load(scene_path, overrides)?;
     let stem = scene_path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "scene".into());
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(stem));
     // Fail on an unwritable folder now, not after the simulation.
     prepare_output_dir(&out)?;
+    install_interrupt_handler();
     let bar = (!quiet).then(|| {
         let bar = ProgressBar::with_draw_target(Some(scene.simulation.step_count()), ProgressDrawTarget::hidden());
         bar.set_style(
@@ -107,8 +122,19 @@ pub fn run(scene_path: &Path, out: Option<PathBuf>, overrides: &Overrides, quiet
     if let Some(bar) = &bar {
         bar.finish_and_clear();
     }
-    let report = RunReport::from_world(app.world_mut(), &scene_path.display().to_string(), wall);
+    let mut report = RunReport::from_world(app.world_mut(), &scene_path.display().to_string(), wall);
+    let interrupted = report.steps < scene.simulation.step_count();
+    report.partial = interrupted;
     write_results(app.world_mut(), &report, &out)?;
+    if interrupted {
+        eprintln!(
+            "interrupted after {:.3} of {:.3} s simulated: partial results written to {}",
+            report.sim_time_s,
+            scene.simulation.duration_s,
+            out.display()
+        );
+        return Ok(true);
+    }
     if !quiet {
         let deposited: f64 = report.surfaces.iter().map(|s| s.deposited_mass_kg).sum();
         eprintln!(
@@ -123,7 +149,7 @@ pub fn run(scene_path: &Path, out: Option<PathBuf>, overrides: &Overrides, quiet
             out.display()
         );
     }
-    Ok(())
+    Ok(false)
 }
 
 pub fn bench(scene_path: &Path, repeat: u32, overrides: &Overrides) -> Result<(), RunError> {

@@ -154,3 +154,26 @@ fn an_unwritable_output_folder_fails_before_the_simulation() {
     assert!(!String::from_utf8_lossy(&out.stderr).contains("simulated"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn an_interrupted_run_writes_a_consistent_partial_report() {
+    let out = temp_dir("interrupt");
+    // The default scene takes seconds in a debug build: stop it part-way with SIGTERM.
+    let mut child = shotcrete().args(["run", "scenes/wall.ron", "--duration", "600", "--quiet", "--out"]).arg(&out).spawn().unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let killed = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
+    assert!(killed.success());
+    let status = child.wait().unwrap();
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(status.code(), Some(130), "interrupted runs exit 130");
+    assert_eq!(report["partial"], true);
+    let sim = report["sim_time_s"].as_f64().unwrap();
+    assert!(sim > 0.0 && sim < 600.0, "{sim}");
+    assert!((report["steps"].as_f64().unwrap() * 0.001 - sim).abs() < 1e-6, "whole steps only");
+    let emitted = report["emitted"]["mass_kg"].as_f64().unwrap();
+    assert!(report["mass_balance_residual_kg"].as_f64().unwrap().abs() <= 1e-9 * emitted);
+    for s in report["surfaces"].as_array().unwrap() {
+        assert!(out.join(s["heightfield"].as_str().unwrap()).exists());
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -200,8 +200,10 @@ pub fn collide_particles(
         let fate = if let Some((surface, uv, front)) = out.adhered {
             pending.deposits.push(Deposit { surface, uv, mass_kg: pool.mass[i], front });
             Fate::Adhered
-        } else if !(out.position.cmpge(lo).all() && out.position.cmple(hi).all() && out.velocity.is_finite()) {
-            // Comparisons with NaN fail, so a non-finite position is out of bounds too.
+        } else if !(out.position.is_finite() && out.velocity.is_finite()) {
+            ledger.faults.particles_non_finite += 1;
+            Fate::OutOfBounds
+        } else if !(out.position.cmpge(lo).all() && out.position.cmple(hi).all()) {
             Fate::OutOfBounds
         } else if age > max_age {
             Fate::Expired
@@ -235,6 +237,10 @@ pub fn deposit_particles(
     }
     for d in pending.deposits.drain(..) {
         let s = &index.surfaces[d.surface as usize];
+        if !(d.uv.is_finite() && d.mass_kg.is_finite() && d.mass_kg >= 0.0) {
+            ledger.faults.deposits_rejected += 1;
+            continue;
+        }
         if let Ok((mut heightfield, mut tally)) = surfaces.get_mut(s.entity) {
             heightfield.deposit(d.uv, d.mass_kg * s.volume_per_kg, settings.splat, clock.time_s);
             if d.front {

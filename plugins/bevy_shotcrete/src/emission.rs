@@ -120,6 +120,33 @@ impl Default for Nozzle {
 }
 
 impl Nozzle {
+    /// Whether every setting is finite and in range (what the scene validator checks, for nozzles an
+    /// app builds itself).
+    pub fn is_usable(&self) -> bool {
+        let finite = [
+            self.aperture_diameter_m,
+            self.spread_deg,
+            self.speed_m_s.min,
+            self.speed_m_s.max,
+            self.rate_per_s,
+            self.flow.kg_per_s(),
+        ]
+        .iter()
+        .all(|x| x.is_finite());
+        let cone_ok = match self.cone {
+            ConeDistribution::Uniform => true,
+            ConeDistribution::Gaussian { sigma_deg } => sigma_deg.is_finite() && sigma_deg > 0.0,
+        };
+        finite
+            && cone_ok
+            && self.aperture_diameter_m >= 0.0
+            && (0.0..180.0).contains(&self.spread_deg)
+            && self.speed_m_s.min >= 0.0
+            && self.speed_m_s.min <= self.speed_m_s.max
+            && self.rate_per_s >= 0.0
+            && self.flow.kg_per_s() >= 0.0
+    }
+
     /// Mass of each particle in kg.
     pub fn particle_mass_kg(&self) -> f64 {
         if self.rate_per_s > 0.0 { self.flow.kg_per_s() / self.rate_per_s } else { 0.0 }
@@ -307,6 +334,10 @@ pub fn emit_particles(
         if !nozzle.enabled || nozzle.active_s.is_some_and(|(on, off)| clock.time_s < on || clock.time_s >= off) {
             continue;
         }
+        if !nozzle.is_usable() {
+            ledger.faults.nozzle_steps_skipped += 1;
+            continue;
+        }
         let emitter = &mut *emitter;
         let (count, first_remaining) = emission_count(&mut emitter.carry, nozzle.rate_per_s, dt);
         if count == 0 {
@@ -333,6 +364,10 @@ pub fn emit_particles(
                 None => (base_position, base_rotation),
             };
             let (position, velocity, seed) = sample_particle(nozzle, position, rotation, rng);
+            if !(position.is_finite() && velocity.is_finite()) {
+                ledger.faults.particles_rejected_at_emission += 1;
+                continue;
+            }
             pool.push(NewParticle {
                 position,
                 velocity,

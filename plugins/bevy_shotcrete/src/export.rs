@@ -66,6 +66,9 @@ pub struct SurfaceReport {
 pub struct RunReport {
     /// The scene file.
     pub scene: String,
+    /// True when the run was interrupted: the figures cover the `steps` simulated before it stopped,
+    /// consistently (the ledger closes), but not the scene's whole duration.
+    pub partial: bool,
     pub seed: u64,
     pub dt_s: f64,
     pub steps: u64,
@@ -92,6 +95,8 @@ pub struct RunReport {
     /// Mass shed by cohesion failure (counted as airborne while it falls, deposited where it lands).
     pub fallout_mass_kg: f64,
     pub detachment_events: u64,
+    /// Non-finite or out-of-range values caught before they entered the simulation (zero for a valid scene).
+    pub numeric_faults: crate::ledger::NumericFaults,
     /// `emitted - (deposited + airborne + escaped)`, kg: zero to rounding.
     pub mass_balance_residual_kg: f64,
     pub surfaces: Vec<SurfaceReport>,
@@ -139,12 +144,14 @@ impl RunReport {
             .collect();
         RunReport {
             scene: scene.to_owned(),
+            partial: false,
             seed: settings.seed,
             dt_s: settings.dt_s,
             steps: clock.steps,
             sim_time_s: clock.time_s,
             wall_time_s,
-            realtime_factor: if wall_time_s > 0.0 { clock.time_s / wall_time_s } else { f64::INFINITY },
+            // Finite even for a run too short to time, so the report stays valid JSON numbers.
+            realtime_factor: clock.time_s / wall_time_s.max(1e-9),
             integrator: settings.integrator,
             drag: settings.drag,
             splat: settings.splat,
@@ -161,6 +168,7 @@ impl RunReport {
             rebound_events: ledger.rebound_events,
             fallout_mass_kg: ledger.fallout_mass_kg,
             detachment_events: ledger.detachment_events,
+            numeric_faults: ledger.faults.clone(),
             mass_balance_residual_kg: ledger.residual(airborne_mass_kg),
             surfaces,
         }

@@ -9,6 +9,33 @@
 use crate::particles::{Fate, ParticlePool};
 use bevy::ecs::prelude::*;
 
+/// Non-finite or out-of-range values caught at the boundaries where they could enter the simulation
+/// (scene files are validated on load; these guard values an embedding app sets directly). None of them
+/// reaches a heightfield or the report's masses.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct NumericFaults {
+    /// Steps a nozzle did not spray because a setting of it was non-finite or out of range.
+    pub nozzle_steps_skipped: u64,
+    /// Particles not emitted because their sampled state was not finite (a bad pose or motion).
+    pub particles_rejected_at_emission: u64,
+    /// Particles retired because their state stopped being finite in flight (gravity, drag or an overflow).
+    pub particles_non_finite: u64,
+    /// Surfaces currently left out of the simulation for non-finite or out-of-range geometry or material.
+    pub surfaces_rejected: u64,
+    /// Adhesions not deposited because their coordinates or mass were not finite.
+    pub deposits_rejected: u64,
+}
+
+impl NumericFaults {
+    pub fn total(&self) -> u64 {
+        self.nozzle_steps_skipped
+            + self.particles_rejected_at_emission
+            + self.particles_non_finite
+            + self.surfaces_rejected
+            + self.deposits_rejected
+    }
+}
+
 /// Running totals of the run.
 #[derive(Resource, Clone, Debug, Default, PartialEq)]
 pub struct MassLedger {
@@ -29,6 +56,7 @@ pub struct MassLedger {
     pub detachment_events: u64,
     pub fallout_particles: u64,
     pub fallout_mass_kg: f64,
+    pub faults: NumericFaults,
 }
 
 impl MassLedger {

@@ -24,6 +24,35 @@ pub struct SpraySurface {
     pub cell_size_m: f64,
 }
 
+impl SpraySurface {
+    /// Whether the shape, cell size and material are finite and in range and the grid fits the memory
+    /// limit (what the scene validator checks, for surfaces an app builds itself).
+    pub fn is_usable(&self) -> bool {
+        let positive = |x: f64| x.is_finite() && x > 0.0;
+        let shape_ok = match self.shape {
+            SurfaceShape::Rectangle { size_m } => positive(size_m.0) && positive(size_m.1),
+            SurfaceShape::Cylinder { radius_m, length_m, arc_deg } => {
+                let span = arc_deg.1 - arc_deg.0;
+                positive(radius_m) && positive(length_m) && arc_deg.0.is_finite() && span > 0.0 && span <= 360.0
+            }
+        };
+        let m = &self.material;
+        let material_ok = positive(m.density_kg_m3)
+            && (0.0..=1.0).contains(&m.restitution.normal)
+            && (0.0..=1.0).contains(&m.restitution.tangential)
+            && match &m.rebound {
+                crate::material::Rebound::Curve(c) => c.check().is_ok(),
+                crate::material::Rebound::AlwaysAdhere => true,
+            };
+        if !(shape_ok && material_ok && positive(self.cell_size_m)) {
+            return false;
+        }
+        let e = self.shape.extent();
+        let cells = (e.x / self.cell_size_m).round().max(1.0) * (e.y / self.cell_size_m).round().max(1.0);
+        cells <= crate::scene::MAX_CELLS_PER_SURFACE
+    }
+}
+
 /// What has happened on one surface.
 #[derive(Component, Clone, Debug, Default, PartialEq)]
 pub struct SurfaceTally {
@@ -172,16 +201,25 @@ type SurfaceChanged = (With<SpraySurface>, Or<(Changed<SpraySurface>, Changed<Gl
 /// Rebuilds the index when surfaces change, and sizes heightfields to their surfaces.
 pub fn sync_surfaces(
     mut index: ResMut<SurfaceIndex>,
+    mut ledger: ResMut<crate::ledger::MassLedger>,
     mut removed: RemovedComponents<SpraySurface>,
     changed: Query<(), SurfaceChanged>,
     mut surfaces: Query<(Entity, &SpraySurface, &GlobalTransform, &mut Heightfield)>,
 ) {
     let any_removed = removed.read().count() > 0;
-    if !any_removed && changed.is_empty() && index.surfaces.len() == surfaces.iter().len() {
+    if !any_removed
+        && changed.is_empty()
+        && index.surfaces.len() + ledger.faults.surfaces_rejected as usize == surfaces.iter().len()
+    {
         return;
     }
     index.surfaces.clear();
+    let mut rejected = 0;
     for (entity, surface, global, mut heightfield) in &mut surfaces {
+        if !surface.is_usable() || !global.translation().is_finite() || !global.rotation().is_finite() {
+            rejected += 1;
+            continue;
+        }
         let extent = surface.shape.extent();
         let (nu, nv) = grid_size(extent, surface.cell_size_m);
         if heightfield.nu != nu || heightfield.nv != nv || heightfield.thickness.len() != nu * nv {
@@ -191,4 +229,5 @@ pub fn sync_surfaces(
     }
     index.surfaces.sort_by_key(|s| s.entity);
     index.refresh_broad_phase();
+    ledger.faults.surfaces_rejected = rejected;
 }
