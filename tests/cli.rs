@@ -159,7 +159,11 @@ fn an_unwritable_output_folder_fails_before_the_simulation() {
 fn an_interrupted_run_writes_a_consistent_partial_report() {
     let out = temp_dir("interrupt");
     // The default scene takes seconds in a debug build: stop it part-way with SIGTERM.
-    let mut child = shotcrete().args(["run", "scenes/wall.ron", "--duration", "600", "--quiet", "--out"]).arg(&out).spawn().unwrap();
+    let mut child = shotcrete()
+        .args(["run", "scenes/wall.ron", "--duration", "600", "--quiet", "--out"])
+        .arg(&out)
+        .spawn()
+        .unwrap();
     std::thread::sleep(std::time::Duration::from_millis(1500));
     let killed = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
     assert!(killed.success());

@@ -13,14 +13,14 @@
 use bevy::ecs::prelude::*;
 use bevy::math::{DVec2, DVec3};
 
-use crate::geometry::{Aabb, CONTACT_OFFSET, Hit, PlacedShape, impact_angle_deg, reflect};
+use crate::geometry::{Aabb, CONTACT_OFFSET, Hit, impact_angle_deg, reflect};
 use crate::heightfield::Heightfield;
 use crate::integrator::{Flight, Gravity};
 use crate::ledger::MassLedger;
 use crate::particles::{Fate, ParticlePool};
 use crate::rng::ParticleRng;
 use crate::schedule::SimulationSettings;
-use crate::surface::{IndexedSurface, SurfaceIndex, SurfaceTally};
+use crate::surface::{SurfaceIndex, SurfaceTally};
 
 /// A particle that adhered this step, waiting to be added to its surface's heightfield.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -41,33 +41,34 @@ pub struct PendingDeposits {
     pub rebounds: Vec<u64>,
 }
 
-/// The earliest hit of segment `p0 -> p1` among `surfaces`, with the surface's index.
+/// The earliest hit of segment `p0 -> p1` among the index's surfaces, with the surface's index. Ties go
+/// to the lower index, so the result does not depend on the order the broad phase visits surfaces in.
 #[inline]
-pub fn earliest_hit(surfaces: &[IndexedSurface], p0: DVec3, p1: DVec3) -> Option<(u32, Hit)> {
-    let seg = Aabb::of_segment(p0, p1);
+pub fn earliest_hit(index: &SurfaceIndex, p0: DVec3, p1: DVec3) -> Option<(u32, Hit)> {
     let mut best: Option<(u32, Hit)> = None;
-    for (k, s) in surfaces.iter().enumerate() {
-        match &s.shape {
-            // Most segments are nowhere near a plane: the two signed distances (computed exactly as the
-            // full test computes them) settle that before anything else.
-            PlacedShape::Rectangle { frame, .. } => {
-                let d0 = (p0 - frame.origin).dot(frame.z);
-                let d1 = (p1 - frame.origin).dot(frame.z);
-                if !((d0 > 0.0 && d1 <= 0.0) || (d0 < 0.0 && d1 >= 0.0)) {
-                    continue;
-                }
-            }
-            PlacedShape::Cylinder { .. } => {
-                if !s.aabb.overlaps(&seg) {
-                    continue;
-                }
-            }
+    let mut consider = |k: u32, hit: Hit| {
+        if best.is_none_or(|(bk, b)| hit.t < b.t || (hit.t == b.t && k < bk)) {
+            best = Some((k, hit));
         }
-        if let Some(hit) = s.shape.intersect(p0, p1)
-            && best.is_none_or(|(_, b)| hit.t < b.t)
-        {
-            best = Some((k as u32, hit));
+    };
+    for (&(origin, normal), &k) in index.planes.iter().zip(&index.plane_surfaces) {
+        // Most segments are nowhere near a plane: the two signed distances (computed exactly as the full
+        // test computes them) settle that before anything else.
+        let d0 = (p0 - origin).dot(normal);
+        let d1 = (p1 - origin).dot(normal);
+        if !((d0 > 0.0 && d1 <= 0.0) || (d0 < 0.0 && d1 >= 0.0)) {
+            continue;
         }
+        if let Some(hit) = index.surfaces[k as usize].shape.intersect(p0, p1) {
+            consider(k, hit);
+        }
+    }
+    if !index.cylinder_tree.is_empty() {
+        index.cylinder_tree.for_each_overlap(&Aabb::of_segment(p0, p1), |e| {
+            if let Some(hit) = index.surfaces[e.surface as usize].shape.intersect(p0, p1) {
+                consider(e.surface, hit);
+            }
+        });
     }
     best
 }
@@ -88,7 +89,7 @@ pub struct StepOutcome {
 #[inline]
 pub fn resolve_step(
     flight: &Flight,
-    surfaces: &[IndexedSurface],
+    index: &SurfaceIndex,
     mut p: DVec3,
     mut v: DVec3,
     mut end_p: DVec3,
@@ -101,13 +102,13 @@ pub fn resolve_step(
 ) -> StepOutcome {
     let mut impacts = 0;
     loop {
-        let Some((k, hit)) = earliest_hit(surfaces, p, end_p) else {
+        let Some((k, hit)) = earliest_hit(index, p, end_p) else {
             return StepOutcome { position: end_p, velocity: end_v, adhered: None };
         };
         impacts += 1;
         let t_hit = hit.t * tau;
         let (_, v_hit) = flight.advance(p, v, t_hit);
-        let material = &surfaces[k as usize].material;
+        let material = &index.surfaces[k as usize].material;
         let angle = impact_angle_deg(v_hit, hit.normal);
         let p_rebound = match material.cushion {
             None => material.rebound_probability(angle),
@@ -168,7 +169,7 @@ pub fn collide_particles(
             let mut rng = ParticleRng(pool.rng[i]);
             let out = resolve_step(
                 &flight,
-                surfaces,
+                &index,
                 p0,
                 pool.velocity[i],
                 p1,

@@ -34,6 +34,7 @@
 //!     .run();
 //! ```
 
+pub mod broad_phase;
 pub mod collision;
 pub mod detachment;
 pub mod emission;

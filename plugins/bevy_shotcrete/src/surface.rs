@@ -10,6 +10,7 @@ use bevy::ecs::prelude::*;
 use bevy::math::DVec3;
 use bevy::transform::components::{GlobalTransform, Transform};
 
+use crate::broad_phase::{CylinderEntry, CylinderTree};
 use crate::geometry::{Aabb, Frame, PlacedShape, SurfaceShape};
 use crate::heightfield::{Heightfield, grid_size};
 use crate::material::SurfaceMaterial;
@@ -93,12 +94,11 @@ pub struct IndexedSurface {
 #[derive(Resource, Clone, Debug, Default)]
 pub struct SurfaceIndex {
     pub surfaces: Vec<IndexedSurface>,
-    /// (origin, normal) of every rectangle.
+    /// (origin, normal) of every rectangle, and its index in `surfaces`.
     pub planes: Vec<(DVec3, DVec3)>,
-    /// Bounding boxes of every cylinder.
-    pub cylinder_boxes: Vec<Aabb>,
-    /// (origin, unit axis, radius) of every cylinder.
-    pub cylinders: Vec<(DVec3, DVec3, f64)>,
+    pub plane_surfaces: Vec<u32>,
+    /// The cylinders, in a bounding-volume hierarchy.
+    pub cylinder_tree: CylinderTree,
 }
 
 impl SurfaceIndex {
@@ -113,13 +113,7 @@ impl SurfaceIndex {
                 return false;
             }
         }
-        if !self.cylinder_boxes.is_empty() {
-            let seg = Aabb::of_segment(p0, p1);
-            if self.cylinder_boxes.iter().any(|b| b.overlaps(&seg)) {
-                return false;
-            }
-        }
-        true
+        self.cylinder_tree.is_empty() || !self.cylinder_tree.any_overlap(&Aabb::of_segment(p0, p1))
     }
 
     /// A lower bound on the time a particle at `p` with velocity `v` needs to reach any surface, assuming
@@ -152,32 +146,47 @@ impl SurfaceIndex {
         for &(origin, normal) in &self.planes {
             t = t.min(reach((p - origin).dot(normal).abs(), v.dot(normal).abs(), g.dot(normal).abs()));
         }
-        if !self.cylinders.is_empty() {
+        if !self.cylinder_tree.is_empty() {
+            // The speed bound is the same for every cylinder, so the nearest wall outside and the nearest
+            // inside give the bound.
             let (speed, accel) = (v.length(), g.length());
-            for &(origin, axis, radius) in &self.cylinders {
-                let r = p - origin;
-                let radial = (r - axis * r.dot(axis)).length();
-                let margin = if radial > radius { dt } else { 0.0 };
-                t = t.min(reach((radial - radius).abs(), speed, accel) - margin);
+            // A wall within two steps' reach leaves a bound under one step, which the caller treats like
+            // zero (the particle is tested next step): no need to find the nearest wall exactly.
+            let two_steps = 2.0 * dt;
+            let enough = speed * two_steps + 0.5 * accel * two_steps * two_steps;
+            let (outside, inside) = self.cylinder_tree.nearest_walls(p, enough);
+            if outside.is_finite() {
+                t = t.min(reach(outside, speed, accel) - dt);
+            }
+            if inside.is_finite() {
+                t = t.min(reach(inside, speed, accel));
             }
         }
         (t * (1.0 - 1e-6)).max(0.0)
     }
 
-    /// Rebuilds the compact lists from `surfaces`.
+    /// Rebuilds the plane list and the cylinder tree from `surfaces`.
     pub fn refresh_broad_phase(&mut self) {
         self.planes.clear();
-        self.cylinder_boxes.clear();
-        self.cylinders.clear();
-        for s in &self.surfaces {
+        self.plane_surfaces.clear();
+        let mut cylinders = Vec::new();
+        for (k, s) in self.surfaces.iter().enumerate() {
             match &s.shape {
-                PlacedShape::Rectangle { frame, .. } => self.planes.push((frame.origin, frame.z)),
-                PlacedShape::Cylinder { frame, radius, .. } => {
-                    self.cylinder_boxes.push(s.aabb);
-                    self.cylinders.push((frame.origin, frame.y, *radius));
+                PlacedShape::Rectangle { frame, .. } => {
+                    self.planes.push((frame.origin, frame.z));
+                    self.plane_surfaces.push(k as u32);
                 }
+                PlacedShape::Cylinder { frame, radius, half_length, .. } => cylinders.push(CylinderEntry {
+                    surface: k as u32,
+                    aabb: s.aabb,
+                    origin: frame.origin,
+                    axis: frame.y,
+                    radius: *radius,
+                    half_length: *half_length,
+                }),
             }
         }
+        self.cylinder_tree = CylinderTree::new(cylinders);
     }
 
     /// Builds the entry of one surface.
