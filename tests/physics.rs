@@ -269,3 +269,22 @@ fn skipping_provably_free_flight_changes_no_result() {
     assert!(with.2 == without.2, "airborne particles differ");
     assert!(with.0 == without.0, "heightfields differ");
 }
+
+#[test]
+fn parallel_and_sequential_runs_give_the_same_bits() {
+    let run = |parallel: bool| {
+        // Full rate: several thousand particles airborne, so both systems split into several chunks.
+        let mut scene = quick(scene("rebar.ron"), 0.3, 1.0);
+        scene.simulation.parallel = parallel;
+        let mut app = simulated(&scene);
+        let world = app.world_mut();
+        let pool = world.resource::<ParticlePool>();
+        assert!(pool.len() > 5000, "too few particles to split: {}", pool.len());
+        let airborne: Vec<[u64; 3]> = pool.position.iter().map(|p| p.to_array().map(f64::to_bits)).collect();
+        (heightfield_bits(world), world.resource::<MassLedger>().clone(), airborne)
+    };
+    let (a, b) = (run(true), run(false));
+    assert!(a.1 == b.1, "ledgers differ");
+    assert!(a.2 == b.2, "airborne particles differ (same order expected)");
+    assert!(a.0 == b.0, "heightfields differ");
+}

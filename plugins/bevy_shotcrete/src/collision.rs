@@ -126,9 +126,24 @@ pub fn resolve_step(
     }
 }
 
+/// Candidates resolved per parallel job.
+const COLLIDE_CHUNK: usize = 1024;
+
+/// What one chunk of candidates produced, combined in chunk order.
+#[derive(Default)]
+struct ChunkOutcome {
+    deposits: Vec<Deposit>,
+    /// The surface of each rebound.
+    rebounds: Vec<u32>,
+    retiring: Vec<u32>,
+    non_finite: u64,
+}
+
 /// The collision system, over the particles integration left as candidates. It also settles every
 /// other fate of the step: a particle that ends the step outside the bounds (or with a non-finite state)
-/// or older than its lifetime is marked for retirement, and the others get a new `safe_time`.
+/// or older than its lifetime is marked for retirement, and the others get a new `safe_time`. The
+/// candidates are resolved in chunks on the compute task pool; results do not depend on the thread count.
+#[allow(clippy::too_many_arguments)]
 pub fn collide_particles(
     settings: Res<SimulationSettings>,
     gravity: Res<Gravity>,
@@ -139,11 +154,12 @@ pub fn collide_particles(
     clock: Res<crate::schedule::SimulationClock>,
     heightfields: Query<&Heightfield>,
 ) {
+    use crate::parallel::{run_in_order, split_lengths};
     let flight = Flight { integrator: settings.integrator, gravity: gravity.0, drag: settings.drag };
-    let surfaces = &index.surfaces[..];
+    let index = &*index;
     let pending = &mut *pending;
     pending.rebounds.clear();
-    pending.rebounds.resize(surfaces.len(), 0);
+    pending.rebounds.resize(index.surfaces.len(), 0);
     let dt = settings.dt_s;
     let max_impacts = settings.max_impacts_per_step.max(1);
     let (lo, hi) = match settings.bounds {
@@ -155,67 +171,107 @@ pub fn collide_particles(
     let can_skip = settings.skip_free_flight && flight.velocity_change_is_bounded_by_gravity();
     let bounds = settings.bounds.map(|_| (lo, hi));
     let g = gravity.0;
+    // Layers, by surface index, for materials whose rebound depends on the local thickness.
+    let layers: Vec<Option<&Heightfield>> = if index.surfaces.iter().any(|s| s.material.cushion.is_some()) {
+        index.surfaces.iter().map(|s| heightfields.get(s.entity).ok()).collect()
+    } else {
+        Vec::new()
+    };
+    let layers = &layers;
+    let thickness_at = move |k: u32, uv: DVec2| {
+        layers.get(k as usize).copied().flatten().map_or(0.0, |hf| {
+            let (ci, cj) = hf.cell_of(uv);
+            hf.thickness[cj * hf.nu + ci]
+        })
+    };
+
     let pool = &mut *pool;
     pool.retiring.clear();
-    let mut rebound_events = 0u64;
     let candidates = std::mem::take(&mut pool.candidates);
-    for &i in &candidates {
-        let i = i as usize;
-        let tau = pool.step_time(i, dt);
-        let (p0, p1) = (pool.position[i], pool.end_position[i]);
-        let out = if index.cannot_hit(p0, p1) {
-            StepOutcome { position: p1, velocity: pool.end_velocity[i], adhered: None }
-        } else {
-            let mut rng = ParticleRng(pool.rng[i]);
-            let out = resolve_step(
-                &flight,
-                &index,
-                p0,
-                pool.velocity[i],
-                p1,
-                pool.end_velocity[i],
-                tau,
-                &mut rng,
-                max_impacts,
-                |k, uv| {
-                    heightfields.get(surfaces[k as usize].entity).map_or(0.0, |hf| {
-                        let (ci, cj) = hf.cell_of(uv);
-                        hf.thickness[cj * hf.nu + ci]
-                    })
-                },
-                |k| {
-                    pending.rebounds[k as usize] += 1;
-                    rebound_events += 1;
-                },
-            );
-            pool.rng[i] = rng.0;
-            out
-        };
-        pool.position[i] = out.position;
-        pool.velocity[i] = out.velocity;
-        let age = t_end - pool.birth_s[i];
-        if can_skip && out.adhered.is_none() {
-            let to_expiry = max_age - age;
-            pool.safe_time[i] = index.time_to_reach(out.position, out.velocity, g, dt, bounds).min(to_expiry);
+    // Chunks of candidates and the ranges of pool indices they cover (candidates are in index order).
+    let chunks: Vec<&[u32]> = candidates.chunks(COLLIDE_CHUNK).collect();
+    let mut starts: Vec<usize> = chunks.iter().map(|c| c[0] as usize).collect();
+    if let Some(first) = starts.first_mut() {
+        *first = 0;
+    }
+    let n = pool.len();
+    let lengths: Vec<usize> =
+        starts.iter().enumerate().map(|(k, &s)| starts.get(k + 1).copied().unwrap_or(n) - s).collect();
+    let (end_position, end_velocity, mass, birth) = (&pool.end_position, &pool.end_velocity, &pool.mass, &pool.birth_s);
+    let (first_new, new_step_time) = (pool.first_new, &pool.new_step_time);
+    let step_time = move |i: usize| if i >= first_new { new_step_time[i - first_new] } else { dt };
+    let jobs: Vec<_> = split_lengths(&mut pool.position, &lengths)
+        .into_iter()
+        .zip(split_lengths(&mut pool.velocity, &lengths))
+        .zip(split_lengths(&mut pool.rng, &lengths))
+        .zip(split_lengths(&mut pool.fate, &lengths))
+        .zip(split_lengths(&mut pool.safe_time, &lengths))
+        .zip(chunks.iter().zip(&starts))
+        .map(|(((((position, velocity), rngs), fates), safe), (&chunk, &start))| {
+            move || {
+                let mut out = ChunkOutcome::default();
+                for &i in chunk {
+                    let i = i as usize;
+                    let j = i - start;
+                    let tau = step_time(i);
+                    let (p0, p1) = (position[j], end_position[i]);
+                    let step = if index.cannot_hit(p0, p1) {
+                        StepOutcome { position: p1, velocity: end_velocity[i], adhered: None }
+                    } else {
+                        let mut rng = ParticleRng(rngs[j]);
+                        let step = resolve_step(
+                            &flight,
+                            index,
+                            p0,
+                            velocity[j],
+                            p1,
+                            end_velocity[i],
+                            tau,
+                            &mut rng,
+                            max_impacts,
+                            thickness_at,
+                            |k| out.rebounds.push(k),
+                        );
+                        rngs[j] = rng.0;
+                        step
+                    };
+                    position[j] = step.position;
+                    velocity[j] = step.velocity;
+                    let age = t_end - birth[i];
+                    if can_skip && step.adhered.is_none() {
+                        let to_expiry = max_age - age;
+                        safe[j] = index.time_to_reach(step.position, step.velocity, g, dt, bounds).min(to_expiry);
+                    }
+                    let fate = if let Some((surface, uv, front)) = step.adhered {
+                        out.deposits.push(Deposit { surface, uv, mass_kg: mass[i], front });
+                        Fate::Adhered
+                    } else if !(step.position.is_finite() && step.velocity.is_finite()) {
+                        out.non_finite += 1;
+                        Fate::OutOfBounds
+                    } else if !(step.position.cmpge(lo).all() && step.position.cmple(hi).all()) {
+                        Fate::OutOfBounds
+                    } else if age > max_age {
+                        Fate::Expired
+                    } else {
+                        continue;
+                    };
+                    fates[j] = fate;
+                    out.retiring.push(i as u32);
+                }
+                out
+            }
+        })
+        .collect();
+    for out in run_in_order(jobs, settings.parallel) {
+        pending.deposits.extend(out.deposits);
+        for k in &out.rebounds {
+            pending.rebounds[*k as usize] += 1;
         }
-        let fate = if let Some((surface, uv, front)) = out.adhered {
-            pending.deposits.push(Deposit { surface, uv, mass_kg: pool.mass[i], front });
-            Fate::Adhered
-        } else if !(out.position.is_finite() && out.velocity.is_finite()) {
-            ledger.faults.particles_non_finite += 1;
-            Fate::OutOfBounds
-        } else if !(out.position.cmpge(lo).all() && out.position.cmple(hi).all()) {
-            Fate::OutOfBounds
-        } else if age > max_age {
-            Fate::Expired
-        } else {
-            continue;
-        };
-        pool.fate[i] = fate;
-        pool.retiring.push(i as u32);
+        ledger.rebound_events += out.rebounds.len() as u64;
+        ledger.faults.particles_non_finite += out.non_finite;
+        pool.retiring.extend(out.retiring);
     }
     pool.candidates = candidates;
-    ledger.rebound_events += rebound_events;
 }
 
 /// The deposition system: adds this step's adhered particles to their heightfields.

@@ -7,7 +7,7 @@
 //!
 //! Each particle
 //! - starts at a point drawn uniformly over the aperture disc (diameter `aperture_diameter_m`, in the
-//!   nozzle's local XY plane): radius `R sqrt(u)`, angle uniform;
+//!   nozzle's local XY plane), by rejection from the enclosing square;
 //! - flies off in a direction inside the spray cone of full angle `spread_deg` about the axis, drawn
 //!   independently of its start point, by [`ConeDistribution`]: `Uniform` spreads directions evenly over
 //!   the cone's solid angle (`cos θ` uniform in `[cos(spread/2), 1]`, azimuth uniform); `Gaussian` draws the
@@ -259,36 +259,60 @@ impl NozzleMotion {
     }
 }
 
+/// A point drawn uniformly in the unit disc, by rejection from the square (no trigonometry).
+#[inline]
+fn unit_disc(rng: &mut impl RngCore) -> (f64, f64) {
+    loop {
+        let x = 2.0 * rng.random::<f64>() - 1.0;
+        let y = 2.0 * rng.random::<f64>() - 1.0;
+        if x * x + y * y <= 1.0 {
+            return (x, y);
+        }
+    }
+}
+
+/// A uniformly distributed direction in the plane, as (cos, sin).
+#[inline]
+fn unit_circle(rng: &mut impl RngCore) -> (f64, f64) {
+    loop {
+        let (x, y) = unit_disc(rng);
+        let r2 = x * x + y * y;
+        if r2 > 1e-12 {
+            let r = r2.sqrt();
+            return (x / r, y / r);
+        }
+    }
+}
+
 /// Draws a spray direction in the nozzle's local frame (axis -Z).
 pub fn sample_direction(nozzle: &Nozzle, rng: &mut impl RngCore) -> DVec3 {
     let half = (nozzle.spread_deg * 0.5).to_radians();
-    let (cos_theta, sin_theta, azimuth) = match nozzle.cone {
+    let (cos_theta, sin_theta) = match nozzle.cone {
         ConeDistribution::Uniform => {
             let c = (1.0 - rng.random::<f64>() * (1.0 - half.cos())).clamp(-1.0, 1.0);
-            (c, (1.0 - c * c).max(0.0).sqrt(), rng.random::<f64>() * std::f64::consts::TAU)
+            (c, (1.0 - c * c).max(0.0).sqrt())
         }
         ConeDistribution::Gaussian { sigma_deg } => {
             let sigma = sigma_deg.to_radians();
             loop {
-                // Box-Muller: two independent normal deflections.
+                // The length of a 2D normal deflection (Rayleigh), by inverting its distribution.
                 let r = (-2.0 * (1.0 - rng.random::<f64>()).ln()).sqrt() * sigma;
-                let phi = rng.random::<f64>() * std::f64::consts::TAU;
                 if r <= half {
                     let (s, c) = r.sin_cos();
-                    break (c, s, phi);
+                    break (c, s);
                 }
             }
         }
     };
-    let (sa, ca) = azimuth.sin_cos();
+    let (ca, sa) = unit_circle(rng);
     DVec3::new(sin_theta * ca, sin_theta * sa, -cos_theta)
 }
 
 /// Draws a start point on the aperture disc, in the nozzle's local frame.
 pub fn sample_origin(nozzle: &Nozzle, rng: &mut impl RngCore) -> DVec3 {
-    let r = 0.5 * nozzle.aperture_diameter_m * rng.random::<f64>().sqrt();
-    let phi = rng.random::<f64>() * std::f64::consts::TAU;
-    DVec3::new(r * phi.cos(), r * phi.sin(), 0.0)
+    let (x, y) = unit_disc(rng);
+    let r = 0.5 * nozzle.aperture_diameter_m;
+    DVec3::new(r * x, r * y, 0.0)
 }
 
 /// Draws one particle leaving a nozzle at `pose`: its world position and velocity, and its own random seed.

@@ -136,16 +136,17 @@ pub fn integrate_particles(
     let can_skip = settings.skip_free_flight && flight.velocity_change_is_bounded_by_gravity();
     // Particles from earlier steps all fly the full step. The loop is specialised for the common cases so
     // that a scene without drag does no drag work and the per-step constants are computed once.
+    let parallel = settings.parallel;
     match (flight.integrator, flight.drag) {
         (Integrator::Analytic, Drag::None) => {
             let (dp, dv) = (flight.gravity * (0.5 * dt * dt), flight.gravity * dt);
-            advance_old(pool, dt, can_skip, |p, v| (p + v * dt + dp, v + dv));
+            advance_old(pool, dt, can_skip, parallel, |p, v| (p + v * dt + dp, v + dv));
         }
         (Integrator::ExplicitEuler, Drag::None) => {
             let dv = flight.gravity * dt;
-            advance_old(pool, dt, can_skip, |p, v| (p + v * dt, v + dv));
+            advance_old(pool, dt, can_skip, parallel, |p, v| (p + v * dt, v + dv));
         }
-        _ => advance_old(pool, dt, can_skip, |p, v| flight.advance(p, v, dt)),
+        _ => advance_old(pool, dt, can_skip, parallel, |p, v| flight.advance(p, v, dt)),
     }
     let first_new = pool.first_new.min(pool.len());
     for i in first_new..pool.len() {
@@ -157,25 +158,50 @@ pub fn integrate_particles(
     }
 }
 
-#[inline(always)]
+/// Particles integrated per parallel job.
+const INTEGRATE_CHUNK: usize = 4096;
+
+/// Flies every particle from earlier steps, in chunks; collects the collision candidates in index order.
 fn advance_old(
     pool: &mut crate::particles::ParticlePool,
     dt: f64,
     can_skip: bool,
-    f: impl Fn(DVec3, DVec3) -> (DVec3, DVec3),
+    parallel: bool,
+    f: impl Fn(DVec3, DVec3) -> (DVec3, DVec3) + Sync,
 ) {
+    use crate::parallel::{run_in_order, split_lengths};
     let n = pool.first_new.min(pool.len());
-    for i in 0..n {
-        let (p, v) = f(pool.position[i], pool.velocity[i]);
-        if can_skip && pool.safe_time[i] > dt {
-            pool.position[i] = p;
-            pool.velocity[i] = v;
-            pool.safe_time[i] -= dt;
-        } else {
-            pool.end_position[i] = p;
-            pool.end_velocity[i] = v;
-            pool.candidates.push(i as u32);
-        }
+    let lengths: Vec<usize> = (0..n).step_by(INTEGRATE_CHUNK).map(|s| INTEGRATE_CHUNK.min(n - s)).collect();
+    let f = &f;
+    let jobs: Vec<_> = split_lengths(&mut pool.position[..n], &lengths)
+        .into_iter()
+        .zip(split_lengths(&mut pool.velocity[..n], &lengths))
+        .zip(split_lengths(&mut pool.end_position[..n], &lengths))
+        .zip(split_lengths(&mut pool.end_velocity[..n], &lengths))
+        .zip(split_lengths(&mut pool.safe_time[..n], &lengths))
+        .enumerate()
+        .map(|(k, ((((pos, vel), end_p), end_v), safe))| {
+            move || {
+                let base = k * INTEGRATE_CHUNK;
+                let mut candidates = Vec::new();
+                let rows =
+                    pos.iter_mut().zip(vel.iter_mut()).zip(end_p.iter_mut()).zip(end_v.iter_mut()).zip(safe.iter_mut());
+                for (j, ((((pos, vel), end_p), end_v), safe)) in rows.enumerate() {
+                    let (p, v) = f(*pos, *vel);
+                    if can_skip && *safe > dt {
+                        (*pos, *vel) = (p, v);
+                        *safe -= dt;
+                    } else {
+                        (*end_p, *end_v) = (p, v);
+                        candidates.push((base + j) as u32);
+                    }
+                }
+                candidates
+            }
+        })
+        .collect();
+    for chunk in run_in_order(jobs, parallel) {
+        pool.candidates.extend(chunk);
     }
 }
 

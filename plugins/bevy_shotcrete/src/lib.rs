@@ -44,6 +44,7 @@ pub mod heightfield;
 pub mod integrator;
 pub mod ledger;
 pub mod material;
+pub mod parallel;
 pub mod particles;
 pub mod rng;
 pub mod scene;

@@ -70,6 +70,7 @@ pub struct SimulationSpec {
     pub skip_free_flight: bool,
     pub detachment_interval_s: f64,
     pub detach_speed_m_s: f64,
+    pub parallel: bool,
 }
 
 impl Default for SimulationSpec {
@@ -91,6 +92,7 @@ impl Default for SimulationSpec {
             skip_free_flight: s.skip_free_flight,
             detachment_interval_s: s.detachment_interval_s,
             detach_speed_m_s: s.detach_speed_m_s,
+            parallel: s.parallel,
         }
     }
 }
@@ -110,6 +112,7 @@ impl SimulationSpec {
             skip_free_flight: self.skip_free_flight,
             detachment_interval_s: self.detachment_interval_s,
             detach_speed_m_s: self.detach_speed_m_s,
+            parallel: self.parallel,
         }
     }
 

@@ -80,6 +80,8 @@ pub struct SimulationSettings {
     pub detachment_interval_s: f64,
     /// Speed at which detached material leaves the layer, along its normal.
     pub detach_speed_m_s: f64,
+    /// Spread the per-particle work over the compute task pool. Results are the same bits either way.
+    pub parallel: bool,
 }
 
 impl Default for SimulationSettings {
@@ -97,6 +99,7 @@ impl Default for SimulationSettings {
             skip_free_flight: true,
             detachment_interval_s: 0.01,
             detach_speed_m_s: 0.05,
+            parallel: true,
         }
     }
 }
