@@ -1,12 +1,14 @@
 //! `shotcrete`: the command-line runner of the bevy_shotcrete simulation.
 //!
 //! - `shotcrete run [SCENE] [--out DIR]` simulates a scene headless and writes its results;
-//! - `shotcrete bench [SCENE]` times a scene's simulation (release builds) without writing files.
+//! - `shotcrete bench [SCENE]` times a scene's simulation (release builds) without writing files;
+//! - `shotcrete sweep [SCENE]` charts speed against accuracy over the method choices.
 //!
 //! Exit status: 0 on success, 2 for bad input (arguments or scene), 1 when results cannot be written,
 //! 130 when Ctrl-C or SIGTERM stopped the run (its results so far are written, the report marked partial).
 
 mod runner;
+mod sweep;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -63,6 +65,17 @@ enum Command {
         #[command(flatten)]
         overrides: Overrides,
     },
+    /// Speed against accuracy: runs the scene over the method choices and writes sweep.csv, sweep.svg and
+    /// sweep.png (release builds).
+    Sweep {
+        #[arg(default_value = "scenes/sweep.ron")]
+        scene: PathBuf,
+        #[arg(long, default_value = "out/sweep")]
+        out: PathBuf,
+        /// Fewer points and a lighter reference.
+        #[arg(long)]
+        quick: bool,
+    },
 }
 
 fn main() -> ExitCode {
@@ -70,6 +83,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Run { scene, out, overrides, quiet } => runner::run(&scene, out, &overrides, quiet),
         Command::Bench { scene, repeat, overrides } => runner::bench(&scene, repeat, &overrides).map(|()| false),
+        Command::Sweep { scene, out, quick } => sweep::sweep(&scene, &out, quick).map(|_| false),
     };
     match result {
         Ok(false) => ExitCode::SUCCESS,
