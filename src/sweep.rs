@@ -258,17 +258,8 @@ where
         .y_desc("misplaced volume on the wall / emitted volume")
         .draw()
         .map_err(err)?;
-    let groups = [
-        "dt/Euler",
-        "dt/semi-implicit",
-        "dt/analytic",
-        "drag",
-        "stability",
-        "rate",
-        "cell size",
-        "splat",
-        "skipping",
-    ];
+    let groups =
+        ["dt/Euler", "dt/semi-implicit", "dt/analytic", "drag", "stability", "rate", "cell size", "splat", "skipping"];
     for (k, group) in groups.iter().enumerate() {
         let colour = Palette99::pick(k).to_rgba();
         let series: Vec<(f64, f64)> =

@@ -288,3 +288,78 @@ fn parallel_and_sequential_runs_give_the_same_bits() {
     assert!(a.2 == b.2, "airborne particles differ (same order expected)");
     assert!(a.0 == b.0, "heightfields differ");
 }
+
+#[test]
+fn particles_coming_to_rest_on_a_rebounding_floor_neither_leak_nor_jitter() {
+    // A floor that always rebounds (restitution 0.5 normal, 0.9 tangential): particles dropped onto it
+    // bounce lower and lower until the impacts of one step run out and they adhere. None may ever pass
+    // below the floor or climb above the height they fell from.
+    let mut app =
+        app(SimulationSettings { dt_s: 0.001, ..Default::default() }, bevy::math::DVec3::new(0.0, -9.81, 0.0));
+    spawn_at(
+        &mut app,
+        Transform::from_rotation(Quat::from_rotation_x(-std::f32::consts::FRAC_PI_2)),
+        SpraySurface {
+            shape: SurfaceShape::Rectangle { size_m: (10.0, 10.0) },
+            material: material(vec![(0.0, 1.0)], 0.5, 0.9),
+            cell_size_m: 0.1,
+        },
+    );
+    let tip = Transform::from_xyz(0.0, 0.1, 0.0).looking_to(Vec3::new(0.3, -1.0, 0.0), Vec3::X);
+    let mut nozzle = pencil(0.5, 5000.0);
+    nozzle.spread_deg = 60.0;
+    let nozzle = spawn_at(&mut app, tip, nozzle);
+    steps(app.world_mut(), 20);
+    app.world_mut().get_mut::<Nozzle>(nozzle).unwrap().enabled = false;
+    // The floor as the simulation sees it: its pose passes through an f32 quaternion, so it is level only
+    // to about 1e-8 rad; "below" is measured against that plane.
+    let frame = *app.world().resource::<bevy_shotcrete::SurfaceIndex>().surfaces[0].shape.frame();
+    for _ in 0..3000 {
+        steps(app.world_mut(), 1);
+        for p in &app.world().resource::<ParticlePool>().position {
+            let height = (*p - frame.origin).dot(frame.z);
+            assert!(height > 0.0, "a particle leaked through the floor: {p}, {height} m");
+            assert!(height < 0.12, "a particle gained height: {p}");
+        }
+    }
+    let ledger = app.world().resource::<MassLedger>();
+    assert_eq!(app.world().resource::<ParticlePool>().len(), 0, "all have come to rest");
+    assert_eq!(ledger.escaped_particles, 0);
+    // From 1.5 m/s each impact halves the normal speed: about five bounces before 0.05 m/s, the rest speed.
+    assert!(ledger.rebound_events >= 3 * ledger.emitted_particles, "they bounced several times first");
+}
+
+#[test]
+fn a_tunnel_two_kilometres_from_the_origin_gives_the_same_deposit() {
+    let at = |offset: f64| {
+        let mut scene = quick(scene("tunnel.ron"), 0.4, 0.3);
+        let shift = |t: &mut (f64, f64, f64)| t.0 += offset;
+        for s in &mut scene.surfaces {
+            shift(&mut s.pose.translation);
+        }
+        for n in &mut scene.nozzles {
+            shift(&mut n.pose.translation);
+            if let Some(target) = &mut n.pose.look_at {
+                shift(target);
+            }
+        }
+        if let Some(b) = &mut scene.simulation.bounds {
+            shift(&mut b.min);
+            shift(&mut b.max);
+        }
+        let mut app = simulated(&scene);
+        let world = app.world_mut();
+        let mut q = world.query::<(&Name, &Heightfield)>();
+        let lining = q.iter(world).find(|(n, _)| n.as_str() == "lining").unwrap().1.clone();
+        (lining, world.resource::<MassLedger>().clone())
+    };
+    let (near, ledger_near) = at(0.0);
+    let (far, ledger_far) = at(2000.0);
+    assert_eq!(ledger_near.emitted_particles, ledger_far.emitted_particles);
+    // Poses pass through f32 transforms (0.1 mm steps at 2 km): the deposit may differ only by that.
+    let misplaced: f64 = near.thickness.iter().zip(&far.thickness).map(|(a, b)| (a - b).abs()).sum::<f64>();
+    let total: f64 = near.thickness.iter().sum();
+    assert!(misplaced / total < 0.02, "{:.4} of the lining deposit moved", misplaced / total);
+    let rel = (ledger_near.deposited_mass_kg - ledger_far.deposited_mass_kg).abs() / ledger_near.deposited_mass_kg;
+    assert!(rel < 0.01, "deposited mass differs by {rel}");
+}

@@ -7,7 +7,9 @@
 //! - adhere (probability `1 - p`): the particle stops at the hit point and is queued for deposition;
 //! - rebound (probability `p`): the velocity is reflected and scaled by restitution, the particle is moved
 //!   [`CONTACT_OFFSET`] off the surface, and the rest of the step is flown and tested again, so several
-//!   impacts in one step are possible. At the `max_impacts_per_step`-th impact in one step the particle
+//!   impacts in one step are possible. An impact slower than `rest_speed_m_s` along the normal adheres:
+//!   the particle comes to rest instead of bouncing ever lower, a micro-bounce each step (jitter). At the
+//!   `max_impacts_per_step`-th impact in one step the particle
 //!   adheres whatever the draw (so a particle trapped between surfaces cannot loop forever).
 
 use bevy::ecs::prelude::*;
@@ -73,6 +75,15 @@ pub fn earliest_hit(index: &SurfaceIndex, p0: DVec3, p1: DVec3) -> Option<(u32, 
     best
 }
 
+/// When an impact ends in adhesion whatever the rebound draw.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ContactLimits {
+    /// The impact that makes this many in one step adheres.
+    pub max_impacts: u32,
+    /// An impact slower than this along the normal adheres: the particle comes to rest.
+    pub rest_speed_m_s: f64,
+}
+
 /// The result of one particle's step.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StepOutcome {
@@ -96,7 +107,7 @@ pub fn resolve_step(
     mut end_v: DVec3,
     mut tau: f64,
     rng: &mut ParticleRng,
-    max_impacts: u32,
+    limits: ContactLimits,
     thickness_at: impl Fn(u32, DVec2) -> f64,
     mut on_rebound: impl FnMut(u32),
 ) -> StepOutcome {
@@ -115,7 +126,8 @@ pub fn resolve_step(
             Some(_) => material.rebound_probability_on(angle, thickness_at(k, hit.uv)),
         };
         let draw = rng.next_f64();
-        if impacts >= max_impacts || draw >= p_rebound {
+        let resting = v_hit.dot(hit.normal).abs() < limits.rest_speed_m_s;
+        if impacts >= limits.max_impacts || resting || draw >= p_rebound {
             return StepOutcome { position: hit.point, velocity: v_hit, adhered: Some((k, hit.uv, hit.front)) };
         }
         on_rebound(k);
@@ -161,7 +173,8 @@ pub fn collide_particles(
     pending.rebounds.clear();
     pending.rebounds.resize(index.surfaces.len(), 0);
     let dt = settings.dt_s;
-    let max_impacts = settings.max_impacts_per_step.max(1);
+    let limits =
+        ContactLimits { max_impacts: settings.max_impacts_per_step.max(1), rest_speed_m_s: settings.rest_speed_m_s };
     let (lo, hi) = match settings.bounds {
         Some(b) => (DVec3::from(b.min), DVec3::from(b.max)),
         None => (DVec3::NEG_INFINITY, DVec3::INFINITY),
@@ -228,7 +241,7 @@ pub fn collide_particles(
                             end_velocity[i],
                             tau,
                             &mut rng,
-                            max_impacts,
+                            limits,
                             thickness_at,
                             |k| out.rebounds.push(k),
                         );

@@ -67,6 +67,7 @@ pub struct SimulationSpec {
     pub max_lifetime_s: f64,
     pub splat: Splat,
     pub max_impacts_per_step: u32,
+    pub rest_speed_m_s: f64,
     pub skip_free_flight: bool,
     pub detachment_interval_s: f64,
     pub detach_speed_m_s: f64,
@@ -89,6 +90,7 @@ impl Default for SimulationSpec {
             max_lifetime_s: s.max_lifetime_s,
             splat: s.splat,
             max_impacts_per_step: s.max_impacts_per_step,
+            rest_speed_m_s: s.rest_speed_m_s,
             skip_free_flight: s.skip_free_flight,
             detachment_interval_s: s.detachment_interval_s,
             detach_speed_m_s: s.detach_speed_m_s,
@@ -109,6 +111,7 @@ impl SimulationSpec {
             seed: self.seed,
             splat: self.splat,
             max_impacts_per_step: self.max_impacts_per_step,
+            rest_speed_m_s: self.rest_speed_m_s,
             skip_free_flight: self.skip_free_flight,
             detachment_interval_s: self.detachment_interval_s,
             detach_speed_m_s: self.detach_speed_m_s,
@@ -422,6 +425,7 @@ impl Scene {
         v.range("simulation.max_lifetime_s", s.max_lifetime_s, 1e-3, 1e6, "s");
         v.range("simulation.detachment_interval_s", s.detachment_interval_s, 0.0, 1e3, "s");
         v.range("simulation.detach_speed_m_s", s.detach_speed_m_s, 0.0, 100.0, "m/s");
+        v.range("simulation.rest_speed_m_s", s.rest_speed_m_s, 0.0, 100.0, "m/s");
         if s.pool_capacity < 1 || s.pool_capacity > MAX_POOL_CAPACITY {
             v.push("simulation.pool_capacity", format!("{} is outside [1, {MAX_POOL_CAPACITY}]", s.pool_capacity));
         }

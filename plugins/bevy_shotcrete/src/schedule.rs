@@ -73,6 +73,8 @@ pub struct SimulationSettings {
     pub splat: Splat,
     /// Impacts one particle may have in one step; at the last one it adheres.
     pub max_impacts_per_step: u32,
+    /// An impact slower than this along the surface normal adheres (the particle comes to rest).
+    pub rest_speed_m_s: f64,
     /// Skip the collision test of steps a particle provably cannot end near any surface, bound or its
     /// lifetime in (a conservative time-to-contact bound; results are identical either way, only faster).
     pub skip_free_flight: bool,
@@ -96,6 +98,7 @@ impl Default for SimulationSettings {
             seed: 0,
             splat: Splat::Bilinear,
             max_impacts_per_step: 16,
+            rest_speed_m_s: 0.05,
             skip_free_flight: true,
             detachment_interval_s: 0.01,
             detach_speed_m_s: 0.05,
