@@ -86,7 +86,7 @@ impl SeedFill {
             self.generation = 0;
         }
         let first_region_stamp = 2 * (self.generation + 1);
-        let in_region_this_scan = |m: u32| m >= first_region_stamp && m % 2 == 0;
+        let in_region_this_scan = |m: u32| m >= first_region_stamp && m.is_multiple_of(2);
         let neighbours = |c: usize| {
             let (i, j) = (c % nu, c / nu);
             [(i > 0).then(|| c - 1), (i + 1 < nu).then(|| c + 1), (j > 0).then(|| c - nu), (j + 1 < nv).then(|| c + nu)]
@@ -110,6 +110,8 @@ impl SeedFill {
                 } else {
                     neighbours(c).map(|n| h[n]).fold(f64::INFINITY, f64::min)
                 };
+                // Written so that a NaN thickness never seeds a failure.
+                #[allow(clippy::neg_cmp_op_on_partial_ord)]
                 if !(h[c] - low > limit) {
                     continue;
                 }
@@ -176,7 +178,7 @@ pub fn detach_layers(
     mut surfaces: Query<(&SpraySurface, &mut Heightfield, &mut SurfaceTally, &mut SeedFill)>,
 ) {
     let every = ((settings.detachment_interval_s / settings.dt_s).round() as u64).max(1);
-    if (clock.steps + 1) % every != 0 {
+    if !(clock.steps + 1).is_multiple_of(every) {
         return;
     }
     let now = clock.time_s + settings.dt_s;

@@ -354,6 +354,7 @@ impl Scene {
                 if let Some(c) = cohesion {
                     // Infinite h_max is allowed: it switches failure off.
                     for (k, h) in [("h_max_wall_m", c.h_max_wall_m), ("h_max_overhead_m", c.h_max_overhead_m)] {
+                        #[allow(clippy::neg_cmp_op_on_partial_ord)] // NaN fails too
                         if !(h > 0.0) {
                             v.push(
                                 &format!("{f}.cohesion.{k}"),
