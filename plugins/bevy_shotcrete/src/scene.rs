@@ -23,10 +23,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::emission::{ConeDistribution, Flow, Nozzle, NozzleMotion};
 use crate::geometry::SurfaceShape;
-use crate::heightfield::{Splat, grid_size};
-use crate::integrator::{Drag, Gravity, Integrator};
+use crate::heightfield::grid_size;
+use crate::integrator::{Drag, Gravity};
 use crate::material::{Cohesion, Cushion, MaterialPreset, Rebound, ReboundCurve, Restitution, SurfaceMaterial};
-use crate::schedule::{Bounds, SimulationSettings};
+use crate::schedule::SimulationSettings;
 use crate::surface::SpraySurface;
 
 /// The most cells one heightfield may have (4096 x 4096).
@@ -41,7 +41,10 @@ pub const MAX_POOL_CAPACITY: usize = 20_000_000;
 #[serde(deny_unknown_fields)]
 pub struct Scene {
     #[serde(default)]
-    pub simulation: SimulationSpec,
+    pub simulation: SimulationSettings,
+    /// The acceleration of gravity in m/s^2 (world frame, Y up).
+    #[serde(default = "default_gravity")]
+    pub gravity: (f64, f64, f64),
     #[serde(default)]
     pub materials: BTreeMap<String, MaterialSpec>,
     #[serde(default)]
@@ -52,77 +55,9 @@ pub struct Scene {
     pub nozzles: Vec<NozzleSpec>,
 }
 
-/// The simulation settings of a scene.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct SimulationSpec {
-    pub dt_s: f64,
-    pub duration_s: f64,
-    pub seed: u64,
-    pub pool_capacity: usize,
-    pub integrator: Integrator,
-    pub gravity: (f64, f64, f64),
-    pub drag: Drag,
-    pub bounds: Option<Bounds>,
-    pub max_lifetime_s: f64,
-    pub splat: Splat,
-    pub max_impacts_per_step: u32,
-    pub rest_speed_m_s: f64,
-    pub skip_free_flight: bool,
-    pub detachment_interval_s: f64,
-    pub detach_speed_m_s: f64,
-    pub parallel: bool,
-}
-
-impl Default for SimulationSpec {
-    fn default() -> Self {
-        let s = SimulationSettings::default();
-        let g = Gravity::default().0;
-        Self {
-            dt_s: s.dt_s,
-            duration_s: 10.0,
-            seed: s.seed,
-            pool_capacity: s.pool_capacity,
-            integrator: s.integrator,
-            gravity: (g.x, g.y, g.z),
-            drag: s.drag,
-            bounds: s.bounds,
-            max_lifetime_s: s.max_lifetime_s,
-            splat: s.splat,
-            max_impacts_per_step: s.max_impacts_per_step,
-            rest_speed_m_s: s.rest_speed_m_s,
-            skip_free_flight: s.skip_free_flight,
-            detachment_interval_s: s.detachment_interval_s,
-            detach_speed_m_s: s.detach_speed_m_s,
-            parallel: s.parallel,
-        }
-    }
-}
-
-impl SimulationSpec {
-    pub fn settings(&self) -> SimulationSettings {
-        SimulationSettings {
-            dt_s: self.dt_s,
-            integrator: self.integrator,
-            drag: self.drag,
-            bounds: self.bounds,
-            max_lifetime_s: self.max_lifetime_s,
-            pool_capacity: self.pool_capacity,
-            seed: self.seed,
-            splat: self.splat,
-            max_impacts_per_step: self.max_impacts_per_step,
-            rest_speed_m_s: self.rest_speed_m_s,
-            skip_free_flight: self.skip_free_flight,
-            detachment_interval_s: self.detachment_interval_s,
-            detach_speed_m_s: self.detach_speed_m_s,
-            parallel: self.parallel,
-        }
-    }
-
-    /// Whole steps in the duration.
-    pub fn step_count(&self) -> u64 {
-        (self.duration_s / self.dt_s).round().max(0.0) as u64
-    }
+fn default_gravity() -> (f64, f64, f64) {
+    let g = Gravity::default().0;
+    (g.x, g.y, g.z)
 }
 
 /// A material: a bundled preset or one given in full.
@@ -433,7 +368,7 @@ impl Scene {
         if s.max_impacts_per_step < 1 || s.max_impacts_per_step > 1000 {
             v.push("simulation.max_impacts_per_step", format!("{} is outside [1, 1000]", s.max_impacts_per_step));
         }
-        v.vec3("simulation.gravity", s.gravity, 1000.0);
+        v.vec3("gravity", self.gravity, 1000.0);
         match s.drag {
             Drag::None => {}
             Drag::Linear { rate_per_s } => v.range("simulation.drag.rate_per_s", rate_per_s, 0.0, 1e6, "1/s"),
@@ -629,8 +564,8 @@ pub struct SpawnedScene {
 /// `GlobalTransform` is set at once, so a step can run before the next transform propagation).
 /// The scene must have passed [`Scene::validate`].
 pub fn spawn_scene(world: &mut World, scene: &Scene) -> SpawnedScene {
-    world.insert_resource(scene.simulation.settings());
-    world.insert_resource(Gravity(DVec3::from(scene.simulation.gravity)));
+    world.insert_resource(scene.simulation.clone());
+    world.insert_resource(Gravity(DVec3::from(scene.gravity)));
     let materials: BTreeMap<&str, SurfaceMaterial> =
         scene.materials.iter().map(|(k, m)| (k.as_str(), m.material())).collect();
     let mut spawned = SpawnedScene::default();

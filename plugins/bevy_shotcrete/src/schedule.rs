@@ -59,6 +59,9 @@ pub struct Bounds {
 pub struct SimulationSettings {
     /// Time step in seconds.
     pub dt_s: f64,
+    /// How long a headless run simulates (the CLI's runs, [`SimulationSettings::step_count`]); the
+    /// [`SimulationDrive::FollowTime`] drive runs for as long as the app does.
+    pub duration_s: f64,
     pub integrator: Integrator,
     pub drag: Drag,
     /// Particles leaving these bounds are retired as escaped. `None`: no bounds.
@@ -90,6 +93,7 @@ impl Default for SimulationSettings {
     fn default() -> Self {
         Self {
             dt_s: 0.001,
+            duration_s: 10.0,
             integrator: Integrator::Analytic,
             drag: Drag::None,
             bounds: None,
@@ -104,6 +108,13 @@ impl Default for SimulationSettings {
             detach_speed_m_s: 0.05,
             parallel: true,
         }
+    }
+}
+
+impl SimulationSettings {
+    /// Whole steps in the duration.
+    pub fn step_count(&self) -> u64 {
+        (self.duration_s / self.dt_s).round().max(0.0) as u64
     }
 }
 
