@@ -43,7 +43,9 @@ fn gravity_flight_follows_the_parabola_with_the_exact_integrator() {
 /// Fires `n` particles at `angle_deg` from the normal at a wall with no gravity and returns the wall's
 /// tally (rebounded particles fly away for good).
 fn fire_at_wall(angle_deg: f32, material: SurfaceMaterial, n: u64) -> (SurfaceTally, App) {
-    let mut app = app(no_gravity_settings(0.001), bevy::math::DVec3::ZERO);
+    // Without skipping, rebounded particles stay in the pool (they would be retired early as unreachable).
+    let settings = SimulationSettings { skip_free_flight: false, ..no_gravity_settings(0.001) };
+    let mut app = app(settings, bevy::math::DVec3::ZERO);
     let wall = spawn_at(
         &mut app,
         Transform::IDENTITY,
@@ -253,6 +255,8 @@ fn rebar_casts_a_shadow_on_the_wall_behind_it() {
 
 #[test]
 fn skipping_provably_free_flight_changes_no_result() {
+    // With skip_free_flight the collision tests of provably free steps are skipped and particles that can
+    // never reach a surface again are retired early: nothing that lands may change.
     let run = |skip: bool| {
         let mut scene = quick(scene("rebar.ron"), 0.4, 0.2);
         scene.simulation.skip_free_flight = skip;
@@ -265,9 +269,18 @@ fn skipping_provably_free_flight_changes_no_result() {
         (fields, world.resource::<MassLedger>().clone(), airborne)
     };
     let (with, without) = (run(true), run(false));
-    assert!(with.1 == without.1, "ledgers differ: {:?} vs {:?}", with.1, without.1);
-    assert!(with.2 == without.2, "airborne particles differ");
     assert!(with.0 == without.0, "heightfields differ");
+    let (a, b) = (&with.1, &without.1);
+    assert_eq!(
+        (a.emitted_particles, a.rebound_events, a.deposited_mass_kg),
+        (b.emitted_particles, b.rebound_events, b.deposited_mass_kg)
+    );
+    assert!(a.unreachable_particles > 0 && b.unreachable_particles == 0);
+    // Each early-retired particle is, without skipping, still airborne or retired later out of bounds;
+    // every particle still airborne with skipping is airborne without it too, bit for bit.
+    let later_out = b.out_of_bounds_particles - a.out_of_bounds_particles;
+    assert_eq!(with.2.len() as u64 + a.unreachable_particles, without.2.len() as u64 + later_out);
+    assert!(with.2.iter().all(|p| without.2.binary_search(p).is_ok()), "an airborne particle differs");
 }
 
 #[test]

@@ -265,6 +265,8 @@ pub fn collide_particles(
                         Fate::OutOfBounds
                     } else if age > max_age {
                         Fate::Expired
+                    } else if can_skip && index.unreachable(step.position, step.velocity, g) {
+                        Fate::Unreachable
                     } else {
                         continue;
                     };

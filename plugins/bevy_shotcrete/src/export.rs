@@ -90,6 +90,8 @@ pub struct RunReport {
     pub escaped_particles: u64,
     pub escaped_mass_kg: f64,
     pub out_of_bounds_particles: u64,
+    /// Retired early because they could never reach a surface again.
+    pub unreachable_particles: u64,
     pub expired_particles: u64,
     pub rebound_events: u64,
     /// Mass shed by cohesion failure (counted as airborne while it falls, deposited where it lands).
@@ -164,6 +166,7 @@ impl RunReport {
             escaped_particles: ledger.escaped_particles,
             escaped_mass_kg: ledger.escaped_mass_kg,
             out_of_bounds_particles: ledger.out_of_bounds_particles,
+            unreachable_particles: ledger.unreachable_particles,
             expired_particles: ledger.expired_particles,
             rebound_events: ledger.rebound_events,
             fallout_mass_kg: ledger.fallout_mass_kg,

@@ -49,6 +49,8 @@ pub struct MassLedger {
     pub escaped_particles: u64,
     pub escaped_mass_kg: f64,
     pub out_of_bounds_particles: u64,
+    /// Retired early: falling or flying away from every surface, they could never reach one.
+    pub unreachable_particles: u64,
     pub expired_particles: u64,
     pub rebound_events: u64,
     /// Cohesion failures, and the mass they shed from surfaces (airborne while it falls, deposited where
@@ -73,15 +75,15 @@ pub fn retire_particles(mut pool: ResMut<ParticlePool>, mut ledger: ResMut<MassL
     for &i in &pool.retiring {
         let i = i as usize;
         let fate = pool.fate[i];
-        if matches!(fate, Fate::OutOfBounds | Fate::Expired) {
-            ledger.escaped_particles += 1;
-            ledger.escaped_mass_kg += pool.mass[i];
-            if fate == Fate::OutOfBounds {
-                ledger.out_of_bounds_particles += 1;
-            } else {
-                ledger.expired_particles += 1;
-            }
-        }
+        let counter = match fate {
+            Fate::OutOfBounds => &mut ledger.out_of_bounds_particles,
+            Fate::Expired => &mut ledger.expired_particles,
+            Fate::Unreachable => &mut ledger.unreachable_particles,
+            Fate::Flying | Fate::Adhered => continue,
+        };
+        *counter += 1;
+        ledger.escaped_particles += 1;
+        ledger.escaped_mass_kg += pool.mass[i];
     }
     pool.remove_retiring();
 }

@@ -18,6 +18,8 @@ pub enum Fate {
     OutOfBounds = 2,
     /// Outlived the maximum lifetime this step.
     Expired = 3,
+    /// Provably can never reach any surface again (retired early, as escaped).
+    Unreachable = 4,
 }
 
 /// The state of one new particle.

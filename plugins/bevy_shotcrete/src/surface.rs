@@ -99,6 +99,8 @@ pub struct SurfaceIndex {
     pub plane_surfaces: Vec<u32>,
     /// The cylinders, in a bounding-volume hierarchy.
     pub cylinder_tree: CylinderTree,
+    /// A box around every surface.
+    pub all: Option<Aabb>,
 }
 
 impl SurfaceIndex {
@@ -165,6 +167,19 @@ impl SurfaceIndex {
         (t * (1.0 - 1e-6)).max(0.0)
     }
 
+    /// Whether a particle at `p` with velocity `v` can never reach any surface again: on some axis it is
+    /// outside the box of all surfaces and moving away (or still), with gravity along that axis zero or
+    /// pulling it farther away. Gravity and drag act on each axis separately and drag never reverses a
+    /// velocity component, so in the exact flight (and explicit Euler without drag) that axis only ever
+    /// widens the gap.
+    pub fn unreachable(&self, p: DVec3, v: DVec3, g: DVec3) -> bool {
+        let Some(b) = self.all else { return false };
+        (0..3).any(|a| {
+            let (x, vx, gx) = (p[a], v[a], g[a]);
+            (x < b.min[a] && vx <= 0.0 && gx <= 0.0) || (x > b.max[a] && vx >= 0.0 && gx >= 0.0)
+        })
+    }
+
     /// Rebuilds the plane list and the cylinder tree from `surfaces`.
     pub fn refresh_broad_phase(&mut self) {
         self.planes.clear();
@@ -187,6 +202,8 @@ impl SurfaceIndex {
             }
         }
         self.cylinder_tree = CylinderTree::new(cylinders);
+        self.all =
+            self.surfaces.iter().map(|s| s.aabb).reduce(|a, b| Aabb { min: a.min.min(b.min), max: a.max.max(b.max) });
     }
 
     /// Builds the entry of one surface.
