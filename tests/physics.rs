@@ -376,3 +376,27 @@ fn a_tunnel_two_kilometres_from_the_origin_gives_the_same_deposit() {
     let rel = (ledger_near.deposited_mass_kg - ledger_far.deposited_mass_kg).abs() / ledger_near.deposited_mass_kg;
     assert!(rel < 0.01, "deposited mass differs by {rel}");
 }
+
+#[test]
+fn a_surface_moved_into_the_path_of_skipping_particles_is_still_hit() {
+    // Particles fly toward a far wall, provably free for many steps; a second wall is then moved into
+    // their path. Their collision-free time was bounded against the old layout and must not carry over.
+    let mut app = app(no_gravity_settings(0.001), bevy::math::DVec3::ZERO);
+    let far = SpraySurface {
+        shape: SurfaceShape::Rectangle { size_m: (4.0, 4.0) },
+        material: MaterialPreset::CatchPlane.material(),
+        cell_size_m: 0.1,
+    };
+    spawn_at(&mut app, Transform::from_xyz(0.0, 0.0, -5.0), far.clone());
+    let near = spawn_at(&mut app, Transform::from_xyz(0.0, 0.0, -50.0), far);
+    let nozzle = spawn_at(&mut app, Transform::IDENTITY, pencil(10.0, 1000.0));
+    steps(app.world_mut(), 10);
+    app.world_mut().get_mut::<Nozzle>(nozzle).unwrap().enabled = false;
+    steps(app.world_mut(), 5);
+    // The particles are between z = -0.15 and 0; move the second wall to z = -1 in front of them.
+    let moved = Transform::from_xyz(0.0, 0.0, -1.0);
+    app.world_mut().entity_mut(near).insert((moved, GlobalTransform::from(moved)));
+    steps(app.world_mut(), 300);
+    let tally = app.world().get::<SurfaceTally>(near).unwrap();
+    assert_eq!(tally.deposited_particles, 10, "every particle struck the wall moved into its path");
+}

@@ -101,6 +101,9 @@ pub struct SurfaceIndex {
     pub cylinder_tree: CylinderTree,
     /// A box around every surface.
     pub all: Option<Aabb>,
+    /// Whether the surfaces have changed since they were first indexed (moved, edited, added or removed).
+    /// Early retirement of unreachable particles assumes surfaces at rest and is off once this is set.
+    pub changed_since_start: bool,
 }
 
 impl SurfaceIndex {
@@ -172,7 +175,11 @@ impl SurfaceIndex {
     /// pulling it farther away. Gravity and drag act on each axis separately and drag never reverses a
     /// velocity component, so in the exact flight (and explicit Euler without drag) that axis only ever
     /// widens the gap.
+    /// Surfaces that move would invalidate this, so it answers false once any surface has changed.
     pub fn unreachable(&self, p: DVec3, v: DVec3, g: DVec3) -> bool {
+        if self.changed_since_start {
+            return false;
+        }
         let Some(b) = self.all else { return false };
         (0..3).any(|a| {
             let (x, vx, gx) = (p[a], v[a], g[a]);
@@ -227,6 +234,7 @@ type SurfaceChanged = (With<SpraySurface>, Or<(Changed<SpraySurface>, Changed<Gl
 /// Rebuilds the index when surfaces change, and sizes heightfields to their surfaces.
 pub fn sync_surfaces(
     mut index: ResMut<SurfaceIndex>,
+    mut pool: ResMut<crate::particles::ParticlePool>,
     mut ledger: ResMut<crate::ledger::MassLedger>,
     mut removed: RemovedComponents<SpraySurface>,
     changed: Query<(), SurfaceChanged>,
@@ -238,6 +246,11 @@ pub fn sync_surfaces(
         && index.surfaces.len() + ledger.faults.surfaces_rejected as usize == surfaces.iter().len()
     {
         return;
+    }
+    // Every particle's collision-free time was bounded against the old surfaces: test them all again.
+    if !index.surfaces.is_empty() {
+        index.changed_since_start = true;
+        pool.safe_time.fill(0.0);
     }
     index.surfaces.clear();
     let mut rejected = 0;
