@@ -4,6 +4,7 @@
 //! capacity allocated once. A particle's index is its slot for the current step only: retirement compacts
 //! the arrays in order, so the arrangement (and with it every result) depends on nothing but the seed.
 
+use bevy::ecs::change_detection::DetectChanges;
 use bevy::ecs::resource::Resource;
 use bevy::math::DVec3;
 
@@ -172,13 +173,18 @@ impl ParticlePool {
     }
 }
 
-/// Brings the pool's capacity up to date with the settings and opens the step.
+/// Brings the pool's capacity up to date with the settings and opens the step. When the settings or
+/// gravity change, every particle's collision-free time (bounded with the old ones) is dropped.
 pub fn prepare_pool(
     settings: bevy::ecs::system::Res<crate::schedule::SimulationSettings>,
+    gravity: bevy::ecs::system::Res<crate::integrator::Gravity>,
     mut pool: bevy::ecs::system::ResMut<ParticlePool>,
 ) {
     if pool.capacity() != settings.pool_capacity {
         pool.set_capacity(settings.pool_capacity);
+    }
+    if settings.is_changed() || gravity.is_changed() {
+        pool.safe_time.fill(0.0);
     }
     pool.begin_step();
 }
