@@ -144,17 +144,18 @@ impl Default for SimulationDrive {
     }
 }
 
-/// Runs one simulation step now.
+/// Runs one simulation step now (nothing if the simulation's plugins were not added).
 pub fn step(world: &mut World) {
-    world.run_schedule(ShotcreteSchedule);
+    steps(world, 1);
 }
 
-/// Runs `n` simulation steps now.
+/// Runs `n` simulation steps now (nothing if the simulation's plugins were not added).
 pub fn steps(world: &mut World, n: u64) {
     if n == 0 {
         return;
     }
-    world.schedule_scope(ShotcreteSchedule, |world, schedule| {
+    // Without the plugins there is no schedule, and nothing to step.
+    let _ = world.try_schedule_scope(ShotcreteSchedule, |world, schedule| {
         for _ in 0..n {
             schedule.run(world);
         }
