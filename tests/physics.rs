@@ -34,9 +34,11 @@ fn gravity_flight_follows_the_parabola_with_the_exact_integrator() {
     let v0 = axis * 20.0;
     let g = bevy::math::DVec3::new(0.0, -9.81, 0.0);
     let expected = origin.as_dvec3() + v0 * t + g * (0.5 * t * t);
-    let err = (pool.position[0] - expected).length();
+    let now = app.world().resource::<SimulationClock>().time_s;
+    let (position, velocity) = (pool.position_at(0, now, g), pool.velocity_at(0, now, g));
+    let err = (position - expected).length();
     assert!(err < 1e-6, "position off the parabola by {err} m");
-    let verr = (pool.velocity[0] - (v0 + g * t)).length();
+    let verr = (velocity - (v0 + g * t)).length();
     assert!(verr < 1e-9, "velocity off by {verr} m/s (position {err} m)");
 }
 
@@ -145,8 +147,9 @@ fn no_tunnelling_through_a_thin_wall_however_long_the_step() {
     spawn_at(&mut app, tip, pencil(40.0, 1000.0));
     for _ in 0..20 {
         steps(app.world_mut(), 1);
-        let pool = app.world().resource::<ParticlePool>();
-        for p in &pool.position {
+        let (pool, now) = (app.world().resource::<ParticlePool>(), app.world().resource::<SimulationClock>().time_s);
+        for i in 0..pool.len() {
+            let p = pool.position_at(i, now, bevy::math::DVec3::ZERO);
             assert!(p.z.abs() < 0.025, "a particle escaped the gap: {p}");
         }
     }
@@ -329,8 +332,10 @@ fn particles_coming_to_rest_on_a_rebounding_floor_neither_leak_nor_jitter() {
     let frame = *app.world().resource::<bevy_shotcrete::SurfaceIndex>().surfaces[0].shape.frame();
     for _ in 0..3000 {
         steps(app.world_mut(), 1);
-        for p in &app.world().resource::<ParticlePool>().position {
-            let height = (*p - frame.origin).dot(frame.z);
+        let (pool, now) = (app.world().resource::<ParticlePool>(), app.world().resource::<SimulationClock>().time_s);
+        for i in 0..pool.len() {
+            let p = pool.position_at(i, now, bevy::math::DVec3::new(0.0, -9.81, 0.0));
+            let height = (p - frame.origin).dot(frame.z);
             assert!(height > 0.0, "a particle leaked through the floor: {p}, {height} m");
             assert!(height < 0.12, "a particle gained height: {p}");
         }

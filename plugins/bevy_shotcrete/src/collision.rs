@@ -153,7 +153,7 @@ struct ChunkOutcome {
 
 /// The collision system, over the particles integration left as candidates. It also settles every
 /// other fate of the step: a particle that ends the step outside the bounds (or with a non-finite state)
-/// or older than its lifetime is marked for retirement, and the others get a new `safe_time`. The
+/// or older than its lifetime is marked for retirement, and the others get a new `safe_until_s`. The
 /// candidates are resolved in chunks on the compute task pool; results do not depend on the thread count.
 #[allow(clippy::too_many_arguments)]
 pub fn collide_particles(
@@ -213,21 +213,34 @@ pub fn collide_particles(
     let (end_position, end_velocity, mass, birth) = (&pool.end_position, &pool.end_velocity, &pool.mass, &pool.birth_s);
     let (first_new, new_step_time) = (pool.first_new, &pool.new_step_time);
     let step_time = move |i: usize| if i >= first_new { new_step_time[i - first_new] } else { dt };
+    let t_start = clock.time_s;
+    let anchored = settings.integrator == crate::integrator::Integrator::Analytic
+        && settings.drag == crate::integrator::Drag::None;
     let jobs: Vec<_> = split_lengths(&mut pool.position, &lengths)
         .into_iter()
         .zip(split_lengths(&mut pool.velocity, &lengths))
         .zip(split_lengths(&mut pool.rng, &lengths))
         .zip(split_lengths(&mut pool.fate, &lengths))
-        .zip(split_lengths(&mut pool.safe_time, &lengths))
+        .zip(split_lengths(&mut pool.safe_until_s, &lengths))
+        .zip(split_lengths(&mut pool.anchor_time_s, &lengths))
         .zip(chunks.iter().zip(&starts))
-        .map(|(((((position, velocity), rngs), fates), safe), (&chunk, &start))| {
+        .map(|((((((position, velocity), rngs), fates), safe), anchor), (&chunk, &start))| {
             move || {
                 let mut out = ChunkOutcome::default();
                 for &i in chunk {
                     let i = i as usize;
                     let j = i - start;
                     let tau = step_time(i);
-                    let (p0, p1) = (position[j], end_position[i]);
+                    // The state at the start of this step's flight: the anchored state carried forward to
+                    // the step's start (or the emission state, for a particle emitted in this step).
+                    let since = (t_start - anchor[j]).max(0.0);
+                    let (p0, v0) = if since > 0.0 {
+                        (position[j] + velocity[j] * since + g * (0.5 * since * since), velocity[j] + g * since)
+                    } else {
+                        (position[j], velocity[j])
+                    };
+                    let p1 = end_position[i];
+                    let rebounds_before = out.rebounds.len();
                     let step = if index.cannot_hit(p0, p1) {
                         StepOutcome { position: p1, velocity: end_velocity[i], adhered: None }
                     } else {
@@ -236,7 +249,7 @@ pub fn collide_particles(
                             &flight,
                             index,
                             p0,
-                            velocity[j],
+                            v0,
                             p1,
                             end_velocity[i],
                             tau,
@@ -248,12 +261,16 @@ pub fn collide_particles(
                         rngs[j] = rng.0;
                         step
                     };
-                    position[j] = step.position;
-                    velocity[j] = step.velocity;
+                    // An anchored particle that struck nothing keeps its anchor: its flight goes on along
+                    // the same parabola. Otherwise its state is now that at the end of the step.
+                    if !anchored || step.adhered.is_some() || out.rebounds.len() > rebounds_before {
+                        (position[j], velocity[j], anchor[j]) = (step.position, step.velocity, t_end);
+                    }
                     let age = t_end - birth[i];
                     if can_skip && step.adhered.is_none() {
                         let to_expiry = max_age - age;
-                        safe[j] = index.time_to_reach(step.position, step.velocity, g, dt, bounds).min(to_expiry);
+                        safe[j] =
+                            t_end + index.time_to_reach(step.position, step.velocity, g, dt, bounds).min(to_expiry);
                     }
                     let fate = if let Some((surface, uv, front)) = step.adhered {
                         out.deposits.push(Deposit { surface, uv, mass_kg: mass[i], front });

@@ -119,34 +119,44 @@ impl Flight {
     }
 }
 
-/// The integration system: every particle's flight over this step. A particle whose `safe_time` covers the
-/// whole step (it provably reaches no surface, no bound and not its lifetime: see
-/// [`crate::surface::SurfaceIndex::time_to_reach`]) is moved at once; every other particle's collision-free
+/// The integration system: every particle's flight over this step. A particle whose `safe_until_s` lies
+/// beyond the step (it provably reaches no surface, no bound and not its lifetime: see
+/// [`crate::surface::SurfaceIndex::time_to_reach`]) is not tested; every other particle's collision-free
 /// end state goes to `end_position` / `end_velocity` and its index to `candidates` for the collision
 /// system. Newly emitted particles fly only the part of the step after their emission.
+///
+/// With the analytic integrator and no drag, a particle keeps its state from its emission or last impact
+/// and its end state is the exact parabola from there, so an untested particle costs nothing at all and
+/// no rounding accumulates step by step. Other integrators advance every particle every step.
 pub fn integrate_particles(
     settings: bevy::ecs::system::Res<crate::schedule::SimulationSettings>,
+    clock: bevy::ecs::system::Res<crate::schedule::SimulationClock>,
     gravity: bevy::ecs::system::Res<Gravity>,
     mut pool: bevy::ecs::system::ResMut<crate::particles::ParticlePool>,
 ) {
     let flight = Flight { integrator: settings.integrator, gravity: gravity.0, drag: settings.drag };
     let dt = settings.dt_s;
+    let t_end = clock.time_s + dt;
     let pool = &mut *pool;
     pool.candidates.clear();
     let can_skip = settings.skip_free_flight && flight.velocity_change_is_bounded_by_gravity();
-    // Particles from earlier steps all fly the full step. The loop is specialised for the common cases so
-    // that a scene without drag does no drag work and the per-step constants are computed once.
     let parallel = settings.parallel;
+    let g = flight.gravity;
+    // Particles from earlier steps. The loop is specialised so that a scene without drag does no drag work.
     match (flight.integrator, flight.drag) {
         (Integrator::Analytic, Drag::None) => {
-            let (dp, dv) = (flight.gravity * (0.5 * dt * dt), flight.gravity * dt);
-            advance_old(pool, dt, can_skip, parallel, |p, v| (p + v * dt + dp, v + dv));
+            let step = Step { dt, t_end, can_skip, anchored: true };
+            advance_old(pool, step, parallel, |p, v, tau| (p + v * tau + g * (0.5 * tau * tau), v + g * tau));
         }
         (Integrator::ExplicitEuler, Drag::None) => {
-            let dv = flight.gravity * dt;
-            advance_old(pool, dt, can_skip, parallel, |p, v| (p + v * dt, v + dv));
+            let step = Step { dt, t_end, can_skip, anchored: false };
+            let dv = g * dt;
+            advance_old(pool, step, parallel, |p, v, _| (p + v * dt, v + dv));
         }
-        _ => advance_old(pool, dt, can_skip, parallel, |p, v| flight.advance(p, v, dt)),
+        _ => {
+            let step = Step { dt, t_end, can_skip, anchored: false };
+            advance_old(pool, step, parallel, |p, v, _| flight.advance(p, v, dt))
+        }
     }
     let first_new = pool.first_new.min(pool.len());
     for i in first_new..pool.len() {
@@ -158,42 +168,66 @@ pub fn integrate_particles(
     }
 }
 
+/// The constants of one integration pass.
+#[derive(Clone, Copy)]
+struct Step {
+    dt: f64,
+    t_end: f64,
+    can_skip: bool,
+    /// States are kept from the anchor time (analytic flight without drag) rather than advanced.
+    anchored: bool,
+}
+
 /// Particles integrated per parallel job.
 const INTEGRATE_CHUNK: usize = 4096;
 
 /// Flies every particle from earlier steps, in chunks; collects the collision candidates in index order.
+/// `f(p, v, tau)` advances a state by `tau` (anchored) or by one step (otherwise).
 fn advance_old(
     pool: &mut crate::particles::ParticlePool,
-    dt: f64,
-    can_skip: bool,
+    step: Step,
     parallel: bool,
-    f: impl Fn(DVec3, DVec3) -> (DVec3, DVec3) + Sync,
+    f: impl Fn(DVec3, DVec3, f64) -> (DVec3, DVec3) + Sync,
 ) {
     use crate::parallel::{run_in_order, split_lengths};
     let n = pool.first_new.min(pool.len());
     let lengths: Vec<usize> = (0..n).step_by(INTEGRATE_CHUNK).map(|s| INTEGRATE_CHUNK.min(n - s)).collect();
     let f = &f;
+    let Step { dt, t_end, can_skip, anchored } = step;
     let jobs: Vec<_> = split_lengths(&mut pool.position[..n], &lengths)
         .into_iter()
         .zip(split_lengths(&mut pool.velocity[..n], &lengths))
         .zip(split_lengths(&mut pool.end_position[..n], &lengths))
         .zip(split_lengths(&mut pool.end_velocity[..n], &lengths))
-        .zip(split_lengths(&mut pool.safe_time[..n], &lengths))
+        .zip(split_lengths(&mut pool.safe_until_s[..n], &lengths))
+        .zip(split_lengths(&mut pool.anchor_time_s[..n], &lengths))
         .enumerate()
-        .map(|(k, ((((pos, vel), end_p), end_v), safe))| {
+        .map(|(k, (((((pos, vel), end_p), end_v), safe), anchor))| {
             move || {
                 let base = k * INTEGRATE_CHUNK;
                 let mut candidates = Vec::new();
-                let rows =
-                    pos.iter_mut().zip(vel.iter_mut()).zip(end_p.iter_mut()).zip(end_v.iter_mut()).zip(safe.iter_mut());
-                for (j, ((((pos, vel), end_p), end_v), safe)) in rows.enumerate() {
-                    let (p, v) = f(*pos, *vel);
-                    if can_skip && *safe > dt {
-                        (*pos, *vel) = (p, v);
-                        *safe -= dt;
+                let rows = pos
+                    .iter_mut()
+                    .zip(vel.iter_mut())
+                    .zip(end_p.iter_mut())
+                    .zip(end_v.iter_mut())
+                    .zip(safe.iter())
+                    .zip(anchor.iter_mut());
+                for (j, (((((pos, vel), end_p), end_v), safe), anchor)) in rows.enumerate() {
+                    let asleep = can_skip && *safe > t_end;
+                    if anchored {
+                        if !asleep {
+                            (*end_p, *end_v) = f(*pos, *vel, t_end - *anchor);
+                            candidates.push((base + j) as u32);
+                        }
                     } else {
-                        (*end_p, *end_v) = (p, v);
-                        candidates.push((base + j) as u32);
+                        let (p, v) = f(*pos, *vel, dt);
+                        if asleep {
+                            (*pos, *vel, *anchor) = (p, v, t_end);
+                        } else {
+                            (*end_p, *end_v) = (p, v);
+                            candidates.push((base + j) as u32);
+                        }
                     }
                 }
                 candidates

@@ -48,9 +48,14 @@ pub struct ParticlePool {
     /// Per-particle random stream ([`crate::rng::ParticleRng`] state).
     pub rng: Vec<u64>,
     pub fate: Vec<Fate>,
-    /// Flight time during which the particle provably cannot reach any surface (see
-    /// [`crate::surface::SurfaceIndex::time_to_reach`]); collision tests are skipped while it lasts.
-    pub safe_time: Vec<f64>,
+    /// Simulation time until which the particle provably cannot reach any surface, bound or the end of
+    /// its lifetime (see [`crate::surface::SurfaceIndex::time_to_reach`]); it is not tested before.
+    pub safe_until_s: Vec<f64>,
+    /// The time at which `position` and `velocity` hold. With the analytic integrator and no drag a
+    /// particle's state is kept as it was at its emission or last impact, and its position at any time is
+    /// the exact parabola from there ([`ParticlePool::position_at`]); other integrators advance it every
+    /// step and this is the end of the last step.
+    pub anchor_time_s: Vec<f64>,
     /// Integration result for this step: where the particle would be with no collision.
     pub end_position: Vec<DVec3>,
     pub end_velocity: Vec<DVec3>,
@@ -74,7 +79,8 @@ impl ParticlePool {
             birth_s: Vec::with_capacity(capacity),
             rng: Vec::with_capacity(capacity),
             fate: Vec::with_capacity(capacity),
-            safe_time: Vec::with_capacity(capacity),
+            safe_until_s: Vec::with_capacity(capacity),
+            anchor_time_s: Vec::with_capacity(capacity),
             end_position: Vec::with_capacity(capacity),
             end_velocity: Vec::with_capacity(capacity),
             first_new: 0,
@@ -95,7 +101,7 @@ impl ParticlePool {
         for v in [&mut self.position, &mut self.velocity, &mut self.end_position, &mut self.end_velocity] {
             v.reserve_exact(extra);
         }
-        for v in [&mut self.mass, &mut self.birth_s, &mut self.safe_time] {
+        for v in [&mut self.mass, &mut self.birth_s, &mut self.safe_until_s, &mut self.anchor_time_s] {
             v.reserve_exact(extra);
         }
         self.rng.reserve_exact(extra);
@@ -131,7 +137,8 @@ impl ParticlePool {
         self.birth_s.push(p.birth_s);
         self.rng.push(p.rng);
         self.fate.push(Fate::Flying);
-        self.safe_time.push(0.0);
+        self.safe_until_s.push(f64::NEG_INFINITY);
+        self.anchor_time_s.push(p.birth_s);
         self.end_position.push(p.position);
         self.end_velocity.push(p.velocity);
         self.new_step_time.push(p.step_time_s);
@@ -142,6 +149,17 @@ impl ParticlePool {
     #[inline]
     pub fn step_time(&self, i: usize, dt: f64) -> f64 {
         if i >= self.first_new { self.new_step_time[i - self.first_new] } else { dt }
+    }
+
+    /// Particle `i`'s position at simulation time `t` (not before its anchor time) under gravity `g`.
+    pub fn position_at(&self, i: usize, t: f64, g: DVec3) -> DVec3 {
+        let tau = (t - self.anchor_time_s[i]).max(0.0);
+        self.position[i] + self.velocity[i] * tau + g * (0.5 * tau * tau)
+    }
+
+    /// Particle `i`'s velocity at simulation time `t` under gravity `g`.
+    pub fn velocity_at(&self, i: usize, t: f64, g: DVec3) -> DVec3 {
+        self.velocity[i] + g * (t - self.anchor_time_s[i]).max(0.0)
     }
 
     /// Total mass of the airborne particles.
@@ -162,7 +180,8 @@ impl ParticlePool {
             self.birth_s.swap_remove(i);
             self.rng.swap_remove(i);
             self.fate.swap_remove(i);
-            self.safe_time.swap_remove(i);
+            self.safe_until_s.swap_remove(i);
+            self.anchor_time_s.swap_remove(i);
             self.end_position.swap_remove(i);
             self.end_velocity.swap_remove(i);
         }
@@ -184,7 +203,7 @@ pub fn prepare_pool(
         pool.set_capacity(settings.pool_capacity);
     }
     if settings.is_changed() || gravity.is_changed() {
-        pool.safe_time.fill(0.0);
+        pool.safe_until_s.fill(f64::NEG_INFINITY);
     }
     pool.begin_step();
 }

@@ -250,7 +250,7 @@ pub fn sync_surfaces(
     // Every particle's collision-free time was bounded against the old surfaces: test them all again.
     if !index.surfaces.is_empty() {
         index.changed_since_start = true;
-        pool.safe_time.fill(0.0);
+        pool.safe_until_s.fill(f64::NEG_INFINITY);
     }
     index.surfaces.clear();
     let mut rejected = 0;
