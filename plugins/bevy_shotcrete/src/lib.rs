@@ -6,8 +6,8 @@
 //! impact angle, and build up a [`Heightfield`] on each surface. A [`MassLedger`] accounts for every
 //! kilogram.
 //!
-//! Add [`ShotcretePlugins`] to an app that has `MinimalPlugins` (or `DefaultPlugins`) and
-//! `TransformPlugin`, spawn surfaces and nozzles, and the simulation follows the app's virtual time in its
+//! Add [`ShotcretePlugins`] to an app that has `DefaultPlugins`, or `MinimalPlugins` with
+//! `TransformPlugin`; spawn surfaces and nozzles, and the simulation follows the app's virtual time in its
 //! own single-threaded [`ShotcreteSchedule`]; or set [`SimulationDrive::Manual`] and call [`step`]. A scene
 //! file ([`scene`]) describes a whole set-up; [`export`] writes the results.
 //!
