@@ -235,7 +235,7 @@ pub fn collide_particles(
                     // the step's start (or the emission state, for a particle emitted in this step).
                     let since = (t_start - anchor[j]).max(0.0);
                     let (p0, v0) = if since > 0.0 {
-                        (position[j] + velocity[j] * since + g * (0.5 * since * since), velocity[j] + g * since)
+                        crate::integrator::ballistic(g, position[j], velocity[j], since)
                     } else {
                         (position[j], velocity[j])
                     };

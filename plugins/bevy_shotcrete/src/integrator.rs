@@ -83,7 +83,7 @@ impl Flight {
                 (p + v1 * tau, v1)
             }
             Integrator::Analytic => match self.drag {
-                Drag::None => (p + v * tau + self.gravity * (0.5 * tau * tau), v + self.gravity * tau),
+                Drag::None => ballistic(self.gravity, p, v, tau),
                 Drag::Linear { rate_per_s } => linear_drag_exact(self.gravity, rate_per_s, p, v, tau),
                 Drag::Quadratic { coefficient_per_m } => {
                     linear_drag_exact(self.gravity, coefficient_per_m * v.length(), p, v, tau)
@@ -91,6 +91,14 @@ impl Flight {
             },
         }
     }
+}
+
+/// Exact motion under gravity `g` alone for `tau` seconds: the parabola. Every place that flies a particle
+/// ballistically (the analytic integrator, anchored flight, [`crate::particles::ParticlePool::position_at`])
+/// uses this one expression, so they agree to the bit.
+#[inline]
+pub fn ballistic(g: DVec3, p: DVec3, v: DVec3, tau: f64) -> (DVec3, DVec3) {
+    (p + v * tau + g * (0.5 * tau * tau), v + g * tau)
 }
 
 /// Exact motion under gravity `g` and linear drag `k` (1/s) for `tau` seconds.
@@ -146,7 +154,7 @@ pub fn integrate_particles(
     match (flight.integrator, flight.drag) {
         (Integrator::Analytic, Drag::None) => {
             let step = Step { dt, t_end, can_skip, anchored: true };
-            advance_old(pool, step, parallel, |p, v, tau| (p + v * tau + g * (0.5 * tau * tau), v + g * tau));
+            advance_old(pool, step, parallel, |p, v, tau| ballistic(g, p, v, tau));
         }
         (Integrator::ExplicitEuler, Drag::None) => {
             let step = Step { dt, t_end, can_skip, anchored: false };

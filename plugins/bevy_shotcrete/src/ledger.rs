@@ -26,16 +26,6 @@ pub struct NumericFaults {
     pub deposits_rejected: u64,
 }
 
-impl NumericFaults {
-    pub fn total(&self) -> u64 {
-        self.nozzle_steps_skipped
-            + self.particles_rejected_at_emission
-            + self.particles_non_finite
-            + self.surfaces_rejected
-            + self.deposits_rejected
-    }
-}
-
 /// Running totals of the run.
 #[derive(Resource, Clone, Debug, Default, PartialEq)]
 pub struct MassLedger {

@@ -145,21 +145,19 @@ impl ParticlePool {
         true
     }
 
-    /// How long particle `i` flies in the current step of length `dt`.
-    #[inline]
-    pub fn step_time(&self, i: usize, dt: f64) -> f64 {
-        if i >= self.first_new { self.new_step_time[i - self.first_new] } else { dt }
-    }
-
     /// Particle `i`'s position at simulation time `t` (not before its anchor time) under gravity `g`.
     pub fn position_at(&self, i: usize, t: f64, g: DVec3) -> DVec3 {
-        let tau = (t - self.anchor_time_s[i]).max(0.0);
-        self.position[i] + self.velocity[i] * tau + g * (0.5 * tau * tau)
+        self.state_at(i, t, g).0
     }
 
     /// Particle `i`'s velocity at simulation time `t` under gravity `g`.
     pub fn velocity_at(&self, i: usize, t: f64, g: DVec3) -> DVec3 {
-        self.velocity[i] + g * (t - self.anchor_time_s[i]).max(0.0)
+        self.state_at(i, t, g).1
+    }
+
+    fn state_at(&self, i: usize, t: f64, g: DVec3) -> (DVec3, DVec3) {
+        let tau = (t - self.anchor_time_s[i]).max(0.0);
+        crate::integrator::ballistic(g, self.position[i], self.velocity[i], tau)
     }
 
     /// Total mass of the airborne particles.
