@@ -5,7 +5,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use bevy_shotcrete::export::{ExportError, RunReport, prepare_output_dir, write_results};
-use bevy_shotcrete::scene::{FieldError, Scene, SceneError, headless_app};
+use bevy_shotcrete::scene::{FieldError, Scene, SceneError};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use crate::Overrides;
@@ -28,12 +28,14 @@ pub enum RunError {
     Scene(#[from] SceneError),
     #[error("{0}")]
     Export(#[from] ExportError),
+    #[error("{scene}: {source}")]
+    Robot { scene: PathBuf, source: bevy_shotcrete_robot::RobotError },
 }
 
 impl RunError {
     pub fn exit_code(&self) -> u8 {
         match self {
-            RunError::Scene(_) => 2,
+            RunError::Scene(_) | RunError::Robot { .. } => 2,
             RunError::Export(_) => 1,
         }
     }
@@ -80,9 +82,34 @@ pub fn load(path: &Path, overrides: &Overrides) -> Result<Scene, SceneError> {
     Ok(scene)
 }
 
+/// Builds the scene's app: robots and obstacles loaded (their files relative to the scene's folder) and
+/// their paths planned. Unreachable path targets are reported on stderr (and in report.json).
+pub fn build_app(scene: &Scene, scene_path: &Path, quiet: bool) -> Result<bevy::app::App, RunError> {
+    let path = resolve(scene_path);
+    let dir = path.parent().map(Path::to_owned).unwrap_or_default();
+    let app = bevy_shotcrete_robot::headless_app(scene, &dir)
+        .map_err(|source| RunError::Robot { scene: path.clone(), source })?;
+    if !quiet && let Some(reports) = app.world().get_resource::<bevy_shotcrete::export::RobotReports>() {
+        for r in &reports.0 {
+            if let Some(worst) = r.unreachable.iter().max_by(|a, b| a.position_error_m.total_cmp(&b.position_error_m)) {
+                eprintln!(
+                    "warning: robot \"{}\": {} of {} path targets are out of reach (worst: waypoint {} at t = {:.2} s, {:.3} m and {:.1} deg off); see report.json",
+                    r.name,
+                    r.unreachable.len(),
+                    r.waypoints,
+                    worst.waypoint,
+                    worst.time_s,
+                    worst.position_error_m,
+                    worst.angle_error_deg
+                );
+            }
+        }
+    }
+    Ok(app)
+}
+
 /// Simulates the scene to its duration; returns the app and the wall time of the steps.
-fn simulate(scene: &Scene, progress: Option<&ProgressBar>) -> (bevy::app::App, f64) {
-    let mut app = headless_app(scene);
+fn simulate(mut app: bevy::app::App, scene: &Scene, progress: Option<&ProgressBar>) -> (bevy::app::App, f64) {
     let total = scene.simulation.step_count();
     let chunk = 50;
     let start = Instant::now();
@@ -118,7 +145,8 @@ pub fn run(scene_path: &Path, out: Option<PathBuf>, overrides: &Overrides, quiet
         );
         bar
     });
-    let (mut app, wall) = simulate(&scene, bar.as_ref());
+    let app = build_app(&scene, scene_path, quiet)?;
+    let (mut app, wall) = simulate(app, &scene, bar.as_ref());
     if let Some(bar) = &bar {
         bar.finish_and_clear();
     }
@@ -156,7 +184,8 @@ pub fn bench(scene_path: &Path, repeat: u32, overrides: &Overrides) -> Result<()
     let scene = load(scene_path, overrides)?;
     let mut factors = Vec::new();
     for k in 0..repeat.max(1) {
-        let (mut app, wall) = simulate(&scene, None);
+        let app = build_app(&scene, scene_path, k > 0)?;
+        let (mut app, wall) = simulate(app, &scene, None);
         let report = RunReport::from_world(app.world_mut(), &scene_path.display().to_string(), wall);
         println!(
             "run {}: {:.3} s simulated in {:.3} s: {:.1}x real time, {} particles ({:.0} particles/s of wall time)",

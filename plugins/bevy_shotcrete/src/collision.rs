@@ -11,6 +11,10 @@
 //!   the particle comes to rest instead of bouncing ever lower, a micro-bounce each step (jitter). At the
 //!   `max_impacts_per_step`-th impact in one step the particle
 //!   adheres whatever the draw (so a particle trapped between surfaces cannot loop forever).
+//!
+//! Obstacles ([`crate::obstacle`]) take part through an [`ObstacleCaster`]: the part of the segment before
+//! the earliest surface hit is cast against them, and an obstacle hit rebounds or adheres by the obstacle's
+//! material like a surface hit, but adhered material stays on the obstacle and is only counted.
 
 use bevy::ecs::prelude::*;
 use bevy::math::{DVec2, DVec3};
@@ -19,6 +23,7 @@ use crate::geometry::{Aabb, CONTACT_OFFSET, Hit, impact_angle_deg, reflect};
 use crate::heightfield::Heightfield;
 use crate::integrator::{Flight, Gravity};
 use crate::ledger::MassLedger;
+use crate::obstacle::{OBSTACLE_CONTACT_OFFSET, ObstacleCaster, ObstacleImpact, ObstacleSet};
 use crate::particles::{Fate, ParticlePool};
 use crate::rng::ParticleRng;
 use crate::schedule::SimulationSettings;
@@ -84,23 +89,35 @@ pub struct ContactLimits {
     pub rest_speed_m_s: f64,
 }
 
+/// What a particle struck.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Contact {
+    /// A surface: index into [`SurfaceIndex::surfaces`], heightfield coordinates, front or back.
+    Surface { surface: u32, uv: DVec2, front: bool },
+    /// An obstacle: index into [`ObstacleSet::obstacles`].
+    Obstacle { obstacle: u32 },
+}
+
 /// The result of one particle's step.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StepOutcome {
     pub position: DVec3,
+    /// At the end of the step, or for an adhered particle at the moment of impact.
     pub velocity: DVec3,
-    /// Where it adhered, if it did: surface index, heightfield coordinates, front or back.
-    pub adhered: Option<(u32, DVec2, bool)>,
+    /// Where it adhered, if it did.
+    pub adhered: Option<Contact>,
 }
 
 /// Flies one particle through one step of `tau` seconds starting at (`p`, `v`), whose collision-free end
-/// is (`end_p`, `end_v`), resolving every impact. `thickness_at(k, uv)` gives the local layer thickness
-/// for a material with a cushion; `on_rebound` is told the surface of each rebound.
+/// is (`end_p`, `end_v`), resolving every impact on surfaces and on `obstacles`. `thickness_at(k, uv)` gives
+/// the local layer thickness for a material with a cushion; `on_rebound` is told what each rebound struck
+/// and the speed of the impact.
 #[allow(clippy::too_many_arguments)]
 #[inline]
-pub fn resolve_step(
+pub fn resolve_step<O: ObstacleCaster + ?Sized>(
     flight: &Flight,
     index: &SurfaceIndex,
+    obstacles: (&O, &ObstacleSet),
     mut p: DVec3,
     mut v: DVec3,
     mut end_p: DVec3,
@@ -109,30 +126,50 @@ pub fn resolve_step(
     rng: &mut ParticleRng,
     limits: ContactLimits,
     thickness_at: impl Fn(u32, DVec2) -> f64,
-    mut on_rebound: impl FnMut(u32),
+    mut on_rebound: impl FnMut(Contact, f64),
 ) -> StepOutcome {
+    let (caster, set) = obstacles;
     let mut impacts = 0;
     loop {
-        let Some((k, hit)) = earliest_hit(index, p, end_p) else {
-            return StepOutcome { position: end_p, velocity: end_v, adhered: None };
+        let surface_hit = earliest_hit(index, p, end_p);
+        // Obstacles are cast only up to the surface hit, and only where they can be.
+        let reach_end = surface_hit.map_or(end_p, |(_, h)| h.point);
+        let obstacle_hit = if index.may_hit_obstacle(p, reach_end) { caster.first_hit(p, reach_end) } else { None };
+        let (contact, t, point, normal, offset, material) = match (surface_hit, obstacle_hit) {
+            (None, None) => return StepOutcome { position: end_p, velocity: end_v, adhered: None },
+            (Some((k, hit)), None) => (
+                Contact::Surface { surface: k, uv: hit.uv, front: hit.front },
+                hit.t,
+                hit.point,
+                hit.normal,
+                CONTACT_OFFSET,
+                &index.surfaces[k as usize].material,
+            ),
+            (surface, Some(o)) => {
+                // The cast ran over the part before the surface hit: its fraction is of that part.
+                let t = surface.map_or(o.t, |(_, h)| o.t * h.t);
+                let material = &set.obstacles[o.obstacle as usize].material;
+                (Contact::Obstacle { obstacle: o.obstacle }, t, o.point, o.normal, OBSTACLE_CONTACT_OFFSET, material)
+            }
         };
         impacts += 1;
-        let t_hit = hit.t * tau;
+        let t_hit = t * tau;
         let (_, v_hit) = flight.advance(p, v, t_hit);
-        let material = &index.surfaces[k as usize].material;
-        let angle = impact_angle_deg(v_hit, hit.normal);
-        let p_rebound = match material.cushion {
-            None => material.rebound_probability(angle),
-            Some(_) => material.rebound_probability_on(angle, thickness_at(k, hit.uv)),
+        let angle = impact_angle_deg(v_hit, normal);
+        let p_rebound = match (material.cushion, contact) {
+            (Some(_), Contact::Surface { surface, uv, .. }) => {
+                material.rebound_probability_on(angle, thickness_at(surface, uv))
+            }
+            _ => material.rebound_probability(angle),
         };
         let draw = rng.next_f64();
-        let resting = v_hit.dot(hit.normal).abs() < limits.rest_speed_m_s;
+        let resting = v_hit.dot(normal).abs() < limits.rest_speed_m_s;
         if impacts >= limits.max_impacts || resting || draw >= p_rebound {
-            return StepOutcome { position: hit.point, velocity: v_hit, adhered: Some((k, hit.uv, hit.front)) };
+            return StepOutcome { position: point, velocity: v_hit, adhered: Some(contact) };
         }
-        on_rebound(k);
-        v = reflect(v_hit, hit.normal, material.restitution.normal, material.restitution.tangential);
-        p = hit.point + hit.normal * CONTACT_OFFSET;
+        on_rebound(contact, v_hit.length());
+        v = reflect(v_hit, normal, material.restitution.normal, material.restitution.tangential);
+        p = point + normal * offset;
         tau -= t_hit;
         (end_p, end_v) = flight.advance(p, v, tau);
     }
@@ -145,28 +182,52 @@ const COLLIDE_CHUNK: usize = 1024;
 #[derive(Default)]
 struct ChunkOutcome {
     deposits: Vec<Deposit>,
-    /// The surface of each rebound.
+    /// The surface of each rebound on a surface.
     rebounds: Vec<u32>,
+    /// Every impact on an obstacle.
+    obstacle_impacts: Vec<ObstacleImpact>,
     retiring: Vec<u32>,
     non_finite: u64,
 }
 
-/// The collision system, over the particles integration left as candidates. It also settles every
+/// Everything collision reads and writes, for [`collide_particles`] and for other backends' systems.
+#[derive(bevy::ecs::system::SystemParam)]
+pub struct CollisionWorld<'w, 's> {
+    pub settings: Res<'w, SimulationSettings>,
+    pub gravity: Res<'w, Gravity>,
+    pub index: Res<'w, SurfaceIndex>,
+    pub pool: ResMut<'w, ParticlePool>,
+    pub pending: ResMut<'w, PendingDeposits>,
+    pub ledger: ResMut<'w, MassLedger>,
+    pub clock: Res<'w, crate::schedule::SimulationClock>,
+    pub obstacles: ResMut<'w, ObstacleSet>,
+    pub heightfields: Query<'w, 's, &'static Heightfield>,
+}
+
+/// The core's collision system: surfaces only. It stands down when [`crate::obstacle::ObstacleBackend`]
+/// is present (another plugin then runs [`collide_particles_with`] with its obstacles).
+pub fn collide_particles(world: CollisionWorld) {
+    collide_particles_with(world, &crate::obstacle::NoObstacles);
+}
+
+/// Collision over the particles integration left as candidates. It also settles every
 /// other fate of the step: a particle that ends the step outside the bounds (or with a non-finite state)
 /// or older than its lifetime is marked for retirement, and the others get a new `safe_until_s`. The
 /// candidates are resolved in chunks on the compute task pool; results do not depend on the thread count.
-#[allow(clippy::too_many_arguments)]
-pub fn collide_particles(
-    settings: Res<SimulationSettings>,
-    gravity: Res<Gravity>,
-    index: Res<SurfaceIndex>,
-    mut pool: ResMut<ParticlePool>,
-    mut pending: ResMut<PendingDeposits>,
-    mut ledger: ResMut<MassLedger>,
-    clock: Res<crate::schedule::SimulationClock>,
-    heightfields: Query<&Heightfield>,
-) {
+pub fn collide_particles_with<O: ObstacleCaster + ?Sized>(world: CollisionWorld, caster: &O) {
     use crate::parallel::{run_in_order, split_lengths};
+    let CollisionWorld {
+        settings,
+        gravity,
+        index,
+        mut pool,
+        mut pending,
+        mut ledger,
+        clock,
+        mut obstacles,
+        heightfields,
+    } = world;
+    let obstacle_set = &*obstacles;
     let flight = Flight { integrator: settings.integrator, gravity: gravity.0, drag: settings.drag };
     let index = &*index;
     let pending = &mut *pending;
@@ -240,7 +301,7 @@ pub fn collide_particles(
                         (position[j], velocity[j])
                     };
                     let p1 = end_position[i];
-                    let rebounds_before = out.rebounds.len();
+                    let rebounds_before = out.rebounds.len() + out.obstacle_impacts.len();
                     let step = if index.cannot_hit(p0, p1) {
                         StepOutcome { position: p1, velocity: end_velocity[i], adhered: None }
                     } else {
@@ -248,6 +309,7 @@ pub fn collide_particles(
                         let step = resolve_step(
                             &flight,
                             index,
+                            (caster, obstacle_set),
                             p0,
                             v0,
                             p1,
@@ -256,14 +318,23 @@ pub fn collide_particles(
                             &mut rng,
                             limits,
                             thickness_at,
-                            |k| out.rebounds.push(k),
+                            |contact, speed| match contact {
+                                Contact::Surface { surface, .. } => out.rebounds.push(surface),
+                                Contact::Obstacle { obstacle } => out.obstacle_impacts.push(ObstacleImpact {
+                                    obstacle,
+                                    mass_kg: mass[i],
+                                    speed_m_s: speed,
+                                    adhered: false,
+                                }),
+                            },
                         );
                         rngs[j] = rng.0;
                         step
                     };
                     // An anchored particle that struck nothing keeps its anchor: its flight goes on along
                     // the same parabola. Otherwise its state is now that at the end of the step.
-                    if !anchored || step.adhered.is_some() || out.rebounds.len() > rebounds_before {
+                    let rebounded = out.rebounds.len() + out.obstacle_impacts.len() > rebounds_before;
+                    if !anchored || step.adhered.is_some() || rebounded {
                         (position[j], velocity[j], anchor[j]) = (step.position, step.velocity, t_end);
                     }
                     let age = t_end - birth[i];
@@ -272,8 +343,18 @@ pub fn collide_particles(
                         safe[j] =
                             t_end + index.time_to_reach(step.position, step.velocity, g, dt, bounds).min(to_expiry);
                     }
-                    let fate = if let Some((surface, uv, front)) = step.adhered {
-                        out.deposits.push(Deposit { surface, uv, mass_kg: mass[i], front });
+                    let fate = if let Some(contact) = step.adhered {
+                        match contact {
+                            Contact::Surface { surface, uv, front } => {
+                                out.deposits.push(Deposit { surface, uv, mass_kg: mass[i], front })
+                            }
+                            Contact::Obstacle { obstacle } => out.obstacle_impacts.push(ObstacleImpact {
+                                obstacle,
+                                mass_kg: mass[i],
+                                speed_m_s: step.velocity.length(),
+                                adhered: true,
+                            }),
+                        }
                         Fate::Adhered
                     } else if !(step.position.is_finite() && step.velocity.is_finite()) {
                         out.non_finite += 1;
@@ -300,6 +381,23 @@ pub fn collide_particles(
             pending.rebounds[*k as usize] += 1;
         }
         ledger.rebound_events += out.rebounds.len() as u64;
+        for hit in &out.obstacle_impacts {
+            if let Some(o) = obstacles.obstacles.get_mut(hit.obstacle as usize) {
+                o.tally.record(hit.mass_kg, hit.speed_m_s, hit.adhered);
+                if hit.adhered {
+                    ledger.obstacle_mass_kg += hit.mass_kg;
+                    ledger.obstacle_particles += 1;
+                } else {
+                    ledger.rebound_events += 1;
+                }
+            } else {
+                // A caster naming an obstacle that is not listed: the mass is not lost, it is escaped.
+                if hit.adhered {
+                    ledger.escaped_mass_kg += hit.mass_kg;
+                    ledger.escaped_particles += 1;
+                }
+            }
+        }
         ledger.faults.particles_non_finite += out.non_finite;
         pool.retiring.extend(out.retiring);
     }

@@ -61,6 +61,52 @@ pub struct SurfaceReport {
     pub hit_counts: String,
 }
 
+/// What struck one obstacle (a robot link or a scene obstacle).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ExposureReport {
+    /// The robot, for a link.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot: Option<String>,
+    /// The link's or obstacle's name.
+    pub name: String,
+    #[serde(flatten)]
+    pub tally: crate::obstacle::ObstacleTally,
+}
+
+/// A target of a robot's path that inverse kinematics could not reach within tolerance.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct UnreachableTarget {
+    /// Index of the waypoint (a joint waypoint, or a sample of a Cartesian path).
+    pub waypoint: usize,
+    /// When the path wanted the nozzle there, in seconds of simulated time.
+    pub time_s: f64,
+    /// The target nozzle position (world frame).
+    pub target_m: [f64; 3],
+    /// How far from it the best solution left the nozzle, in metres and degrees of spray axis.
+    pub position_error_m: f64,
+    pub angle_error_deg: f64,
+}
+
+/// A robot's path as planned for the run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RobotReport {
+    pub name: String,
+    pub urdf: String,
+    pub tool_link: String,
+    /// When the path ends (the robot holds its last pose after).
+    pub path_duration_s: f64,
+    /// Waypoints solved (joint waypoints, or samples of a Cartesian path).
+    pub waypoints: usize,
+    /// Worst errors over the reachable waypoints.
+    pub max_position_error_m: f64,
+    pub max_angle_error_deg: f64,
+    pub unreachable: Vec<UnreachableTarget>,
+}
+
+/// Robot sections of the report, filled by whoever spawned robots (`bevy_shotcrete_robot`).
+#[derive(bevy::ecs::resource::Resource, Clone, Debug, Default, PartialEq)]
+pub struct RobotReports(pub Vec<RobotReport>);
+
 /// The run's report.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunReport {
@@ -85,6 +131,8 @@ pub struct RunReport {
     pub held_back_particles: u64,
     pub held_back_mass_kg: f64,
     pub deposited_mass_kg: f64,
+    /// Mass stuck to obstacles and robot links.
+    pub obstacle_mass_kg: f64,
     pub airborne_particles: u64,
     pub airborne_mass_kg: f64,
     pub escaped_particles: u64,
@@ -99,9 +147,18 @@ pub struct RunReport {
     pub detachment_events: u64,
     /// Non-finite or out-of-range values caught before they entered the simulation (zero for a valid scene).
     pub numeric_faults: crate::ledger::NumericFaults,
-    /// `emitted - (deposited + airborne + escaped)`, kg: zero to rounding.
+    /// `emitted - (deposited + on obstacles + airborne + escaped)`, kg: zero to rounding.
     pub mass_balance_residual_kg: f64,
     pub surfaces: Vec<SurfaceReport>,
+    /// Robots and their planned paths.
+    #[serde(default)]
+    pub robots: Vec<RobotReport>,
+    /// Per robot link: what struck it (rebound reaching the machine, or the spray itself).
+    #[serde(default)]
+    pub robot_exposure: Vec<ExposureReport>,
+    /// Per scene obstacle (not part of a robot): what struck it.
+    #[serde(default)]
+    pub obstacles: Vec<ExposureReport>,
 }
 
 impl RunReport {
@@ -144,6 +201,15 @@ impl RunReport {
                 }
             })
             .collect();
+        let exposure: Vec<ExposureReport> = world
+            .get_resource::<crate::obstacle::ObstacleSet>()
+            .map(|set| {
+                set.obstacles
+                    .iter()
+                    .map(|o| ExposureReport { robot: o.robot.clone(), name: o.name.clone(), tally: o.tally.clone() })
+                    .collect()
+            })
+            .unwrap_or_default();
         RunReport {
             scene: scene.to_owned(),
             partial: false,
@@ -161,6 +227,7 @@ impl RunReport {
             held_back_particles: ledger.held_back_particles,
             held_back_mass_kg: ledger.held_back_mass_kg,
             deposited_mass_kg: ledger.deposited_mass_kg,
+            obstacle_mass_kg: ledger.obstacle_mass_kg,
             airborne_particles,
             airborne_mass_kg,
             escaped_particles: ledger.escaped_particles,
@@ -174,6 +241,9 @@ impl RunReport {
             numeric_faults: ledger.faults.clone(),
             mass_balance_residual_kg: ledger.residual(airborne_mass_kg),
             surfaces,
+            robots: world.get_resource::<RobotReports>().map(|r| r.0.clone()).unwrap_or_default(),
+            robot_exposure: exposure.iter().filter(|e| e.robot.is_some()).cloned().collect(),
+            obstacles: exposure.into_iter().filter(|e| e.robot.is_none()).collect(),
         }
     }
 }

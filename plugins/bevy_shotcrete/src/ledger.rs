@@ -1,6 +1,6 @@
 //! The mass ledger, and retirement of particles that leave the air.
 //!
-//! Every kilogram emitted is in exactly one place: deposited on a surface, airborne in the pool, or
+//! Every kilogram emitted is in exactly one place: deposited on a surface, stuck to an obstacle, airborne in the pool, or
 //! escaped (left the scene's bounds, or outlived `max_lifetime_s`). After each step
 //! `emitted = Σ deposited + airborne + escaped` holds to floating-point rounding; [`MassLedger::residual`]
 //! gives the difference given the pool's airborne mass. Particles held back because the pool was full were
@@ -35,6 +35,9 @@ pub struct MassLedger {
     pub held_back_mass_kg: f64,
     /// Mass on all surfaces together.
     pub deposited_mass_kg: f64,
+    /// Mass stuck to obstacles (robot links, machines), and how many particles.
+    pub obstacle_mass_kg: f64,
+    pub obstacle_particles: u64,
     /// Escaped: out of bounds plus expired.
     pub escaped_particles: u64,
     pub escaped_mass_kg: f64,
@@ -52,9 +55,10 @@ pub struct MassLedger {
 }
 
 impl MassLedger {
-    /// `emitted - (deposited + airborne + escaped)`, in kg.
+    /// `emitted - (deposited + on obstacles + airborne + escaped)`, in kg.
     pub fn residual(&self, airborne_mass_kg: f64) -> f64 {
-        self.emitted_mass_kg - (self.deposited_mass_kg + airborne_mass_kg + self.escaped_mass_kg)
+        self.emitted_mass_kg
+            - (self.deposited_mass_kg + self.obstacle_mass_kg + airborne_mass_kg + self.escaped_mass_kg)
     }
 }
 

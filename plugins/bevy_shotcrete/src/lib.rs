@@ -44,8 +44,10 @@ pub mod heightfield;
 pub mod integrator;
 pub mod ledger;
 pub mod material;
+pub mod obstacle;
 pub mod parallel;
 pub mod particles;
+pub mod rig;
 pub mod rng;
 pub mod scene;
 pub mod schedule;
@@ -61,6 +63,7 @@ pub use heightfield::{Heightfield, Splat};
 pub use integrator::{Drag, Gravity, Integrator};
 pub use ledger::MassLedger;
 pub use material::{MaterialPreset, ReboundCurve, SurfaceMaterial};
+pub use obstacle::{ObstacleCaster, ObstacleSet};
 pub use particles::ParticlePool;
 pub use schedule::{
     ShotcreteSchedule, ShotcreteSystems, SimulationClock, SimulationDrive, SimulationSettings, step, steps,
@@ -124,10 +127,17 @@ pub struct CollisionPlugin;
 
 impl Plugin for CollisionPlugin {
     fn build(&self, app: &mut App) {
+        use bevy::ecs::schedule::common_conditions::{not, resource_exists};
         app.init_resource::<SurfaceIndex>()
             .init_resource::<PendingDeposits>()
+            .init_resource::<obstacle::ObstacleSet>()
             .add_systems(ShotcreteSchedule, surface::sync_surfaces.in_set(ShotcreteSystems::Prepare))
-            .add_systems(ShotcreteSchedule, collision::collide_particles.in_set(ShotcreteSystems::Collide))
+            .add_systems(
+                ShotcreteSchedule,
+                collision::collide_particles
+                    .in_set(ShotcreteSystems::Collide)
+                    .run_if(not(resource_exists::<obstacle::ObstacleBackend>)),
+            )
             .add_systems(ShotcreteSchedule, collision::deposit_particles.in_set(ShotcreteSystems::Deposit));
     }
 }

@@ -174,10 +174,13 @@ pub enum MaterialPreset {
     DryMix,
     /// A catch plane: everything that lands stays (the paper's ground plane).
     CatchPlane,
+    /// The painted steel of a machine: robot links, spraying booms.
+    MachineSteel,
 }
 
 impl MaterialPreset {
-    pub const ALL: [MaterialPreset; 3] = [MaterialPreset::WetMix, MaterialPreset::DryMix, MaterialPreset::CatchPlane];
+    pub const ALL: [MaterialPreset; 4] =
+        [MaterialPreset::WetMix, MaterialPreset::DryMix, MaterialPreset::CatchPlane, MaterialPreset::MachineSteel];
 
     /// The preset's RON source.
     pub fn source(self) -> &'static str {
@@ -185,6 +188,7 @@ impl MaterialPreset {
             MaterialPreset::WetMix => include_str!("../../../assets/materials/wet_mix.ron"),
             MaterialPreset::DryMix => include_str!("../../../assets/materials/dry_mix.ron"),
             MaterialPreset::CatchPlane => include_str!("../../../assets/materials/catch_plane.ron"),
+            MaterialPreset::MachineSteel => include_str!("../../../assets/materials/machine_steel.ron"),
         }
     }
 

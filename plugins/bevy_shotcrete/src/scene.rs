@@ -26,6 +26,7 @@ use crate::geometry::SurfaceShape;
 use crate::heightfield::grid_size;
 use crate::integrator::{Drag, Gravity};
 use crate::material::{Cohesion, Cushion, MaterialPreset, Rebound, ReboundCurve, Restitution, SurfaceMaterial};
+use crate::rig::{ObstacleShape, ObstacleSpec, PassSpacing, RobotPath, RobotSpec};
 use crate::schedule::SimulationSettings;
 use crate::surface::SpraySurface;
 
@@ -53,6 +54,12 @@ pub struct Scene {
     pub rebar_grids: Vec<RebarGridSpec>,
     #[serde(default)]
     pub nozzles: Vec<NozzleSpec>,
+    /// Robots from URDF, spawned by `bevy_shotcrete_robot` ([`crate::rig`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub robots: Vec<RobotSpec>,
+    /// Rapier obstacles, spawned by `bevy_shotcrete_robot`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub obstacles: Vec<ObstacleSpec>,
 }
 
 fn default_gravity() -> (f64, f64, f64) {
@@ -351,7 +358,157 @@ impl Scene {
             validate_nozzle(&mut v, &format!("{f}.nozzle"), &n.nozzle);
             validate_motion(&mut v, &format!("{f}.motion"), &n.motion);
         }
+        self.validate_rigs(&mut v);
         if v.errors.is_empty() { Ok(()) } else { Err(v.errors) }
+    }
+
+    fn material_known(&self, v: &mut Validator, field: &str, key: &str) {
+        if !self.materials.contains_key(key) {
+            let known: Vec<_> = self.materials.keys().map(|k| format!("\"{k}\"")).collect();
+            v.push(field, format!("\"{key}\" is not in materials (known: {})", known.join(", ")));
+        }
+    }
+
+    /// Robots and obstacles: what can be checked without their URDFs and meshes.
+    fn validate_rigs(&self, v: &mut Validator) {
+        let mut names = BTreeSet::new();
+        let surfaces = self.all_surfaces();
+        let mut mounted = BTreeSet::new();
+        for (i, r) in self.robots.iter().enumerate() {
+            let f = format!("robots[{i}]");
+            v.name(&format!("{f}.name"), &r.name);
+            if !names.insert(r.name.clone()) {
+                v.push(&format!("{f}.name"), format!("\"{}\" is used by another robot or obstacle", r.name));
+            }
+            if r.urdf.trim().is_empty() {
+                v.push(&format!("{f}.urdf"), "must name a URDF file".into());
+            }
+            v.pose(&format!("{f}.base"), &r.base);
+            self.material_known(v, &format!("{f}.material"), &r.material);
+            for (joint, &q) in &r.initial_joints {
+                v.range(&format!("{f}.initial_joints[\"{joint}\"]"), q, -1e3, 1e3, "rad or m");
+            }
+            v.range(&format!("{f}.collider_sync_s"), r.collider_sync_s, 1e-6, 10.0, "s");
+            if let Some(tool) = &r.tool {
+                let tf = format!("{f}.tool");
+                match self.nozzles.iter().find(|n| n.name == tool.nozzle) {
+                    None => {
+                        let known: Vec<_> = self.nozzles.iter().map(|n| format!("\"{}\"", n.name)).collect();
+                        v.push(
+                            &format!("{tf}.nozzle"),
+                            format!("\"{}\" is not a nozzle of the scene (known: {})", tool.nozzle, known.join(", ")),
+                        );
+                    }
+                    Some(n) if n.motion != NozzleMotion::Fixed => v.push(
+                        &format!("{tf}.nozzle"),
+                        format!(
+                            "\"{}\" has a scripted motion; a nozzle on a robot moves with the robot (use Fixed)",
+                            n.name
+                        ),
+                    ),
+                    Some(_) => {}
+                }
+                if !mounted.insert(tool.nozzle.clone()) {
+                    v.push(&format!("{tf}.nozzle"), format!("\"{}\" is already carried by another robot", tool.nozzle));
+                }
+                v.vec3(&format!("{tf}.xyz"), tool.xyz, 1e3);
+                v.vec3(&format!("{tf}.rpy"), tool.rpy, 1e3);
+            }
+            match &r.path {
+                RobotPath::Hold => {}
+                RobotPath::Joints { waypoints } => {
+                    if waypoints.is_empty() {
+                        v.push(&format!("{f}.path.waypoints"), "needs at least one waypoint".into());
+                    }
+                    let mut last = f64::NEG_INFINITY;
+                    for (k, w) in waypoints.iter().enumerate() {
+                        let wf = format!("{f}.path.waypoints[{k}]");
+                        v.range(&format!("{wf}.time_s"), w.time_s, 0.0, 1e6, "s");
+                        #[allow(clippy::neg_cmp_op_on_partial_ord)] // NaN fails too
+                        if !(w.time_s > last) && k > 0 {
+                            v.push(
+                                &format!("{wf}.time_s"),
+                                format!("{} must be after the previous waypoint's {last}", w.time_s),
+                            );
+                        }
+                        last = w.time_s;
+                        for (joint, &q) in &w.positions {
+                            v.range(&format!("{wf}.positions[\"{joint}\"]"), q, -1e3, 1e3, "rad or m");
+                        }
+                    }
+                }
+                RobotPath::Raster(p) => {
+                    let pf = format!("{f}.path");
+                    if r.tool.is_none() {
+                        v.push(&pf, "a Raster path moves the nozzle: the robot needs a tool".into());
+                    }
+                    match surfaces.iter().find(|s| s.name == p.surface) {
+                        None => {
+                            v.push(&format!("{pf}.surface"), format!("\"{}\" is not a surface of the scene", p.surface))
+                        }
+                        Some(s) => {
+                            let e = s.shape.extent();
+                            for (axis, (lo, hi), size) in [("u_m", p.u_m, e.x), ("v_m", p.v_m, e.y)] {
+                                let ok = lo.is_finite() && hi.is_finite() && 0.0 <= lo && lo <= hi && hi <= size + 1e-9;
+                                if !ok {
+                                    v.push(
+                                        &format!("{pf}.{axis}"),
+                                        format!(
+                                            "({lo}, {hi}) must be an interval within [0, {size}] m of surface \"{}\"",
+                                            s.name
+                                        ),
+                                    );
+                                }
+                            }
+                        }
+                    }
+                    v.range(&format!("{pf}.standoff_m"), p.standoff_m, 0.0, 100.0, "m");
+                    v.range(&format!("{pf}.speed_m_s"), p.speed_m_s, 1e-3, 100.0, "m/s");
+                    v.range(&format!("{pf}.start_s"), p.start_s, 0.0, 1e6, "s");
+                    v.range(&format!("{pf}.sample_s"), p.sample_s, 1e-4, 1.0, "s");
+                    match p.spacing {
+                        PassSpacing::Distance(d) => v.range(&format!("{pf}.spacing.Distance"), d, 1e-3, 100.0, "m"),
+                        PassSpacing::Overlap(o) => v.range(&format!("{pf}.spacing.Overlap"), o, 0.0, 0.95, ""),
+                    }
+                    if let Some(e) = p.ellipse {
+                        v.range(&format!("{pf}.ellipse.length_m"), e.length_m, 0.0, 10.0, "m");
+                        v.range(&format!("{pf}.ellipse.height_m"), e.height_m, 0.0, 10.0, "m");
+                        v.range(&format!("{pf}.ellipse.advance_per_loop_m"), e.advance_per_loop_m, 1e-3, 10.0, "m");
+                    }
+                }
+            }
+        }
+        for (i, o) in self.obstacles.iter().enumerate() {
+            let f = format!("obstacles[{i}]");
+            v.name(&format!("{f}.name"), &o.name);
+            if !names.insert(o.name.clone()) {
+                v.push(&format!("{f}.name"), format!("\"{}\" is used by another robot or obstacle", o.name));
+            }
+            v.pose(&format!("{f}.pose"), &o.pose);
+            self.material_known(v, &format!("{f}.material"), &o.material);
+            match &o.shape {
+                ObstacleShape::Box { size_m } => {
+                    for (c, x) in [("0", size_m.0), ("1", size_m.1), ("2", size_m.2)] {
+                        v.range(&format!("{f}.shape.size_m.{c}"), x, 1e-4, 1e4, "m");
+                    }
+                }
+                ObstacleShape::Cylinder { radius_m, length_m } => {
+                    v.range(&format!("{f}.shape.radius_m"), *radius_m, 1e-4, 1e4, "m");
+                    v.range(&format!("{f}.shape.length_m"), *length_m, 1e-4, 1e4, "m");
+                }
+                ObstacleShape::Sphere { radius_m } => {
+                    v.range(&format!("{f}.shape.radius_m"), *radius_m, 1e-4, 1e4, "m")
+                }
+                ObstacleShape::Mesh { file, scale } => {
+                    if file.trim().is_empty() {
+                        v.push(&format!("{f}.shape.file"), "must name an STL file".into());
+                    }
+                    for (c, x) in [("0", scale.0), ("1", scale.1), ("2", scale.2)] {
+                        v.range(&format!("{f}.shape.scale.{c}"), x, 1e-6, 1e6, "");
+                    }
+                }
+            }
+        }
     }
 
     fn validate_simulation(&self, v: &mut Validator) {

@@ -99,7 +99,9 @@ pub struct SurfaceIndex {
     pub plane_surfaces: Vec<u32>,
     /// The cylinders, in a bounding-volume hierarchy.
     pub cylinder_tree: CylinderTree,
-    /// A box around every surface.
+    /// Boxes the obstacles stay inside ([`crate::obstacle::ObstacleSet::reach`]).
+    pub obstacle_reach: Vec<Aabb>,
+    /// A box around every surface and obstacle box.
     pub all: Option<Aabb>,
     /// Whether the surfaces have changed since they were first indexed (moved, edited, added or removed).
     /// Early retirement of unreachable particles assumes surfaces at rest and is off once this is set.
@@ -118,7 +120,22 @@ impl SurfaceIndex {
                 return false;
             }
         }
-        self.cylinder_tree.is_empty() || !self.cylinder_tree.any_overlap(&Aabb::of_segment(p0, p1))
+        if self.cylinder_tree.is_empty() && self.obstacle_reach.is_empty() {
+            return true;
+        }
+        let b = Aabb::of_segment(p0, p1);
+        !self.obstacle_reach.iter().any(|r| r.overlaps(&b))
+            && (self.cylinder_tree.is_empty() || !self.cylinder_tree.any_overlap(&b))
+    }
+
+    /// Whether the segment `p0 -> p1` comes near any obstacle (overlaps one of the obstacle boxes).
+    #[inline]
+    pub fn may_hit_obstacle(&self, p0: DVec3, p1: DVec3) -> bool {
+        if self.obstacle_reach.is_empty() {
+            return false;
+        }
+        let b = Aabb::of_segment(p0, p1);
+        self.obstacle_reach.iter().any(|r| r.overlaps(&b))
     }
 
     /// A lower bound on the time a particle at `p` with velocity `v` needs to reach any surface, assuming
@@ -128,7 +145,8 @@ impl SurfaceIndex {
     /// speed, less one step `dt` when the particle is outside it (a segment between two points outside a
     /// cylinder can still cut it; inside, the solid cylinder is convex). Shrunk by a
     /// relative 1e-6 so that a step is skipped only when it ends strictly before any contact.
-    /// `bounds`, when given, counts as a surface too (from inside the box, per axis).
+    /// `bounds`, when given, counts as a surface too (from inside the box, per axis). An obstacle box counts
+    /// by its distance and the full speed, less one step, like a cylinder.
     pub fn time_to_reach(&self, p: DVec3, v: DVec3, g: DVec3, dt: f64, bounds: Option<(DVec3, DVec3)>) -> f64 {
         // Smallest t >= 0 with a t^2 / 2 + b t >= d.
         let reach = |d: f64, b: f64, a: f64| {
@@ -165,6 +183,13 @@ impl SurfaceIndex {
             }
             if inside.is_finite() {
                 t = t.min(reach(inside, speed, accel));
+            }
+        }
+        if !self.obstacle_reach.is_empty() {
+            let (speed, accel) = (v.length(), g.length());
+            for r in &self.obstacle_reach {
+                let gap = (r.min - p).max(p - r.max).max(DVec3::ZERO).length();
+                t = t.min(reach(gap, speed, accel) - dt);
             }
         }
         (t * (1.0 - 1e-6)).max(0.0)
@@ -209,8 +234,12 @@ impl SurfaceIndex {
             }
         }
         self.cylinder_tree = CylinderTree::new(cylinders);
-        self.all =
-            self.surfaces.iter().map(|s| s.aabb).reduce(|a, b| Aabb { min: a.min.min(b.min), max: a.max.max(b.max) });
+        self.all = self
+            .surfaces
+            .iter()
+            .map(|s| s.aabb)
+            .chain(self.obstacle_reach.iter().copied())
+            .reduce(|a, b| Aabb { min: a.min.min(b.min), max: a.max.max(b.max) });
     }
 
     /// Builds the entry of one surface.
@@ -237,18 +266,20 @@ pub fn sync_surfaces(
     mut pool: ResMut<crate::particles::ParticlePool>,
     mut ledger: ResMut<crate::ledger::MassLedger>,
     mut removed: RemovedComponents<SpraySurface>,
+    obstacles: Res<crate::obstacle::ObstacleSet>,
     changed: Query<(), SurfaceChanged>,
     mut surfaces: Query<(Entity, &SpraySurface, &GlobalTransform, &mut Heightfield)>,
 ) {
     let any_removed = removed.read().count() > 0;
     if !any_removed
+        && !obstacles.is_changed()
         && changed.is_empty()
         && index.surfaces.len() + ledger.faults.surfaces_rejected as usize == surfaces.iter().len()
     {
         return;
     }
     // Every particle's collision-free time was bounded against the old surfaces: test them all again.
-    if !index.surfaces.is_empty() {
+    if !index.surfaces.is_empty() || !index.obstacle_reach.is_empty() {
         index.changed_since_start = true;
         pool.safe_until_s.fill(f64::NEG_INFINITY);
     }
@@ -267,6 +298,7 @@ pub fn sync_surfaces(
         index.surfaces.push(SurfaceIndex::entry(entity, surface, global));
     }
     index.surfaces.sort_by_key(|s| s.entity);
+    index.obstacle_reach = if obstacles.obstacles.is_empty() { Vec::new() } else { obstacles.reach.clone() };
     index.refresh_broad_phase();
     ledger.faults.surfaces_rejected = rejected;
 }

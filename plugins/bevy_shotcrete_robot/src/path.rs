@@ -1,0 +1,196 @@
+//! Paths: joint-space waypoints, and Cartesian rasters over a surface solved into joint trajectories.
+//!
+//! A Cartesian raster ([`RasterPath`]) lays serpentine passes over a region of a surface in its
+//! heightfield coordinates (u along a rectangle's width or a cylinder's arc, v along its height or axis),
+//! from the bottom up as shotcrete is sprayed, optionally with the nozzleman's small ellipses laid over
+//! it. Passes are evenly spaced between the region's edges, at most the requested spacing apart. Each
+//! sample of the path (every `sample_s`) puts the nozzle tip at the stand-off along the surface normal,
+//! spraying along the normal onto the chosen side, and is solved by inverse kinematics warm-started
+//! from the sample before. The robot's joint positions are interpolated linearly between samples.
+//! Targets inverse kinematics cannot reach within tolerance are kept in the plan as
+//! [`UnreachableTarget`]s (the robot goes to the best pose found there), never dropped.
+
+use bevy::math::{DVec2, DVec3};
+use bevy_shotcrete::emission::Nozzle;
+use bevy_shotcrete::export::UnreachableTarget;
+use bevy_shotcrete::geometry::{Frame, PlacedShape};
+use bevy_shotcrete::rig::{PassSpacing, RasterPath, Side};
+
+use crate::kinematics::{IkTolerance, ToolChain, spread_starts};
+use crate::model::{Isometry, RobotModel};
+
+/// Joint positions over time, linearly interpolated, held before the first and after the last.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct JointTrajectory {
+    pub times: Vec<f64>,
+    /// One full joint vector (indexed like the model's joints) per time.
+    pub positions: Vec<Vec<f64>>,
+}
+
+impl JointTrajectory {
+    /// A trajectory that holds `q`.
+    pub fn hold(q: Vec<f64>) -> Self {
+        Self { times: vec![0.0], positions: vec![q] }
+    }
+
+    pub fn end_time(&self) -> f64 {
+        self.times.last().copied().unwrap_or(0.0)
+    }
+
+    /// Joint positions at time `t`, written into `out`.
+    pub fn sample_into(&self, t: f64, out: &mut Vec<f64>) {
+        out.clear();
+        let n = self.times.len();
+        if n == 0 {
+            return;
+        }
+        if n == 1 || t <= self.times[0] {
+            out.extend_from_slice(&self.positions[0]);
+            return;
+        }
+        if t >= self.times[n - 1] {
+            out.extend_from_slice(&self.positions[n - 1]);
+            return;
+        }
+        let k = self.times.partition_point(|&x| x <= t) - 1;
+        let (t0, t1) = (self.times[k], self.times[k + 1]);
+        let w = if t1 > t0 { (t - t0) / (t1 - t0) } else { 1.0 };
+        out.extend(self.positions[k].iter().zip(&self.positions[k + 1]).map(|(a, b)| a + w * (b - a)));
+    }
+
+    pub fn sample(&self, t: f64) -> Vec<f64> {
+        let mut q = Vec::new();
+        self.sample_into(t, &mut q);
+        q
+    }
+}
+
+/// A nozzle target along a Cartesian path, in the world frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NozzleTarget {
+    pub time_s: f64,
+    pub position: DVec3,
+    /// Unit spray direction.
+    pub axis: DVec3,
+}
+
+/// The plan of a path: the trajectory and what could not be reached.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PlannedPath {
+    pub trajectory: JointTrajectory,
+    pub waypoints: usize,
+    pub unreachable: Vec<UnreachableTarget>,
+    pub max_position_error_m: f64,
+    pub max_angle_error_deg: f64,
+}
+
+/// The spray footprint's diameter at a stand-off: the aperture plus the cone's spread.
+pub fn footprint_diameter(nozzle: &Nozzle, standoff_m: f64) -> f64 {
+    nozzle.aperture_diameter_m + 2.0 * standoff_m * (0.5 * nozzle.spread_deg).to_radians().tan()
+}
+
+/// The raster's waypoints in heightfield coordinates: the corners of the serpentine, bottom pass first.
+pub fn raster_corners(path: &RasterPath, spacing_m: f64) -> Vec<DVec2> {
+    let (u0, u1) = path.u_m;
+    let (v0, v1) = path.v_m;
+    let height = v1 - v0;
+    let passes = ((height / spacing_m - 1e-9).ceil() as usize).max(1);
+    // Passes at the centres of `passes` equal bands of the region, so the edges get half a band of spray.
+    let step = height / passes as f64;
+    let mut corners = Vec::with_capacity(2 * passes);
+    for k in 0..passes {
+        let v = v0 + (k as f64 + 0.5) * step;
+        let (a, b) = if k % 2 == 0 { (u0, u1) } else { (u1, u0) };
+        corners.push(DVec2::new(a, v));
+        corners.push(DVec2::new(b, v));
+    }
+    corners
+}
+
+/// Samples a raster into nozzle targets (world frame) every `sample_s` of path time.
+pub fn raster_targets(path: &RasterPath, shape: &PlacedShape, nozzle: &Nozzle) -> Vec<NozzleTarget> {
+    let spacing = match path.spacing {
+        PassSpacing::Distance(d) => d,
+        PassSpacing::Overlap(o) => footprint_diameter(nozzle, path.standoff_m) * (1.0 - o),
+    };
+    let corners = raster_corners(path, spacing.max(1e-3));
+    let lengths: Vec<f64> = corners.windows(2).map(|w| (w[1] - w[0]).length()).collect();
+    let total: f64 = lengths.iter().sum();
+    let duration = total / path.speed_m_s;
+    let samples = ((duration / path.sample_s).ceil() as usize).max(1);
+    let side = match path.side {
+        Side::Front => 1.0,
+        Side::Back => -1.0,
+    };
+    let mut targets = Vec::with_capacity(samples + 1);
+    for k in 0..=samples {
+        let t = (k as f64 * path.sample_s).min(duration);
+        let mut s = t * path.speed_m_s;
+        // The segment of the serpentine at arc length s.
+        let mut seg = 0;
+        while seg + 1 < lengths.len() && s > lengths[seg] {
+            s -= lengths[seg];
+            seg += 1;
+        }
+        let (a, b) = (corners[seg], corners.get(seg + 1).copied().unwrap_or(corners[seg]));
+        let along = if lengths.is_empty() || lengths[seg] <= 0.0 { 0.0 } else { (s / lengths[seg]).min(1.0) };
+        let mut uv = a + (b - a) * along;
+        if let Some(e) = path.ellipse {
+            let tangent = (b - a).try_normalize().unwrap_or(DVec2::X);
+            let normal = tangent.perp();
+            let phase = std::f64::consts::TAU * t * path.speed_m_s / e.advance_per_loop_m;
+            uv += tangent * (0.5 * e.length_m * phase.sin())
+                + normal * (0.5 * e.height_m * (1.0 - phase.cos()) - 0.25 * e.height_m);
+        }
+        let (point, front) = shape.point_at(uv);
+        let out = front * side;
+        targets.push(NozzleTarget { time_s: path.start_s + t, position: point + out * path.standoff_m, axis: -out });
+    }
+    targets
+}
+
+/// The placed shape of a scene surface given its spec's pose.
+pub fn placed_shape(surface: &bevy_shotcrete::scene::SurfaceSpec) -> PlacedShape {
+    let frame = Frame::new(DVec3::from(surface.pose.translation), surface.pose.rotation());
+    PlacedShape::new(&surface.shape, frame)
+}
+
+/// Solves nozzle targets (world frame) into a joint trajectory for a robot whose root sits at `root`.
+pub fn solve_targets(
+    model: &RobotModel,
+    tool: &ToolChain,
+    root: &Isometry,
+    q_initial: &[f64],
+    targets: &[NozzleTarget],
+    tol: IkTolerance,
+) -> PlannedPath {
+    let to_root = root.inverse();
+    let restarts = spread_starts(model, q_initial, 24);
+    let mut plan = PlannedPath { waypoints: targets.len(), ..Default::default() };
+    let mut q = q_initial.to_vec();
+    for (k, target) in targets.iter().enumerate() {
+        let p = to_root.transform_point(target.position);
+        let a = to_root.rotation * target.axis;
+        // The first target may be far from the initial pose: allow restarts there and wherever the warm
+        // start falls short.
+        let mut starts = vec![q_initial.to_vec()];
+        starts.extend(restarts.iter().cloned());
+        let sol = tool.solve_with_restarts(model, &q, &starts, p, a, tol);
+        if sol.reached {
+            plan.max_position_error_m = plan.max_position_error_m.max(sol.position_error_m);
+            plan.max_angle_error_deg = plan.max_angle_error_deg.max(sol.angle_error_deg);
+        } else {
+            plan.unreachable.push(UnreachableTarget {
+                waypoint: k,
+                time_s: target.time_s,
+                target_m: target.position.to_array(),
+                position_error_m: sol.position_error_m,
+                angle_error_deg: sol.angle_error_deg,
+            });
+        }
+        q = sol.q;
+        plan.trajectory.times.push(target.time_s);
+        plan.trajectory.positions.push(q.clone());
+    }
+    plan
+}

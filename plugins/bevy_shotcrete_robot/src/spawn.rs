@@ -1,0 +1,359 @@
+//! A scene's robots and obstacles as entities.
+//!
+//! For each robot: a root entity at the robot's base (the URDF's Z-up turned to Y-up there), one entity per
+//! link in a `ChildOf` hierarchy under it whose `Transform` is the parent joint's transform at the current
+//! joint position (so forward kinematics flows through Bevy's transform propagation), a [`JointState`] on
+//! each link moved by a joint, and one child entity per collision element carrying its Rapier `Collider`.
+//! A link with collision geometry is one [`SprayObstacle`] with the robot's material and its swept reach.
+//! The scene's obstacles are single entities with a collider. The carried nozzle gets a [`ToolMount`].
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::Arc;
+
+use bevy::ecs::prelude::*;
+use bevy::math::{DQuat, DVec3, Vec3};
+use bevy::prelude::{ChildOf, Name};
+use bevy::transform::components::{GlobalTransform, Transform};
+use bevy_rapier3d::prelude::Collider;
+use bevy_shotcrete::export::{RobotReport, RobotReports};
+use bevy_shotcrete::geometry::Aabb;
+use bevy_shotcrete::rig::{ObstacleShape, RobotPath, RobotSpec};
+use bevy_shotcrete::scene::{Scene, SpawnedScene};
+
+use crate::RobotError;
+use crate::drive::{JointState, Robot, RobotLink, SprayObstacle, ToolMount, padded, union};
+use crate::kinematics::{IkTolerance, ToolChain, link_poses, z_up_to_y_up};
+use crate::model::{CollisionShape, Isometry, JointKind, RobotModel};
+use crate::path::{JointTrajectory, PlannedPath, placed_shape, raster_targets, solve_targets};
+
+/// Margin around a link's swept volume.
+const REACH_MARGIN_M: f64 = 0.05;
+
+fn transform_of(iso: &Isometry) -> Transform {
+    Transform { translation: iso.translation.as_vec3(), rotation: iso.rotation.as_quat(), scale: Vec3::ONE }
+}
+
+/// A Rapier collider for a URDF collision shape, and the rotation to apply after the element's origin
+/// (Rapier's cylinders run along Y, URDF's along Z).
+pub fn collider_for(shape: &CollisionShape) -> Result<(Collider, DQuat), String> {
+    let f = |x: f64| x as f32;
+    Ok(match shape {
+        CollisionShape::Box { size } => {
+            (Collider::cuboid(f(size.x / 2.0), f(size.y / 2.0), f(size.z / 2.0)), DQuat::IDENTITY)
+        }
+        CollisionShape::Cylinder { radius, length } => {
+            (Collider::cylinder(f(length / 2.0), f(*radius)), DQuat::from_rotation_x(std::f64::consts::FRAC_PI_2))
+        }
+        CollisionShape::Capsule { radius, length } => {
+            (Collider::capsule_z(f(length / 2.0), f(*radius)), DQuat::IDENTITY)
+        }
+        CollisionShape::Sphere { radius } => (Collider::ball(f(*radius)), DQuat::IDENTITY),
+        CollisionShape::Mesh { vertices, triangles, .. } => {
+            let v = vertices.iter().map(|p| p.as_vec3()).collect();
+            (Collider::trimesh(v, triangles.clone()).map_err(|e| format!("{e:?}"))?, DQuat::IDENTITY)
+        }
+    })
+}
+
+/// Joint positions from a name map, checked against the model: unknown and fixed joints and positions
+/// outside the limits are errors naming `field[joint]`.
+fn joint_vector(
+    model: &RobotModel,
+    base: &[f64],
+    named: &BTreeMap<String, f64>,
+    field: &str,
+) -> Result<Vec<f64>, RobotError> {
+    let mut q = base.to_vec();
+    for (name, &value) in named {
+        let f = format!("{field}[\"{name}\"]");
+        let Some(j) = model.joint(name) else {
+            return Err(RobotError::scene(f, format!("no such joint (movable joints: {})", model.joint_names())));
+        };
+        let joint = &model.joints[j];
+        if joint.kind == JointKind::Fixed {
+            return Err(RobotError::scene(f, "is a fixed joint".to_owned()));
+        }
+        if !joint.within_limits(value) {
+            return Err(RobotError::scene(
+                f,
+                format!("{value} is outside the joint's limits [{}, {}]", joint.lower, joint.upper),
+            ));
+        }
+        q[j] = value;
+    }
+    Ok(q)
+}
+
+/// The world pose of a robot's URDF root.
+pub fn root_pose(spec: &RobotSpec) -> Isometry {
+    Isometry::new(DVec3::from(spec.base.translation), spec.base.rotation() * z_up_to_y_up())
+}
+
+/// A robot loaded and planned, before it is spawned.
+pub struct PlannedRobot {
+    pub model: Arc<RobotModel>,
+    pub root: Isometry,
+    pub initial: Vec<f64>,
+    pub tool: Option<ToolChain>,
+    pub plan: PlannedPath,
+}
+
+/// Loads a robot's URDF (relative to `scene_dir`) and plans its path.
+pub fn plan_robot(scene: &Scene, index: usize, scene_dir: &Path) -> Result<PlannedRobot, RobotError> {
+    let spec = &scene.robots[index];
+    let field = format!("robots[{index}]");
+    let urdf = Path::new(&spec.urdf);
+    let urdf = if urdf.is_absolute() { urdf.to_owned() } else { scene_dir.join(urdf) };
+    let model = Arc::new(RobotModel::load(&urdf)?);
+    let zero = vec![0.0; model.joints.len()];
+    let initial = joint_vector(&model, &zero, &spec.initial_joints, &format!("{field}.initial_joints"))?;
+    let root = root_pose(spec);
+    let tool = match &spec.tool {
+        None => None,
+        Some(t) => {
+            let Some(link) = model.link(&t.link) else {
+                return Err(RobotError::scene(
+                    format!("{field}.tool.link"),
+                    format!("\"{}\" is not a link of {} (links: {})", t.link, urdf.display(), model.link_names()),
+                ));
+            };
+            let offset = Isometry::from_xyz_rpy([t.xyz.0, t.xyz.1, t.xyz.2], [t.rpy.0, t.rpy.1, t.rpy.2]);
+            Some(ToolChain::new(&model, link, offset))
+        }
+    };
+    let plan = match &spec.path {
+        RobotPath::Hold => PlannedPath { trajectory: JointTrajectory::hold(initial.clone()), ..Default::default() },
+        RobotPath::Joints { waypoints } => {
+            let mut trajectory = JointTrajectory::default();
+            let mut q = initial.clone();
+            if waypoints.first().is_some_and(|w| w.time_s > 0.0) {
+                trajectory.times.push(0.0);
+                trajectory.positions.push(q.clone());
+            }
+            for (k, w) in waypoints.iter().enumerate() {
+                q = joint_vector(&model, &q, &w.positions, &format!("{field}.path.waypoints[{k}].positions"))?;
+                trajectory.times.push(w.time_s);
+                trajectory.positions.push(q.clone());
+            }
+            PlannedPath { trajectory, waypoints: waypoints.len(), ..Default::default() }
+        }
+        RobotPath::Raster(raster) => {
+            let (Some(tool), Some(tool_spec)) = (&tool, &spec.tool) else {
+                return Err(RobotError::scene(format!("{field}.path"), "a Raster path needs a tool"));
+            };
+            let surfaces = scene.all_surfaces();
+            let surface = surfaces.iter().find(|s| s.name == raster.surface).ok_or_else(|| {
+                RobotError::scene(format!("{field}.path.surface"), format!("\"{}\" is not a surface", raster.surface))
+            })?;
+            let nozzle = scene.nozzles.iter().find(|n| n.name == tool_spec.nozzle).ok_or_else(|| {
+                RobotError::scene(format!("{field}.tool.nozzle"), format!("\"{}\" is not a nozzle", tool_spec.nozzle))
+            })?;
+            let targets = raster_targets(raster, &placed_shape(surface), &nozzle.nozzle);
+            solve_targets(&model, tool, &root, &initial, &targets, IkTolerance::default())
+        }
+    };
+    Ok(PlannedRobot { model, root, initial, tool, plan })
+}
+
+/// Boxes around each link's collision geometry over the whole trajectory (by link index; `None` for a
+/// link without any).
+pub fn swept_reach(model: &RobotModel, root: &Isometry, trajectory: &JointTrajectory) -> Vec<Option<Aabb>> {
+    let end = trajectory.end_time();
+    let samples = ((end / 0.005).ceil() as usize).clamp(1, 100_000);
+    let mut reach: Vec<Option<Aabb>> = vec![None; model.links.len()];
+    let mut q = Vec::new();
+    for s in 0..=samples {
+        trajectory.sample_into(end * s as f64 / samples as f64, &mut q);
+        let poses = link_poses(model, &q);
+        for (k, link) in model.links.iter().enumerate() {
+            for c in &link.collisions {
+                let centre = root.mul(&poses[k]).transform_point(c.origin.translation);
+                let b = padded(Aabb { min: centre, max: centre }, c.shape.bounding_radius() + REACH_MARGIN_M);
+                reach[k] = Some(reach[k].map_or(b, |r| union(r, b)));
+            }
+        }
+    }
+    reach
+}
+
+/// Spawns the scene's robots and obstacles; `spawned` is what `bevy_shotcrete::scene::spawn_scene`
+/// returned (the nozzles robots carry are found there). Paths relative to `scene_dir`.
+pub fn spawn_rigs(
+    world: &mut World,
+    scene: &Scene,
+    scene_dir: &Path,
+    spawned: &SpawnedScene,
+) -> Result<(), RobotError> {
+    let materials: BTreeMap<&str, _> = scene.materials.iter().map(|(k, m)| (k.as_str(), m.material())).collect();
+    let material = |field: String, key: &str| {
+        materials.get(key).cloned().ok_or_else(|| RobotError::scene(field, format!("\"{key}\" is not in materials")))
+    };
+    let mut reports = Vec::new();
+    for (i, spec) in scene.robots.iter().enumerate() {
+        let planned = plan_robot(scene, i, scene_dir)?;
+        let link_material = material(format!("robots[{i}].material"), &spec.material)?;
+        let model = planned.model.clone();
+        let reach = swept_reach(&model, &planned.root, &planned.plan.trajectory);
+        let robot_entity = world
+            .spawn((
+                Name::new(spec.name.clone()),
+                transform_of(&planned.root),
+                GlobalTransform::from(transform_of(&planned.root)),
+            ))
+            .id();
+        // Links in parent-before-child order.
+        let mut links = vec![Entity::PLACEHOLDER; model.links.len()];
+        let mut colliders = Vec::new();
+        let mut order = vec![model.root];
+        order.extend(model.joint_order.iter().map(|&j| model.joints[j].child));
+        let poses = link_poses(&model, &planned.initial);
+        for &k in &order {
+            let link = &model.links[k];
+            let (parent, local) = match link.parent_joint {
+                None => (robot_entity, Isometry::IDENTITY),
+                Some(j) => (links[model.joints[j].parent], model.joints[j].transform(planned.initial[j])),
+            };
+            let world_pose = planned.root.mul(&poses[k]);
+            let mut entity = world.spawn((
+                Name::new(link.name.clone()),
+                RobotLink { robot: robot_entity, link: k },
+                transform_of(&local),
+                GlobalTransform::from(transform_of(&world_pose)),
+                ChildOf(parent),
+            ));
+            if let Some(j) = link.parent_joint {
+                let joint = &model.joints[j];
+                if joint.kind.is_movable() {
+                    entity.insert(JointState {
+                        joint: j,
+                        name: joint.name.clone(),
+                        kind: joint.kind,
+                        position: planned.initial[j],
+                        lower: joint.lower,
+                        upper: joint.upper,
+                    });
+                }
+            }
+            if !link.collisions.is_empty() {
+                entity.insert(SprayObstacle { material: link_material.clone(), reach: reach[k] });
+            }
+            let id = entity.id();
+            links[k] = id;
+            for (c_index, c) in link.collisions.iter().enumerate() {
+                let (collider, turn) = collider_for(&c.shape).map_err(|e| {
+                    RobotError::urdf(&model.source, format!("link \"{}\": collision {c_index}: {e}", link.name))
+                })?;
+                let local = Isometry::new(c.origin.translation, c.origin.rotation * turn);
+                let world_c = world_pose.mul(&local);
+                let c_entity = world
+                    .spawn((
+                        Name::new(format!("{}_collision{c_index}", link.name)),
+                        collider,
+                        transform_of(&local),
+                        GlobalTransform::from(transform_of(&world_c)),
+                        ChildOf(id),
+                    ))
+                    .id();
+                colliders.push((c_entity, k, local));
+            }
+        }
+        let tool = match (&planned.tool, &spec.tool) {
+            (Some(chain), Some(t)) => {
+                let k = scene.nozzles.iter().position(|n| n.name == t.nozzle).ok_or_else(|| {
+                    RobotError::scene(format!("robots[{i}].tool.nozzle"), format!("\"{}\" is not a nozzle", t.nozzle))
+                })?;
+                let nozzle = spawned.nozzles[k];
+                world.entity_mut(nozzle).insert(ToolMount { robot: robot_entity });
+                Some((chain.clone(), nozzle))
+            }
+            _ => None,
+        };
+        reports.push(RobotReport {
+            name: spec.name.clone(),
+            urdf: spec.urdf.clone(),
+            tool_link: spec.tool.as_ref().map(|t| t.link.clone()).unwrap_or_default(),
+            path_duration_s: planned.plan.trajectory.end_time(),
+            waypoints: planned.plan.waypoints,
+            max_position_error_m: planned.plan.max_position_error_m,
+            max_angle_error_deg: planned.plan.max_angle_error_deg,
+            unreachable: planned.plan.unreachable.clone(),
+        });
+        world.entity_mut(robot_entity).insert(Robot {
+            name: spec.name.clone(),
+            model,
+            root: planned.root,
+            trajectory: planned.plan.trajectory,
+            tool,
+            links,
+            colliders,
+            collider_sync_s: spec.collider_sync_s,
+            next_sync_s: f64::NEG_INFINITY,
+        });
+    }
+    for (i, o) in scene.obstacles.iter().enumerate() {
+        let field = format!("obstacles[{i}]");
+        let obstacle_material = material(format!("{field}.material"), &o.material)?;
+        let (collider, radius) = match &o.shape {
+            ObstacleShape::Box { size_m } => (
+                Collider::cuboid((size_m.0 / 2.0) as f32, (size_m.1 / 2.0) as f32, (size_m.2 / 2.0) as f32),
+                0.5 * DVec3::from(*size_m).length(),
+            ),
+            ObstacleShape::Cylinder { radius_m, length_m } => (
+                Collider::cylinder((length_m / 2.0) as f32, *radius_m as f32),
+                (radius_m.powi(2) + length_m.powi(2) / 4.0).sqrt(),
+            ),
+            ObstacleShape::Sphere { radius_m } => (Collider::ball(*radius_m as f32), *radius_m),
+            ObstacleShape::Mesh { file, scale } => {
+                let path = Path::new(file);
+                let path = if path.is_absolute() { path.to_owned() } else { scene_dir.join(path) };
+                let (vertices, triangles) = crate::stl::read_stl(&path).map_err(|e| {
+                    RobotError::scene(format!("{field}.shape.file"), format!("{}: {e}", path.display()))
+                })?;
+                let scale = DVec3::from(*scale);
+                let vertices: Vec<DVec3> = vertices.into_iter().map(|v| v * scale).collect();
+                let radius = vertices.iter().map(|v| v.length()).fold(0.0, f64::max);
+                let collider =
+                    Collider::trimesh(vertices.iter().map(|v| v.as_vec3()).collect(), triangles).map_err(|e| {
+                        RobotError::scene(format!("{field}.shape.file"), format!("{}: {e:?}", path.display()))
+                    })?;
+                (collider, radius)
+            }
+        };
+        let transform = o.pose.transform();
+        let centre = DVec3::from(o.pose.translation);
+        world.spawn((
+            Name::new(o.name.clone()),
+            SprayObstacle {
+                material: obstacle_material,
+                reach: Some(padded(Aabb { min: centre, max: centre }, radius + REACH_MARGIN_M)),
+            },
+            collider,
+            transform,
+            GlobalTransform::from(transform),
+        ));
+    }
+    world.insert_resource(RobotReports(reports));
+    Ok(())
+}
+
+/// A headless app for a scene with robots and obstacles: `bevy_shotcrete::scene::headless_app` plus
+/// [`RobotPlugins`](crate::RobotPlugins) (Rapier in its own schedule), the rigs spawned. Paths in the
+/// scene resolve against `scene_dir`. Run it with `bevy_shotcrete::steps`.
+pub fn headless_app(scene: &Scene, scene_dir: &Path) -> Result<bevy::app::App, RobotError> {
+    use bevy::prelude::{MinimalPlugins, TransformPlugin};
+    let mut app = bevy::app::App::new();
+    app.add_plugins((
+        MinimalPlugins,
+        TransformPlugin,
+        bevy_shotcrete::ShotcretePlugins,
+        crate::RobotPlugins::default(),
+    ))
+    .insert_resource(bevy_shotcrete::SimulationDrive::Manual);
+    let spawned = bevy_shotcrete::scene::spawn_scene(app.world_mut(), scene);
+    spawn_rigs(app.world_mut(), scene, scene_dir, &spawned)?;
+    app.finish();
+    app.cleanup();
+    app.update();
+    Ok(app)
+}
