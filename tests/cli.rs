@@ -182,3 +182,49 @@ fn an_interrupted_run_writes_a_consistent_partial_report() {
     }
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn a_robot_scene_runs_and_reports_exposure_per_link() {
+    let out = temp_dir("robot");
+    let status = shotcrete()
+        .args(["run", "scenes/robot_wall.ron", "--duration", "0.5", "--quiet", "--out"])
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let links: Vec<&str> =
+        report["robot_exposure"].as_array().unwrap().iter().map(|e| e["name"].as_str().unwrap()).collect();
+    assert_eq!(links.len(), 8, "every link of the arm: {links:?}");
+    assert!(links.contains(&"tool0") && links.contains(&"base_link"));
+    for key in ["impacts", "rebounds", "adhered_mass_kg", "struck_mass_kg", "impact_energy_j"] {
+        assert!(report["robot_exposure"][0].get(key).is_some(), "robot_exposure lacks {key}");
+    }
+    assert_eq!(report["robots"][0]["unreachable"].as_array().unwrap().len(), 0);
+    assert_eq!(report["obstacles"][0]["name"], "pedestal");
+}
+
+#[test]
+fn a_broken_robot_is_a_clear_error_with_exit_status_2() {
+    let dir = temp_dir("badrobot");
+    std::fs::create_dir_all(&dir).unwrap();
+    let scene = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/robot_wall.ron"))
+        .unwrap()
+        .replace("../assets/robots/arm6/arm6.urdf", "arm.urdf");
+    std::fs::write(dir.join("scene.ron"), scene).unwrap();
+    // The arm with its elbow's parent link misspelt.
+    let urdf = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/robots/arm6/arm6.urdf"))
+        .unwrap()
+        .replace("<parent link=\"upper_arm_link\"/>", "<parent link=\"upper_arm\"/>");
+    std::fs::write(dir.join("arm.urdf"), urdf).unwrap();
+    let out = shotcrete().arg("run").arg(dir.join("scene.ron")).arg("--out").arg(dir.join("out")).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("arm.urdf")
+            && stderr.contains("joint \"elbow_joint\": parent link \"upper_arm\" is not defined"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("panicked"));
+    assert!(!dir.join("out/report.json").exists(), "no results for a scene that did not load");
+}

@@ -348,7 +348,7 @@ Scene(
     bevy_shotcrete::steps(app.world_mut(), 301);
     let model = arm();
     let w = 0.305 / 0.5;
-    let q = arm_q(&model, [1.0 * w, -1.0 * w, 1.5 * w, 0.0, 0.7 * w, 0.0]);
+    let q = arm_q(&model, [w, -w, 1.5 * w, 0.0, 0.7 * w, 0.0]);
     let base = Isometry::new(
         DVec3::new(1.0, 0.5, -2.0),
         DQuat::from_rotation_y(30f64.to_radians()) * bevy_shotcrete_robot::kinematics::z_up_to_y_up(),
@@ -545,4 +545,28 @@ fn scene_references_to_robot_parts_are_checked() {
     s.robots[0].tool.as_mut().unwrap().nozzle = "hose".into();
     let errors = s.validate().unwrap_err();
     assert!(errors.iter().any(|e| e.field == "robots[0].tool.nozzle" && e.message.contains("\"hose\"")), "{errors:?}");
+}
+
+/// Skipping provably collision-free steps must not change a single bit, also with moving robot links whose
+/// reach boxes are renewed as they go, and with tallies changing every step.
+#[test]
+fn skipping_free_flight_is_exact_with_moving_robots() {
+    for name in ["boom_tunnel.ron", "robot_wall.ron"] {
+        let mut scene = common::scene(name);
+        scene.nozzles[0].nozzle.rate_per_s = 10_000.0;
+        scene.simulation.duration_s = 1.2;
+        let run = |skip: bool| {
+            let mut s = scene.clone();
+            s.simulation.skip_free_flight = skip;
+            let mut app = app_for(&s).unwrap();
+            bevy_shotcrete::steps(app.world_mut(), s.simulation.step_count());
+            let report = RunReport::from_world(app.world_mut(), "x", 1.0);
+            (report.robot_exposure, report.obstacles, common::heightfield_bits(app.world_mut()))
+        };
+        let (skipped, tested) = (run(true), run(false));
+        assert!(skipped.0.iter().map(|e| e.tally.impacts).sum::<u64>() > 0, "{name}: the robot is struck");
+        assert_eq!(skipped.0, tested.0, "{name}: exposure");
+        assert_eq!(skipped.1, tested.1, "{name}: obstacles");
+        assert!(skipped.2 == tested.2, "{name}: heightfields differ");
+    }
 }

@@ -8,10 +8,10 @@
 //!   [`collision::collide_particles_with`](crate::collision::collide_particles_with) with its caster in
 //!   [`ShotcreteSystems::Collide`](crate::ShotcreteSystems::Collide);
 //! - lists its obstacles in [`ObstacleSet`], with their materials (rebound curve and restitution; density is
-//!   not used) and the boxes they stay inside for the whole run ([`ObstacleSet::reach`]). Segments outside
-//!   every box are never cast, and the free-flight bounds of the surface index take the boxes into account,
-//!   so skipping provably collision-free steps stays exact. Changing the boxes makes every particle be tested
-//!   again.
+//!   not used) and the boxes they stay inside ([`ObstacleSet::reach`], renewed as they move, and
+//!   [`ObstacleSet::lifetime_reach`] for the whole run). Segments outside every box are never cast, and the
+//!   free-flight bounds of the surface index take the boxes into account, so skipping provably
+//!   collision-free steps stays exact. Changing the boxes makes every particle be tested again.
 //!
 //! Each obstacle keeps an [`ObstacleTally`]: impacts, rebounds, adhered and struck mass and the kinetic
 //! energy of the impacts: for a robot's links, where rebound strikes the machine (`robot_exposure` in the
@@ -110,9 +110,14 @@ pub struct Obstacle {
 #[derive(Resource, Clone, Debug, Default)]
 pub struct ObstacleSet {
     pub obstacles: Vec<Obstacle>,
-    /// Boxes that contain every obstacle at every moment of the run (for a moving robot, its swept
-    /// volume). Must not be empty when there are obstacles.
+    /// Boxes the obstacles stay inside until the supplier renews them (a moving robot's links over the
+    /// next fraction of a second; a fixed obstacle's own box), in any number per obstacle. Renewing them
+    /// sends every particle back to testing. Only segments that overlap one of them are cast, so an
+    /// obstacle outside all of them is not struck.
     pub reach: Vec<Aabb>,
+    /// A box all obstacles stay inside for the whole run (a robot's swept volume over its whole path), if
+    /// known. Without it, particles are not retired early as unreachable when there are obstacles.
+    pub lifetime_reach: Option<Aabb>,
 }
 
 /// An obstacle hit recorded during collision, applied to the tallies in chunk order.

@@ -15,6 +15,9 @@ use crate::geometry::{Aabb, Frame, PlacedShape, SurfaceShape};
 use crate::heightfield::{Heightfield, grid_size};
 use crate::material::SurfaceMaterial;
 
+/// Within this distance of the box around all obstacles, the free-flight bound looks at each obstacle box.
+const OBSTACLE_NEAR_M: f64 = 0.5;
+
 /// A surface that particles strike and deposit on.
 #[derive(Component, Clone, Debug, PartialEq)]
 #[require(Heightfield, SurfaceTally, crate::detachment::SeedFill, Transform)]
@@ -101,7 +104,13 @@ pub struct SurfaceIndex {
     pub cylinder_tree: CylinderTree,
     /// Boxes the obstacles stay inside ([`crate::obstacle::ObstacleSet::reach`]).
     pub obstacle_reach: Vec<Aabb>,
-    /// A box around every surface and obstacle box.
+    /// One box around all of them: the cheap test before the per-box ones, and the free-flight bound.
+    pub obstacle_all: Option<Aabb>,
+    /// A box the obstacles stay inside for the whole run ([`crate::obstacle::ObstacleSet::lifetime_reach`]).
+    pub obstacle_lifetime: Option<Aabb>,
+    /// There are obstacles but no such box: early retirement of unreachable particles is off.
+    pub obstacles_unbounded: bool,
+    /// A box around every surface and the obstacles' lifetime box.
     pub all: Option<Aabb>,
     /// Whether the surfaces have changed since they were first indexed (moved, edited, added or removed).
     /// Early retirement of unreachable particles assumes surfaces at rest and is off once this is set.
@@ -124,18 +133,18 @@ impl SurfaceIndex {
             return true;
         }
         let b = Aabb::of_segment(p0, p1);
-        !self.obstacle_reach.iter().any(|r| r.overlaps(&b))
-            && (self.cylinder_tree.is_empty() || !self.cylinder_tree.any_overlap(&b))
+        !self.overlaps_obstacle(&b) && (self.cylinder_tree.is_empty() || !self.cylinder_tree.any_overlap(&b))
+    }
+
+    #[inline]
+    fn overlaps_obstacle(&self, b: &Aabb) -> bool {
+        self.obstacle_all.is_some_and(|all| all.overlaps(b)) && self.obstacle_reach.iter().any(|r| r.overlaps(b))
     }
 
     /// Whether the segment `p0 -> p1` comes near any obstacle (overlaps one of the obstacle boxes).
     #[inline]
     pub fn may_hit_obstacle(&self, p0: DVec3, p1: DVec3) -> bool {
-        if self.obstacle_reach.is_empty() {
-            return false;
-        }
-        let b = Aabb::of_segment(p0, p1);
-        self.obstacle_reach.iter().any(|r| r.overlaps(&b))
+        self.obstacle_all.is_some() && self.overlaps_obstacle(&Aabb::of_segment(p0, p1))
     }
 
     /// A lower bound on the time a particle at `p` with velocity `v` needs to reach any surface, assuming
@@ -145,8 +154,9 @@ impl SurfaceIndex {
     /// speed, less one step `dt` when the particle is outside it (a segment between two points outside a
     /// cylinder can still cut it; inside, the solid cylinder is convex). Shrunk by a
     /// relative 1e-6 so that a step is skipped only when it ends strictly before any contact.
-    /// `bounds`, when given, counts as a surface too (from inside the box, per axis). An obstacle box counts
-    /// by its distance and the full speed, less one step, like a cylinder.
+    /// `bounds`, when given, counts as a surface too (from inside the box, per axis). Obstacles count by the
+    /// distance to the nearest obstacle box (to the box around them all when farther than 0.5 m from it or
+    /// when there are more than 64) and the full speed, less one step, like a cylinder.
     pub fn time_to_reach(&self, p: DVec3, v: DVec3, g: DVec3, dt: f64, bounds: Option<(DVec3, DVec3)>) -> f64 {
         // Smallest t >= 0 with a t^2 / 2 + b t >= d.
         let reach = |d: f64, b: f64, a: f64| {
@@ -185,12 +195,15 @@ impl SurfaceIndex {
                 t = t.min(reach(inside, speed, accel));
             }
         }
-        if !self.obstacle_reach.is_empty() {
-            let (speed, accel) = (v.length(), g.length());
-            for r in &self.obstacle_reach {
-                let gap = (r.min - p).max(p - r.max).max(DVec3::ZERO).length();
-                t = t.min(reach(gap, speed, accel) - dt);
+        if let Some(all) = self.obstacle_all {
+            let gap_to = |r: &Aabb| (r.min - p).max(p - r.max).max(DVec3::ZERO).length();
+            // Far from the box around them all, that box gives a long enough bound; near it, the nearest
+            // box (when there are not too many) gives a tighter one.
+            let mut gap = gap_to(&all);
+            if gap < OBSTACLE_NEAR_M && self.obstacle_reach.len() <= 64 {
+                gap = self.obstacle_reach.iter().map(gap_to).fold(f64::INFINITY, f64::min);
             }
+            t = t.min(reach(gap, v.length(), g.length()) - dt);
         }
         (t * (1.0 - 1e-6)).max(0.0)
     }
@@ -202,7 +215,7 @@ impl SurfaceIndex {
     /// widens the gap.
     /// Surfaces that move would invalidate this, so it answers false once any surface has changed.
     pub fn unreachable(&self, p: DVec3, v: DVec3, g: DVec3) -> bool {
-        if self.changed_since_start {
+        if self.changed_since_start || self.obstacles_unbounded {
             return false;
         }
         let Some(b) = self.all else { return false };
@@ -238,7 +251,7 @@ impl SurfaceIndex {
             .surfaces
             .iter()
             .map(|s| s.aabb)
-            .chain(self.obstacle_reach.iter().copied())
+            .chain(self.obstacle_lifetime)
             .reduce(|a, b| Aabb { min: a.min.min(b.min), max: a.max.max(b.max) });
     }
 
@@ -260,7 +273,17 @@ impl SurfaceIndex {
 /// Surfaces whose settings or pose changed since the index was last built.
 type SurfaceChanged = (With<SpraySurface>, Or<(Changed<SpraySurface>, Changed<GlobalTransform>)>);
 
-/// Rebuilds the index when surfaces change, and sizes heightfields to their surfaces.
+/// The obstacle reach boxes the index uses: those known (a box not known yet is inverted, to be grown
+/// from the obstacle's collider later), none without obstacles.
+fn known_reach(obstacles: &crate::obstacle::ObstacleSet) -> Vec<Aabb> {
+    if obstacles.obstacles.is_empty() {
+        return Vec::new();
+    }
+    obstacles.reach.iter().copied().filter(|b| b.min.cmple(b.max).all()).collect()
+}
+
+/// Rebuilds the index when surfaces or obstacle reach boxes change, and sizes heightfields to their
+/// surfaces.
 pub fn sync_surfaces(
     mut index: ResMut<SurfaceIndex>,
     mut pool: ResMut<crate::particles::ParticlePool>,
@@ -271,18 +294,26 @@ pub fn sync_surfaces(
     mut surfaces: Query<(Entity, &SpraySurface, &GlobalTransform, &mut Heightfield)>,
 ) {
     let any_removed = removed.read().count() > 0;
-    if !any_removed
-        && !obstacles.is_changed()
-        && changed.is_empty()
-        && index.surfaces.len() + ledger.faults.surfaces_rejected as usize == surfaces.iter().len()
-    {
+    // The set also changes when its tallies do (every impact): only new reach boxes matter here.
+    let reach_changed = obstacles.is_changed()
+        && (known_reach(&obstacles) != index.obstacle_reach || obstacles.lifetime_reach != index.obstacle_lifetime);
+    let surfaces_changed = any_removed
+        || !changed.is_empty()
+        || index.surfaces.len() + ledger.faults.surfaces_rejected as usize != surfaces.iter().len();
+    if !surfaces_changed && !reach_changed {
         return;
     }
-    // Every particle's collision-free time was bounded against the old surfaces: test them all again.
+    // Every particle's collision-free time was bounded against the old surfaces and boxes: test them all
+    // again. Obstacles moving within their lifetime box leave early retirement valid; surfaces that move
+    // do not.
     if !index.surfaces.is_empty() || !index.obstacle_reach.is_empty() {
-        index.changed_since_start = true;
         pool.safe_until_s.fill(f64::NEG_INFINITY);
+        if surfaces_changed && !index.surfaces.is_empty() {
+            index.changed_since_start = true;
+        }
     }
+    index.obstacle_lifetime = obstacles.lifetime_reach;
+    index.obstacles_unbounded = !obstacles.obstacles.is_empty() && obstacles.lifetime_reach.is_none();
     index.surfaces.clear();
     let mut rejected = 0;
     for (entity, surface, global, mut heightfield) in &mut surfaces {
@@ -298,7 +329,9 @@ pub fn sync_surfaces(
         index.surfaces.push(SurfaceIndex::entry(entity, surface, global));
     }
     index.surfaces.sort_by_key(|s| s.entity);
-    index.obstacle_reach = if obstacles.obstacles.is_empty() { Vec::new() } else { obstacles.reach.clone() };
+    index.obstacle_reach = known_reach(&obstacles);
+    index.obstacle_all =
+        index.obstacle_reach.iter().copied().reduce(|a, b| Aabb { min: a.min.min(b.min), max: a.max.max(b.max) });
     index.refresh_broad_phase();
     ledger.faults.surfaces_rejected = rejected;
 }

@@ -47,6 +47,10 @@ pub struct Robot {
     pub collider_sync_s: f64,
     /// Simulated time of the next collider sync.
     pub next_sync_s: f64,
+    /// Until when the links' reach boxes hold (see [`REACH_WINDOW_S`]).
+    pub reach_until_s: f64,
+    /// A box the links stay inside along the whole trajectory.
+    pub lifetime_reach: Option<Aabb>,
 }
 
 /// A link of a robot.
@@ -91,6 +95,16 @@ pub struct ColliderLookup {
     pub by_collider: HashMap<Entity, u32>,
     /// The obstacle entities, by index.
     pub owners: Vec<Entity>,
+    /// Each obstacle's reach boxes (pieces of its colliders, swept), by index; their concatenation is
+    /// [`ObstacleSet::reach`].
+    pub reach: Vec<Vec<Aabb>>,
+}
+
+impl ColliderLookup {
+    /// Writes the concatenated reach boxes into the set.
+    pub fn publish_reach(&self, set: &mut ObstacleSet) {
+        set.reach = self.reach.iter().flatten().copied().collect();
+    }
 }
 
 /// A box grown by `pad` on every side.
@@ -105,9 +119,68 @@ pub fn union(a: Aabb, b: Aabb) -> Aabb {
 /// How much a reach box grows beyond a collider box that left it.
 const REACH_PAD_M: f64 = 0.05;
 
+/// A moving robot's links get reach boxes swept over this much simulated time ahead, renewed when it has
+/// passed. Renewal sends every airborne particle back to testing once; a box swept over the whole path
+/// instead would cover most of a boom's workspace and have particles there tested every step.
+pub const REACH_WINDOW_S: f64 = 0.1;
+
+/// Longest side of the pieces a collision shape's box is cut into for reach boxes: a long diagonal link
+/// (a boom) is covered by several small boxes instead of one that holds much of the workspace.
+pub const REACH_PIECE_M: f64 = 0.4;
+
+/// A local box cut into pieces of at most [`REACH_PIECE_M`] (at most 16) along its longest side.
+fn pieces((min, max): (DVec3, DVec3)) -> Vec<(DVec3, DVec3)> {
+    let size = max - min;
+    let axis = if size.x >= size.y && size.x >= size.z {
+        0
+    } else if size.y >= size.z {
+        1
+    } else {
+        2
+    };
+    let n = ((size[axis] / REACH_PIECE_M).ceil() as usize).clamp(1, 16);
+    (0..n)
+        .map(|k| {
+            let (mut lo, mut hi) = (min, max);
+            lo[axis] = min[axis] + size[axis] * k as f64 / n as f64;
+            hi[axis] = min[axis] + size[axis] * (k + 1) as f64 / n as f64;
+            (lo, hi)
+        })
+        .collect()
+}
+
+/// Reach boxes of each link (by link index; empty without collision geometry) over the joint positions
+/// the trajectory passes through between `from` and `to`, sampled every `every` seconds: each piece of each
+/// collision shape swept over the samples and grown by `pad`.
+pub fn swept_link_boxes(robot: &Robot, from: f64, to: f64, every: f64, pad: f64) -> Vec<Vec<Aabb>> {
+    let model = &robot.model;
+    let samples = (((to - from) / every).ceil() as usize).clamp(1, 200_000);
+    let cut: Vec<Vec<Vec<(DVec3, DVec3)>>> =
+        model.links.iter().map(|l| l.collisions.iter().map(|c| pieces(c.shape.local_bounds())).collect()).collect();
+    let mut reach: Vec<Vec<Option<Aabb>>> = cut.iter().map(|l| vec![None; l.iter().map(Vec::len).sum()]).collect();
+    let mut q = Vec::new();
+    for s in 0..=samples {
+        robot.trajectory.sample_into(from + (to - from) * s as f64 / samples as f64, &mut q);
+        let poses = crate::kinematics::link_poses(model, &q);
+        for (k, link) in model.links.iter().enumerate() {
+            let mut slot = 0;
+            for (c, parts) in link.collisions.iter().zip(&cut[k]) {
+                let pose = robot.root.mul(&poses[k]).mul(&c.origin);
+                for part in parts {
+                    let (min, max) = crate::model::placed_bounds(&pose, *part);
+                    let b = Aabb { min, max };
+                    reach[k][slot] = Some(reach[k][slot].map_or(b, |r| union(r, b)));
+                    slot += 1;
+                }
+            }
+        }
+    }
+    reach.into_iter().map(|l| l.into_iter().flatten().map(|b| padded(b, pad)).collect()).collect()
+}
+
 /// Lists the obstacles when [`SprayObstacle`]s or colliders come or go, keeping the tallies of those that
 /// stay.
-#[allow(clippy::type_complexity)]
+#[allow(clippy::type_complexity, clippy::too_many_arguments)]
 pub fn register_obstacles(
     mut set: ResMut<ObstacleSet>,
     mut lookup: ResMut<ColliderLookup>,
@@ -123,14 +196,24 @@ pub fn register_obstacles(
         return;
     }
     let mut old: HashMap<Entity, Obstacle> = set.obstacles.drain(..).map(|o| (o.entity, o)).collect();
-    let old_reach: HashMap<Entity, Aabb> = lookup.owners.iter().copied().zip(set.reach.iter().copied()).collect();
+    let lookup = &mut *lookup;
+    let mut old_reach: HashMap<Entity, Vec<Aabb>> = lookup.owners.drain(..).zip(lookup.reach.drain(..)).collect();
     let mut list: Vec<_> = obstacles.iter().collect();
     // Scene obstacles first, then each robot's links in URDF order.
     list.sort_by_key(|(e, _, _, link)| (link.map(|l| (l.robot, l.link)), *e));
-    lookup.owners.clear();
     lookup.by_collider.clear();
-    let mut reach = Vec::new();
+    // Known only if every obstacle's is.
+    let mut lifetime: Option<Option<Aabb>> = None;
     for (entity, obstacle, name, link) in &list {
+        let own = match link.and_then(|l| robots.get(l.robot).ok()) {
+            Some(r) => r.lifetime_reach,
+            None => obstacle.reach,
+        };
+        lifetime = Some(match (lifetime, own) {
+            (None, b) => b,
+            (Some(Some(a)), Some(b)) => Some(union(a, b)),
+            _ => None,
+        });
         let (robot, name) = match link.and_then(|l| robots.get(l.robot).ok().map(|r| (r, l.link))) {
             Some((r, k)) => (Some(r.name.clone()), r.model.links[k].name.clone()),
             None => {
@@ -139,9 +222,9 @@ pub fn register_obstacles(
         };
         let tally = old.remove(entity).map(|o| o.tally).unwrap_or_default();
         lookup.owners.push(*entity);
-        // A reach box not known yet starts empty (inverted) and is grown from Rapier's collider boxes.
-        let empty = Aabb { min: DVec3::INFINITY, max: DVec3::NEG_INFINITY };
-        reach.push(old_reach.get(entity).copied().or(obstacle.reach).unwrap_or(empty));
+        // Reach not known yet starts empty, to be set as a robot moves or grown from Rapier's collider boxes.
+        let reach = old_reach.remove(entity).unwrap_or_else(|| obstacle.reach.into_iter().collect());
+        lookup.reach.push(reach);
         set.obstacles.push(Obstacle { entity: *entity, name, robot, material: obstacle.material.clone(), tally });
     }
     let index: HashMap<Entity, u32> = lookup.owners.iter().enumerate().map(|(k, &e)| (e, k as u32)).collect();
@@ -151,7 +234,8 @@ pub fn register_obstacles(
             lookup.by_collider.insert(collider, k);
         }
     }
-    set.reach = reach;
+    lookup.publish_reach(&mut set);
+    set.lifetime_reach = lifetime.flatten();
 }
 
 /// Moves every robot to its trajectory's pose for this step (see the module docs).
@@ -161,6 +245,7 @@ pub fn drive_robots(world: &mut World) {
     let mut writes: Vec<(Entity, Transform, Option<GlobalTransform>)> = Vec::new();
     let mut joint_states: Vec<(Entity, f64)> = Vec::new();
     let mut synced = false;
+    let mut reach_updates: Vec<(Entity, Vec<Aabb>)> = Vec::new();
     let mut q = Vec::new();
     let mut robots = world.query::<&mut Robot>();
     for mut robot in robots.iter_mut(world) {
@@ -175,10 +260,23 @@ pub fn drive_robots(world: &mut World) {
             writes.push((*nozzle, transform, Some(GlobalTransform::from(transform))));
         }
         // Half a step of slack: the clock accumulates rounding.
+        let interval = robot.collider_sync_s;
+        if t + 0.5 * dt >= robot.reach_until_s {
+            // The colliders of the coming window are synced at most one interval after its end, for the
+            // middle of their interval: sample a little beyond it, finer than the syncs.
+            let to = t + REACH_WINDOW_S + 1.5 * interval;
+            let boxes = swept_link_boxes(robot, t, to, 0.5 * interval.min(REACH_WINDOW_S), 0.02);
+            for (k, b) in boxes.into_iter().enumerate() {
+                if !b.is_empty() {
+                    reach_updates.push((robot.links[k], b));
+                }
+            }
+            let done = t > robot.trajectory.end_time() + interval;
+            robot.reach_until_s = if done { f64::INFINITY } else { t + REACH_WINDOW_S };
+        }
         if t + 0.5 * dt < robot.next_sync_s {
             continue;
         }
-        let interval = robot.collider_sync_s;
         robot.trajectory.sample_into(t + 0.5 * interval, &mut q);
         // Local transforms for the hierarchy, and global ones straight from forward kinematics (so they
         // are right whether or not transform propagation runs before Rapier reads them).
@@ -222,6 +320,16 @@ pub fn drive_robots(world: &mut World) {
             js.position = position;
         }
     }
+    if !reach_updates.is_empty() {
+        world.resource_scope(|world, mut lookup: Mut<ColliderLookup>| {
+            for (e, boxes) in reach_updates {
+                if let Some(k) = lookup.owners.iter().position(|&o| o == e) {
+                    lookup.reach[k] = boxes;
+                }
+            }
+            lookup.publish_reach(&mut world.resource_mut::<ObstacleSet>());
+        });
+    }
     let own = world.get_resource::<RapierSetup>().copied().unwrap_or_default() == RapierSetup::Own;
     let first = !world.resource::<RapierSynced>().0;
     if own && (synced || first) {
@@ -240,10 +348,11 @@ pub fn drive_robots(world: &mut World) {
 #[derive(Resource, Clone, Copy, Debug, Default)]
 pub struct RapierSynced(pub bool);
 
-/// Grows an obstacle's reach box when one of its colliders (as Rapier has it now) is not inside.
+/// Adds a reach box for a collider (as Rapier has it now) that is not inside its obstacle's reach boxes,
+/// a safety net: the boxes are swept from the same trajectory the colliders follow.
 fn grow_reach(
     rapier: ReadRapierContext,
-    lookup: Res<ColliderLookup>,
+    mut lookup: ResMut<ColliderLookup>,
     mut set: ResMut<ObstacleSet>,
     handles: Query<(Entity, &RapierColliderHandle)>,
 ) {
@@ -257,19 +366,25 @@ fn grow_reach(
             min: DVec3::new(b.mins.x as f64, b.mins.y as f64, b.mins.z as f64),
             max: DVec3::new(b.maxs.x as f64, b.maxs.y as f64, b.maxs.z as f64),
         };
-        let Some(current) = set.reach.get(k as usize) else { continue };
-        if !(current.contains(b.min) && current.contains(b.max)) {
-            let base = grown.iter().rev().find(|(g, _)| *g == k as usize).map_or(*current, |(_, b)| *b);
-            let next =
-                if base.min.x > base.max.x { padded(b, REACH_PAD_M) } else { union(base, padded(b, REACH_PAD_M)) };
-            grown.push((k as usize, next));
+        let Some(boxes) = lookup.reach.get(k as usize) else { continue };
+        // Inside the box around the obstacle's pieces (pieces cut one collider, so not inside any one).
+        let around = boxes.iter().copied().reduce(union);
+        if !around.is_some_and(|a| a.contains(b.min) && a.contains(b.max)) {
+            grown.push((k as usize, padded(b, REACH_PAD_M)));
         }
     }
-    if !grown.is_empty() {
-        for (k, b) in grown {
-            set.reach[k] = b;
+    if grown.is_empty() {
+        return;
+    }
+    for (k, b) in grown {
+        lookup.reach[k].push(b);
+        if let Some(life) = set.lifetime_reach
+            && !(life.contains(b.min) && life.contains(b.max))
+        {
+            set.lifetime_reach = Some(union(life, b));
         }
     }
+    lookup.publish_reach(&mut set);
 }
 
 /// Robot motion and the obstacle table, in [`ShotcreteSystems::Prepare`]; Rapier itself under

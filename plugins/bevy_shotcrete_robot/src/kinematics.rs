@@ -234,10 +234,11 @@ fn solve6(mut m: [[f64; 6]; 6], mut b: [f64; 6]) -> Option<[f64; 6]> {
         }
         m.swap(c, p);
         b.swap(c, p);
+        let pivot = m[c];
         for r in c + 1..6 {
-            let f = m[r][c] / m[c][c];
-            for k in c..6 {
-                m[r][k] -= f * m[c][k];
+            let f = m[r][c] / pivot[c];
+            for (x, p) in m[r][c..].iter_mut().zip(&pivot[c..]) {
+                *x -= f * p;
             }
             b[r] -= f * b[c];
         }

@@ -143,17 +143,30 @@ pub enum CollisionShape {
 }
 
 impl CollisionShape {
-    /// Half-extents of a box around the shape in its own frame (for a mesh, around its vertices, plus its
-    /// offset from the frame).
-    pub fn bounding_radius(&self) -> f64 {
-        match self {
-            CollisionShape::Box { size } => 0.5 * size.length(),
-            CollisionShape::Cylinder { radius, length } => (radius * radius + 0.25 * length * length).sqrt(),
-            CollisionShape::Capsule { radius, length } => radius + 0.5 * length,
-            CollisionShape::Sphere { radius } => *radius,
-            CollisionShape::Mesh { vertices, .. } => vertices.iter().map(|v| v.length()).fold(0.0, f64::max),
-        }
+    /// A box around the shape in its own frame (URDF conventions), as (min, max).
+    pub fn local_bounds(&self) -> (DVec3, DVec3) {
+        let half = match self {
+            CollisionShape::Box { size } => 0.5 * *size,
+            CollisionShape::Cylinder { radius, length } => DVec3::new(*radius, *radius, 0.5 * length),
+            CollisionShape::Capsule { radius, length } => DVec3::new(*radius, *radius, 0.5 * length + radius),
+            CollisionShape::Sphere { radius } => DVec3::splat(*radius),
+            CollisionShape::Mesh { vertices, .. } => {
+                let lo = vertices.iter().copied().fold(DVec3::INFINITY, DVec3::min);
+                let hi = vertices.iter().copied().fold(DVec3::NEG_INFINITY, DVec3::max);
+                return (lo, hi);
+            }
+        };
+        (-half, half)
     }
+}
+
+/// The world box around a local box `(min, max)` placed by `pose`.
+pub fn placed_bounds(pose: &Isometry, (min, max): (DVec3, DVec3)) -> (DVec3, DVec3) {
+    let centre = pose.transform_point(0.5 * (min + max));
+    let half = 0.5 * (max - min);
+    let m = bevy::math::DMat3::from_quat(pose.rotation);
+    let extent = DVec3::new(m.row(0).abs().dot(half), m.row(1).abs().dot(half), m.row(2).abs().dot(half));
+    (centre - extent, centre + extent)
 }
 
 /// One collision element.

@@ -22,9 +22,9 @@ use bevy_shotcrete::rig::{ObstacleShape, RobotPath, RobotSpec};
 use bevy_shotcrete::scene::{Scene, SpawnedScene};
 
 use crate::RobotError;
-use crate::drive::{JointState, Robot, RobotLink, SprayObstacle, ToolMount, padded, union};
+use crate::drive::{JointState, Robot, RobotLink, SprayObstacle, ToolMount, padded};
 use crate::kinematics::{IkTolerance, ToolChain, link_poses, z_up_to_y_up};
-use crate::model::{CollisionShape, Isometry, JointKind, RobotModel};
+use crate::model::{CollisionShape, Isometry, JointKind, RobotModel, placed_bounds};
 use crate::path::{JointTrajectory, PlannedPath, placed_shape, raster_targets, solve_targets};
 
 /// Margin around a link's swept volume.
@@ -156,27 +156,6 @@ pub fn plan_robot(scene: &Scene, index: usize, scene_dir: &Path) -> Result<Plann
     Ok(PlannedRobot { model, root, initial, tool, plan })
 }
 
-/// Boxes around each link's collision geometry over the whole trajectory (by link index; `None` for a
-/// link without any).
-pub fn swept_reach(model: &RobotModel, root: &Isometry, trajectory: &JointTrajectory) -> Vec<Option<Aabb>> {
-    let end = trajectory.end_time();
-    let samples = ((end / 0.005).ceil() as usize).clamp(1, 100_000);
-    let mut reach: Vec<Option<Aabb>> = vec![None; model.links.len()];
-    let mut q = Vec::new();
-    for s in 0..=samples {
-        trajectory.sample_into(end * s as f64 / samples as f64, &mut q);
-        let poses = link_poses(model, &q);
-        for (k, link) in model.links.iter().enumerate() {
-            for c in &link.collisions {
-                let centre = root.mul(&poses[k]).transform_point(c.origin.translation);
-                let b = padded(Aabb { min: centre, max: centre }, c.shape.bounding_radius() + REACH_MARGIN_M);
-                reach[k] = Some(reach[k].map_or(b, |r| union(r, b)));
-            }
-        }
-    }
-    reach
-}
-
 /// Spawns the scene's robots and obstacles; `spawned` is what `bevy_shotcrete::scene::spawn_scene`
 /// returned (the nozzles robots carry are found there). Paths relative to `scene_dir`.
 pub fn spawn_rigs(
@@ -194,7 +173,6 @@ pub fn spawn_rigs(
         let planned = plan_robot(scene, i, scene_dir)?;
         let link_material = material(format!("robots[{i}].material"), &spec.material)?;
         let model = planned.model.clone();
-        let reach = swept_reach(&model, &planned.root, &planned.plan.trajectory);
         let robot_entity = world
             .spawn((
                 Name::new(spec.name.clone()),
@@ -236,7 +214,8 @@ pub fn spawn_rigs(
                 }
             }
             if !link.collisions.is_empty() {
-                entity.insert(SprayObstacle { material: link_material.clone(), reach: reach[k] });
+                // The reach boxes follow the robot along its path (set as it moves).
+                entity.insert(SprayObstacle { material: link_material.clone(), reach: None });
             }
             let id = entity.id();
             links[k] = id;
@@ -279,7 +258,7 @@ pub fn spawn_rigs(
             max_angle_error_deg: planned.plan.max_angle_error_deg,
             unreachable: planned.plan.unreachable.clone(),
         });
-        world.entity_mut(robot_entity).insert(Robot {
+        let mut robot = Robot {
             name: spec.name.clone(),
             model,
             root: planned.root,
@@ -289,21 +268,33 @@ pub fn spawn_rigs(
             colliders,
             collider_sync_s: spec.collider_sync_s,
             next_sync_s: f64::NEG_INFINITY,
-        });
+            reach_until_s: f64::NEG_INFINITY,
+            lifetime_reach: None,
+        };
+        let end = robot.trajectory.end_time() + 2.0 * robot.collider_sync_s;
+        robot.lifetime_reach = crate::drive::swept_link_boxes(&robot, 0.0, end, 0.005, REACH_MARGIN_M)
+            .into_iter()
+            .flatten()
+            .reduce(crate::drive::union);
+        world.entity_mut(robot_entity).insert(robot);
     }
     for (i, o) in scene.obstacles.iter().enumerate() {
         let field = format!("obstacles[{i}]");
         let obstacle_material = material(format!("{field}.material"), &o.material)?;
-        let (collider, radius) = match &o.shape {
-            ObstacleShape::Box { size_m } => (
-                Collider::cuboid((size_m.0 / 2.0) as f32, (size_m.1 / 2.0) as f32, (size_m.2 / 2.0) as f32),
-                0.5 * DVec3::from(*size_m).length(),
-            ),
-            ObstacleShape::Cylinder { radius_m, length_m } => (
-                Collider::cylinder((length_m / 2.0) as f32, *radius_m as f32),
-                (radius_m.powi(2) + length_m.powi(2) / 4.0).sqrt(),
-            ),
-            ObstacleShape::Sphere { radius_m } => (Collider::ball(*radius_m as f32), *radius_m),
+        // Each shape with a box around it in its own frame.
+        let (collider, local) = match &o.shape {
+            ObstacleShape::Box { size_m } => {
+                let half = 0.5 * DVec3::from(*size_m);
+                (Collider::cuboid(half.x as f32, half.y as f32, half.z as f32), (-half, half))
+            }
+            ObstacleShape::Cylinder { radius_m, length_m } => {
+                // Along local Y, as Rapier's cylinders are.
+                let half = DVec3::new(*radius_m, 0.5 * length_m, *radius_m);
+                (Collider::cylinder((length_m / 2.0) as f32, *radius_m as f32), (-half, half))
+            }
+            ObstacleShape::Sphere { radius_m } => {
+                (Collider::ball(*radius_m as f32), (-DVec3::splat(*radius_m), DVec3::splat(*radius_m)))
+            }
             ObstacleShape::Mesh { file, scale } => {
                 let path = Path::new(file);
                 let path = if path.is_absolute() { path.to_owned() } else { scene_dir.join(path) };
@@ -312,22 +303,20 @@ pub fn spawn_rigs(
                 })?;
                 let scale = DVec3::from(*scale);
                 let vertices: Vec<DVec3> = vertices.into_iter().map(|v| v * scale).collect();
-                let radius = vertices.iter().map(|v| v.length()).fold(0.0, f64::max);
+                let lo = vertices.iter().copied().fold(DVec3::INFINITY, DVec3::min);
+                let hi = vertices.iter().copied().fold(DVec3::NEG_INFINITY, DVec3::max);
                 let collider =
                     Collider::trimesh(vertices.iter().map(|v| v.as_vec3()).collect(), triangles).map_err(|e| {
                         RobotError::scene(format!("{field}.shape.file"), format!("{}: {e:?}", path.display()))
                     })?;
-                (collider, radius)
+                (collider, (lo, hi))
             }
         };
         let transform = o.pose.transform();
-        let centre = DVec3::from(o.pose.translation);
+        let (min, max) = placed_bounds(&Isometry::new(DVec3::from(o.pose.translation), o.pose.rotation()), local);
         world.spawn((
             Name::new(o.name.clone()),
-            SprayObstacle {
-                material: obstacle_material,
-                reach: Some(padded(Aabb { min: centre, max: centre }, radius + REACH_MARGIN_M)),
-            },
+            SprayObstacle { material: obstacle_material, reach: Some(padded(Aabb { min, max }, REACH_MARGIN_M)) },
             collider,
             transform,
             GlobalTransform::from(transform),
