@@ -83,8 +83,20 @@ fn l1(run: &Run, reference: &Run) -> f64 {
 /// Runs the whole sweep.
 pub fn sweep(scene_path: &Path, out: &Path, quick: bool) -> Result<Vec<Point>, RunError> {
     let base = crate::runner::load(scene_path, &crate::Overrides::default())?;
+    let refuse = |field: &str, message: &str| {
+        RunError::Scene(bevy_shotcrete::scene::SceneError::Invalid {
+            path: scene_path.to_owned(),
+            errors: vec![bevy_shotcrete::scene::FieldError { field: field.into(), message: message.into() }],
+        })
+    };
+    if !base.robots.is_empty() || !base.obstacles.is_empty() {
+        return Err(refuse("robots", "the sweep compares flight methods on surfaces alone: remove robots and obstacles"));
+    }
+    let Some(first) = base.surfaces.first() else {
+        return Err(refuse("surfaces", "the sweep measures the deposit on the first surface: the scene has none"));
+    };
     bevy_shotcrete::export::prepare_output_dir(out)?;
-    let wall = base.surfaces[0].name.clone();
+    let wall = first.name.clone();
     let with = |f: &dyn Fn(&mut Scene)| {
         let mut s = base.clone();
         f(&mut s);
