@@ -90,7 +90,10 @@ pub fn sweep(scene_path: &Path, out: &Path, quick: bool) -> Result<Vec<Point>, R
         })
     };
     if !base.robots.is_empty() || !base.obstacles.is_empty() {
-        return Err(refuse("robots", "the sweep compares flight methods on surfaces alone: remove robots and obstacles"));
+        return Err(refuse(
+            "robots",
+            "the sweep compares flight methods on surfaces alone: remove robots and obstacles",
+        ));
     }
     let Some(first) = base.surfaces.first() else {
         return Err(refuse("surfaces", "the sweep measures the deposit on the first surface: the scene has none"));

@@ -139,8 +139,7 @@ pub fn raster_targets(path: &RasterPath, shape: &PlacedShape, nozzle: &Nozzle) -
             let tangent = (b - a).try_normalize().unwrap_or(DVec2::X);
             let normal = tangent.perp();
             let phase = std::f64::consts::TAU * t * path.speed_m_s / e.advance_per_loop_m;
-            uv += tangent * (0.5 * e.length_m * phase.sin())
-                + normal * (0.5 * e.height_m * (1.0 - phase.cos()) - 0.25 * e.height_m);
+            uv += tangent * (0.5 * e.length_m * phase.sin()) - normal * (0.5 * e.height_m * phase.cos());
         }
         let (point, front) = shape.point_at(uv);
         let out = front * side;
@@ -193,4 +192,84 @@ pub fn solve_targets(
         plan.trajectory.positions.push(q.clone());
     }
     plan
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bevy::math::DQuat;
+    use bevy_shotcrete::geometry::SurfaceShape;
+    use bevy_shotcrete::rig::Ellipse;
+
+    fn wall() -> PlacedShape {
+        PlacedShape::new(&SurfaceShape::Rectangle { size_m: (3.0, 2.0) }, Frame::new(DVec3::ZERO, DQuat::IDENTITY))
+    }
+
+    fn raster(spacing: PassSpacing, ellipse: Option<Ellipse>) -> RasterPath {
+        RasterPath {
+            surface: "wall".into(),
+            u_m: (0.5, 2.5),
+            v_m: (0.4, 1.2),
+            side: Side::Front,
+            standoff_m: 1.0,
+            spacing,
+            speed_m_s: 0.5,
+            start_s: 1.0,
+            ellipse,
+            sample_s: 0.01,
+        }
+    }
+
+    #[test]
+    fn passes_are_evenly_spaced_within_the_region_at_most_the_spacing_apart() {
+        let corners = raster_corners(&raster(PassSpacing::Distance(0.3), None), 0.3);
+        // 0.8 m at most 0.3 apart: 3 passes at the centres of 3 bands, v = 0.533, 0.8, 1.067.
+        assert_eq!(corners.len(), 6);
+        for (k, v) in [0.4 + 0.8 / 6.0, 0.8, 1.2 - 0.8 / 6.0].into_iter().enumerate() {
+            assert!((corners[2 * k].y - v).abs() < 1e-12 && (corners[2 * k + 1].y - v).abs() < 1e-12);
+        }
+        assert_eq!((corners[0].x, corners[1].x, corners[2].x), (0.5, 2.5, 2.5), "serpentine");
+    }
+
+    #[test]
+    fn the_nozzle_stays_at_the_standoff_on_the_normal_at_the_path_speed() {
+        let nozzle = Nozzle::default();
+        let targets = raster_targets(&raster(PassSpacing::Overlap(0.5), None), &wall(), &nozzle);
+        // Footprint at 1 m: 0.05 + 2 tan(5 deg) = 0.225 m; half overlap: passes at most 0.1125 m apart.
+        let spacing = 0.5 * footprint_diameter(&nozzle, 1.0);
+        assert!((spacing - 0.5 * (0.05 + 2.0 * 5f64.to_radians().tan())).abs() < 1e-12);
+        for t in &targets {
+            assert!((t.position.z - 1.0).abs() < 1e-12 && (t.axis - DVec3::NEG_Z).length() < 1e-12);
+        }
+        let passes = (0.8f64 / spacing).ceil();
+        let length = passes * 2.0 + (passes - 1.0) * 0.8 / passes;
+        let end = targets.last().unwrap().time_s;
+        assert!((end - (1.0 + length / 0.5)).abs() < 1e-9, "{end}");
+        for w in targets.windows(2) {
+            let speed = (w[1].position - w[0].position).length() / (w[1].time_s - w[0].time_s);
+            assert!(speed <= 0.5 + 1e-9, "{speed}");
+        }
+    }
+
+    #[test]
+    fn ellipses_loop_about_the_pass_and_advance_per_loop() {
+        let e = Ellipse { length_m: 0.5, height_m: 0.2, advance_per_loop_m: 0.1 };
+        let plain = raster_targets(&raster(PassSpacing::Distance(0.8), None), &wall(), &Nozzle::default());
+        let looped = raster_targets(&raster(PassSpacing::Distance(0.8), Some(e)), &wall(), &Nozzle::default());
+        assert_eq!(plain.len(), looped.len());
+        // One pass (0.8 m region, 0.8 m spacing) along u at v = 0.8 (surface y = -0.2 from the centre).
+        let (mut crossings, mut last_side) = (0, 0.0f64);
+        for (p, l) in plain.iter().zip(&looped) {
+            let d = l.position - p.position;
+            assert!(d.x.abs() <= 0.25 + 1e-12, "along the pass within half the length");
+            assert!(d.y.abs() <= 0.1 + 1e-12, "across it within half the height, centred: {}", d.y);
+            let side = d.y.signum();
+            if side != last_side && last_side != 0.0 {
+                crossings += 1;
+            }
+            last_side = side;
+        }
+        // 2 m of pass at 0.1 m per loop: 20 loops, two crossings of the ellipse's centre line each.
+        assert!((38..=41).contains(&crossings), "{crossings}");
+    }
 }
