@@ -2,11 +2,14 @@
 //!
 //! - `shotcrete run [SCENE] [--out DIR]` simulates a scene headless and writes its results;
 //! - `shotcrete bench [SCENE]` times a scene's simulation (release builds) without writing files;
-//! - `shotcrete sweep [SCENE]` charts speed against accuracy over the method choices.
+//! - `shotcrete sweep [SCENE]` charts speed against accuracy over the method choices;
+//! - `shotcrete edit [SCENE]` opens the interactive editor (feature `editor`, on by default).
 //!
 //! Exit status: 0 on success, 2 for bad input (arguments or scene), 1 when results cannot be written,
 //! 130 when Ctrl-C or SIGTERM stopped the run (its results so far are written, the report marked partial).
 
+#[cfg(feature = "editor")]
+mod editor;
 mod runner;
 mod sweep;
 
@@ -76,6 +79,19 @@ enum Command {
         #[arg(long)]
         quick: bool,
     },
+    /// Open a scene in the interactive editor: a 3D view with live heat maps and panels to edit, run and
+    /// save it.
+    #[cfg(feature = "editor")]
+    Edit {
+        #[arg(default_value = DEFAULT_SCENE)]
+        scene: PathBuf,
+        /// Spray for `--after` seconds of simulated time, save a screenshot to this PNG file and exit.
+        #[arg(long)]
+        screenshot: Option<PathBuf>,
+        /// Simulated seconds before the screenshot.
+        #[arg(long, default_value_t = 1.0, requires = "screenshot")]
+        after: f64,
+    },
 }
 
 fn main() -> ExitCode {
@@ -84,6 +100,8 @@ fn main() -> ExitCode {
         Command::Run { scene, out, overrides, quiet } => runner::run(&scene, out, &overrides, quiet),
         Command::Bench { scene, repeat, overrides } => runner::bench(&scene, repeat, &overrides).map(|()| false),
         Command::Sweep { scene, out, quick } => sweep::sweep(&scene, &out, quick).map(|_| false),
+        #[cfg(feature = "editor")]
+        Command::Edit { scene, screenshot, after } => editor::edit(&scene, screenshot, after).map(|()| false),
     };
     match result {
         Ok(false) => ExitCode::SUCCESS,

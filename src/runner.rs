@@ -30,19 +30,22 @@ pub enum RunError {
     Export(#[from] ExportError),
     #[error("{scene}: {source}")]
     Robot { scene: PathBuf, source: bevy_shotcrete_robot::RobotError },
+    /// The editor's window failed (no display, no graphics adapter, a screenshot not taken).
+    #[error("{0}")]
+    Editor(String),
 }
 
 impl RunError {
     pub fn exit_code(&self) -> u8 {
         match self {
             RunError::Scene(_) | RunError::Robot { .. } => 2,
-            RunError::Export(_) => 1,
+            RunError::Export(_) | RunError::Editor(_) => 1,
         }
     }
 }
 
 /// Finds the scene file: as given, or for the bundled default, beside this crate's sources too.
-fn resolve(path: &Path) -> PathBuf {
+pub(crate) fn resolve(path: &Path) -> PathBuf {
     if !path.exists() && path == Path::new(crate::DEFAULT_SCENE) {
         let bundled = Path::new(env!("CARGO_MANIFEST_DIR")).join(path);
         if bundled.exists() {

@@ -47,6 +47,8 @@ pub mod material;
 pub mod obstacle;
 pub mod parallel;
 pub mod particles;
+#[cfg(feature = "render")]
+pub mod render;
 pub mod rig;
 pub mod rng;
 pub mod scene;

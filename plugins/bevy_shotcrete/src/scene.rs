@@ -753,6 +753,25 @@ pub fn spawn_scene(world: &mut World, scene: &Scene) -> SpawnedScene {
     spawned
 }
 
+/// Removes every surface and nozzle and resets the simulation's runtime state (pool, clock, ledger,
+/// index, obstacle table), so that [`spawn_scene`] can start a scene afresh in the same app (an editor
+/// does this after each accepted edit). Settings and gravity stay until the next [`spawn_scene`].
+pub fn clear_scene(world: &mut World) {
+    let doomed: Vec<Entity> =
+        world.query_filtered::<Entity, Or<(With<SpraySurface>, With<Nozzle>)>>().iter(world).collect();
+    for e in doomed {
+        if let Ok(entity) = world.get_entity_mut(e) {
+            entity.despawn();
+        }
+    }
+    world.insert_resource(crate::particles::ParticlePool::default());
+    world.insert_resource(crate::schedule::SimulationClock::default());
+    world.insert_resource(crate::ledger::MassLedger::default());
+    world.insert_resource(crate::surface::SurfaceIndex::default());
+    world.insert_resource(crate::collision::PendingDeposits::default());
+    world.insert_resource(crate::obstacle::ObstacleSet::default());
+}
+
 /// A headless app (`MinimalPlugins`, `TransformPlugin`, [`ShotcretePlugins`](crate::ShotcretePlugins))
 /// with the scene spawned and [`SimulationDrive::Manual`](crate::SimulationDrive::Manual): run it with
 /// [`steps`](crate::steps) on `app.world_mut()`.

@@ -168,7 +168,7 @@ fn advance_clock(mut clock: ResMut<SimulationClock>, settings: Res<SimulationSet
 }
 
 /// Runs the steps the frame's virtual time covers.
-fn drive_simulation(world: &mut World) {
+pub fn drive_simulation(world: &mut World) {
     let SimulationDrive::FollowTime { max_steps_per_update } = *world.resource::<SimulationDrive>() else {
         return;
     };

@@ -33,6 +33,8 @@ pub mod drive;
 pub mod kinematics;
 pub mod model;
 pub mod path;
+#[cfg(feature = "render")]
+pub mod render;
 pub mod spawn;
 pub mod stl;
 

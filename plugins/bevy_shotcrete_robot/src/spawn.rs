@@ -34,6 +34,51 @@ fn transform_of(iso: &Isometry) -> Transform {
     Transform { translation: iso.translation.as_vec3(), rotation: iso.rotation.as_quat(), scale: Vec3::ONE }
 }
 
+/// The shape of a collider this crate spawned, in the collider entity's frame (cylinders along Y, as
+/// Rapier's): what the render feature draws.
+#[derive(Component, Clone, Debug, PartialEq)]
+pub enum ColliderGeometry {
+    Box {
+        half: Vec3,
+    },
+    Cylinder {
+        radius: f32,
+        half_height: f32,
+    },
+    /// Along Z.
+    Capsule {
+        radius: f32,
+        half_height: f32,
+    },
+    Sphere {
+        radius: f32,
+    },
+    Mesh {
+        vertices: Vec<Vec3>,
+        triangles: Vec<[u32; 3]>,
+    },
+}
+
+impl ColliderGeometry {
+    pub fn of(shape: &CollisionShape) -> Self {
+        let f = |x: f64| x as f32;
+        match shape {
+            CollisionShape::Box { size } => ColliderGeometry::Box { half: (0.5 * *size).as_vec3() },
+            CollisionShape::Cylinder { radius, length } => {
+                ColliderGeometry::Cylinder { radius: f(*radius), half_height: f(0.5 * length) }
+            }
+            CollisionShape::Capsule { radius, length } => {
+                ColliderGeometry::Capsule { radius: f(*radius), half_height: f(0.5 * length) }
+            }
+            CollisionShape::Sphere { radius } => ColliderGeometry::Sphere { radius: f(*radius) },
+            CollisionShape::Mesh { vertices, triangles, .. } => ColliderGeometry::Mesh {
+                vertices: vertices.iter().map(|v| v.as_vec3()).collect(),
+                triangles: triangles.clone(),
+            },
+        }
+    }
+}
+
 /// A Rapier collider for a URDF collision shape, and the rotation to apply after the element's origin
 /// (Rapier's cylinders run along Y, URDF's along Z).
 pub fn collider_for(shape: &CollisionShape) -> Result<(Collider, DQuat), String> {
@@ -233,6 +278,7 @@ pub fn spawn_rigs(
                     .spawn((
                         Name::new(format!("{}_collision{c_index}", link.name)),
                         collider,
+                        ColliderGeometry::of(&c.shape),
                         transform_of(&local),
                         GlobalTransform::from(transform_of(&world_c)),
                         ChildOf(id),
@@ -286,18 +332,22 @@ pub fn spawn_rigs(
         let field = format!("obstacles[{i}]");
         let obstacle_material = material(format!("{field}.material"), &o.material)?;
         // Each shape with a box around it in its own frame.
-        let (collider, local) = match &o.shape {
+        let (collider, local, geometry) = match &o.shape {
             ObstacleShape::Box { size_m } => {
                 let half = 0.5 * DVec3::from(*size_m);
-                (Collider::cuboid(half.x as f32, half.y as f32, half.z as f32), (-half, half))
+                let geometry = ColliderGeometry::Box { half: half.as_vec3() };
+                (Collider::cuboid(half.x as f32, half.y as f32, half.z as f32), (-half, half), geometry)
             }
             ObstacleShape::Cylinder { radius_m, length_m } => {
                 // Along local Y, as Rapier's cylinders are.
                 let half = DVec3::new(*radius_m, 0.5 * length_m, *radius_m);
-                (Collider::cylinder((length_m / 2.0) as f32, *radius_m as f32), (-half, half))
+                let geometry =
+                    ColliderGeometry::Cylinder { radius: *radius_m as f32, half_height: (length_m / 2.0) as f32 };
+                (Collider::cylinder((length_m / 2.0) as f32, *radius_m as f32), (-half, half), geometry)
             }
             ObstacleShape::Sphere { radius_m } => {
-                (Collider::ball(*radius_m as f32), (-DVec3::splat(*radius_m), DVec3::splat(*radius_m)))
+                let geometry = ColliderGeometry::Sphere { radius: *radius_m as f32 };
+                (Collider::ball(*radius_m as f32), (-DVec3::splat(*radius_m), DVec3::splat(*radius_m)), geometry)
             }
             ObstacleShape::Mesh { file, scale } => {
                 let path = Path::new(file);
@@ -309,11 +359,15 @@ pub fn spawn_rigs(
                 let vertices: Vec<DVec3> = vertices.into_iter().map(|v| v * scale).collect();
                 let lo = vertices.iter().copied().fold(DVec3::INFINITY, DVec3::min);
                 let hi = vertices.iter().copied().fold(DVec3::NEG_INFINITY, DVec3::max);
+                let geometry = ColliderGeometry::Mesh {
+                    vertices: vertices.iter().map(|v| v.as_vec3()).collect(),
+                    triangles: triangles.clone(),
+                };
                 let collider =
                     Collider::trimesh(vertices.iter().map(|v| v.as_vec3()).collect(), triangles).map_err(|e| {
                         RobotError::scene(format!("{field}.shape.file"), format!("{}: {e:?}", path.display()))
                     })?;
-                (collider, (lo, hi))
+                (collider, (lo, hi), geometry)
             }
         };
         let transform = o.pose.transform();
@@ -322,12 +376,30 @@ pub fn spawn_rigs(
             Name::new(o.name.clone()),
             SprayObstacle { material: obstacle_material, reach: Some(padded(Aabb { min, max }, REACH_MARGIN_M)) },
             collider,
+            geometry,
             transform,
             GlobalTransform::from(transform),
         ));
     }
     world.insert_resource(RobotReports(reports));
     Ok(())
+}
+
+/// Removes every robot and scene obstacle and resets the robot plugins' runtime state (call with
+/// `bevy_shotcrete::scene::clear_scene` before spawning a scene afresh).
+pub fn clear_rigs(world: &mut World) {
+    let doomed: Vec<Entity> = world
+        .query_filtered::<Entity, Or<(With<Robot>, (With<SprayObstacle>, Without<RobotLink>))>>()
+        .iter(world)
+        .collect();
+    for e in doomed {
+        if let Ok(entity) = world.get_entity_mut(e) {
+            entity.despawn();
+        }
+    }
+    world.insert_resource(crate::drive::ColliderLookup::default());
+    world.insert_resource(crate::drive::RapierSynced::default());
+    world.insert_resource(RobotReports::default());
 }
 
 /// A headless app for a scene with robots and obstacles: `bevy_shotcrete::scene::headless_app` plus
