@@ -327,7 +327,7 @@ mod tests {
 
     #[test]
     fn heat_map_pixels_match_the_exported_colours_top_row_first() {
-        let mut hf = Heightfield::new(Vec2::new(0.3, 0.2).as_dvec2(), 0.1);
+        let mut hf = Heightfield::new(DVec2::new(0.3, 0.2), 0.1);
         hf.thickness[hf.nu] = 0.02; // i = 0, j = 1: the top row
         let px = heat_map_pixels(&hf, 0.02);
         assert_eq!(&px[0..3], &crate::export::colour(1.0));
