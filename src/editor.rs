@@ -401,8 +401,18 @@ fn pose_ui(ui: &mut egui::Ui, pose: &mut Pose) {
 
 fn material_ui(ui: &mut egui::Ui, key: &str, spec: &mut MaterialSpec) {
     ui.label(egui::RichText::new(format!("material \"{key}\"")).strong());
+    let current = match spec {
+        MaterialSpec::Preset(p) => format!("{p:?}"),
+        MaterialSpec::Custom { .. } => "custom".to_owned(),
+    };
+    egui::ComboBox::from_id_salt(format!("preset-{key}")).selected_text(current).show_ui(ui, |ui| {
+        for p in bevy_shotcrete::material::MaterialPreset::ALL {
+            if ui.selectable_label(matches!(spec, MaterialSpec::Preset(q) if *q == p), format!("{p:?}")).clicked() {
+                *spec = MaterialSpec::Preset(p);
+            }
+        }
+    });
     if let MaterialSpec::Preset(p) = spec {
-        ui.label(format!("preset {p:?}"));
         if ui.button("customise").clicked() {
             let m = p.material();
             *spec = MaterialSpec::Custom {

@@ -259,12 +259,8 @@ pub fn spawn_rigs(
                 }
             }
             if !link.collisions.is_empty() {
-                // The reach boxes follow the robot along its path (set as it moves). A kinematic body: Rapier
-                // moves it to the pose it is given, and dynamic bodies of an embedding app are pushed by it.
-                entity.insert((
-                    SprayObstacle { material: link_material.clone(), reach: None },
-                    bevy_rapier3d::prelude::RigidBody::KinematicPositionBased,
-                ));
+                // The reach boxes follow the robot along its path (set as it moves).
+                entity.insert(SprayObstacle { material: link_material.clone(), reach: None });
             }
             let id = entity.id();
             links[k] = id;
