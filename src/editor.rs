@@ -606,15 +606,13 @@ fn outline(ui: &mut egui::Ui, state: &mut EditorState) {
             }
         }
     });
-    if !state.draft.rebar_grids.is_empty() {
-        ui.collapsing("Rebar grids", |ui| {
-            for (k, g) in state.draft.rebar_grids.iter().enumerate() {
-                if ui.selectable_label(sel == Selection::RebarGrid(k), &g.name).clicked() {
-                    pick = Some(Selection::RebarGrid(k));
-                }
+    ui.collapsing("Rebar grids", |ui| {
+        for (k, g) in state.draft.rebar_grids.iter().enumerate() {
+            if ui.selectable_label(sel == Selection::RebarGrid(k), &g.name).clicked() {
+                pick = Some(Selection::RebarGrid(k));
             }
-        });
-    }
+        }
+    });
     ui.collapsing("Obstacles", |ui| {
         for (k, o) in state.draft.obstacles.iter().enumerate() {
             if ui.selectable_label(sel == Selection::Obstacle(k), &o.name).clicked() {
@@ -647,6 +645,9 @@ fn outline(ui: &mut egui::Ui, state: &mut EditorState) {
     ui.horizontal_wrapped(|ui| {
         if ui.button("+ surface").clicked() {
             state.add_surface();
+        }
+        if ui.button("+ rebar grid").clicked() {
+            state.add_rebar_grid();
         }
         if ui.button("+ obstacle").clicked() {
             state.add_obstacle();

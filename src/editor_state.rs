@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 use bevy_shotcrete::geometry::SurfaceShape;
 use bevy_shotcrete::rig::{ObstacleShape, ObstacleSpec};
-use bevy_shotcrete::scene::{FieldError, NozzleSpec, Pose, Scene, SceneError, SurfaceSpec};
+use bevy_shotcrete::scene::{FieldError, NozzleSpec, Pose, RebarGridSpec, Scene, SceneError, SurfaceSpec};
 
 /// What the inspector shows.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -110,6 +110,22 @@ impl EditorState {
             cell_size_m: 0.02,
         });
         self.selected = Selection::Surface(self.draft.surfaces.len() - 1);
+    }
+
+    /// Adds a 1 m x 1 m mesh of 12 mm bars at 150 mm, 50 mm in front of the origin, selected.
+    pub fn add_rebar_grid(&mut self) {
+        let name = self.unique("mesh", |s, n| s.rebar_grids.iter().any(|x| x.name == n));
+        let material = self.draft.materials.keys().next().cloned().unwrap_or_default();
+        self.draft.rebar_grids.push(RebarGridSpec {
+            name,
+            pose: Pose { translation: (0.0, 1.0, 0.05), ..Default::default() },
+            size_m: (1.0, 1.0),
+            spacing_m: (0.15, 0.15),
+            bar_diameter_m: 0.012,
+            material,
+            cell_size_m: 0.005,
+        });
+        self.selected = Selection::RebarGrid(self.draft.rebar_grids.len() - 1);
     }
 
     /// Adds a 0.5 m box obstacle to the draft, selected.

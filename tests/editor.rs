@@ -53,10 +53,15 @@ fn a_spread_of_180_degrees_or_more_is_refused() {
 fn adding_and_removing_items_goes_through_validation() {
     let mut s = state("wall.ron");
     s.add_surface();
+    s.add_rebar_grid();
     s.add_obstacle();
     s.add_nozzle();
     assert!(s.settle(), "{:?}", s.refused);
     assert_eq!((s.scene.surfaces.len(), s.scene.obstacles.len(), s.scene.nozzles.len()), (3, 1, 2));
+    assert_eq!(s.scene.rebar_grids.len(), 1);
+    let bars = s.scene.rebar_grids[0].bars().len();
+    assert!(bars >= 12, "{bars}");
+    assert_eq!(s.scene.all_surfaces().len(), 3 + bars, "the grid's bars become surfaces");
     assert!(
         s.scene.surfaces.iter().any(|x| x.name == "surface1") && s.scene.nozzles.iter().any(|n| n.name == "nozzle1")
     );
