@@ -596,45 +596,34 @@ fn inspector(ui: &mut egui::Ui, state: &mut EditorState, aim: &mut bool) {
     }
 }
 
+/// One collapsible list of the outline: a row per name, selecting `make(k)` when clicked.
+fn section<'a>(
+    ui: &mut egui::Ui,
+    title: &str,
+    names: impl Iterator<Item = &'a String>,
+    selected: Selection,
+    make: fn(usize) -> Selection,
+    pick: &mut Option<Selection>,
+) {
+    ui.collapsing(title, |ui| {
+        for (k, name) in names.enumerate() {
+            if ui.selectable_label(selected == make(k), name).clicked() {
+                *pick = Some(make(k));
+            }
+        }
+    });
+}
+
 fn outline(ui: &mut egui::Ui, state: &mut EditorState) {
     let sel = state.selected;
     let mut pick = None;
-    ui.collapsing("Surfaces", |ui| {
-        for (k, s) in state.draft.surfaces.iter().enumerate() {
-            if ui.selectable_label(sel == Selection::Surface(k), &s.name).clicked() {
-                pick = Some(Selection::Surface(k));
-            }
-        }
-    });
-    ui.collapsing("Rebar grids", |ui| {
-        for (k, g) in state.draft.rebar_grids.iter().enumerate() {
-            if ui.selectable_label(sel == Selection::RebarGrid(k), &g.name).clicked() {
-                pick = Some(Selection::RebarGrid(k));
-            }
-        }
-    });
-    ui.collapsing("Obstacles", |ui| {
-        for (k, o) in state.draft.obstacles.iter().enumerate() {
-            if ui.selectable_label(sel == Selection::Obstacle(k), &o.name).clicked() {
-                pick = Some(Selection::Obstacle(k));
-            }
-        }
-    });
-    ui.collapsing("Nozzles", |ui| {
-        for (k, n) in state.draft.nozzles.iter().enumerate() {
-            if ui.selectable_label(sel == Selection::Nozzle(k), &n.name).clicked() {
-                pick = Some(Selection::Nozzle(k));
-            }
-        }
-    });
-    if !state.draft.robots.is_empty() {
-        ui.collapsing("Robots", |ui| {
-            for (k, r) in state.draft.robots.iter().enumerate() {
-                if ui.selectable_label(sel == Selection::Robot(k), &r.name).clicked() {
-                    pick = Some(Selection::Robot(k));
-                }
-            }
-        });
+    let d = &state.draft;
+    section(ui, "Surfaces", d.surfaces.iter().map(|x| &x.name), sel, Selection::Surface, &mut pick);
+    section(ui, "Rebar grids", d.rebar_grids.iter().map(|x| &x.name), sel, Selection::RebarGrid, &mut pick);
+    section(ui, "Obstacles", d.obstacles.iter().map(|x| &x.name), sel, Selection::Obstacle, &mut pick);
+    section(ui, "Nozzles", d.nozzles.iter().map(|x| &x.name), sel, Selection::Nozzle, &mut pick);
+    if !d.robots.is_empty() {
+        section(ui, "Robots", d.robots.iter().map(|x| &x.name), sel, Selection::Robot, &mut pick);
     }
     if ui.selectable_label(sel == Selection::Simulation, "Simulation settings").clicked() {
         pick = Some(Selection::Simulation);

@@ -150,14 +150,17 @@ impl CollisionShape {
             CollisionShape::Cylinder { radius, length } => DVec3::new(*radius, *radius, 0.5 * length),
             CollisionShape::Capsule { radius, length } => DVec3::new(*radius, *radius, 0.5 * length + radius),
             CollisionShape::Sphere { radius } => DVec3::splat(*radius),
-            CollisionShape::Mesh { vertices, .. } => {
-                let lo = vertices.iter().copied().fold(DVec3::INFINITY, DVec3::min);
-                let hi = vertices.iter().copied().fold(DVec3::NEG_INFINITY, DVec3::max);
-                return (lo, hi);
-            }
+            CollisionShape::Mesh { vertices, .. } => return vertex_bounds(vertices),
         };
         (-half, half)
     }
+}
+
+/// The box around a set of vertices, as (min, max).
+pub fn vertex_bounds(vertices: &[DVec3]) -> (DVec3, DVec3) {
+    let lo = vertices.iter().copied().fold(DVec3::INFINITY, DVec3::min);
+    let hi = vertices.iter().copied().fold(DVec3::NEG_INFINITY, DVec3::max);
+    (lo, hi)
 }
 
 /// The world box around a local box `(min, max)` placed by `pose`.

@@ -164,16 +164,15 @@ pub fn solve_targets(
     tol: IkTolerance,
 ) -> PlannedPath {
     let to_root = root.inverse();
-    let restarts = spread_starts(model, q_initial, 24);
+    // Where inverse kinematics starts again when the warm start falls short (the first target may be far
+    // from the initial pose): the initial pose, then poses spread over the joint ranges.
+    let mut starts = vec![q_initial.to_vec()];
+    starts.extend(spread_starts(model, q_initial, 24));
     let mut plan = PlannedPath { waypoints: targets.len(), ..Default::default() };
     let mut q = q_initial.to_vec();
     for (k, target) in targets.iter().enumerate() {
         let p = to_root.transform_point(target.position);
         let a = to_root.rotation * target.axis;
-        // The first target may be far from the initial pose: allow restarts there and wherever the warm
-        // start falls short.
-        let mut starts = vec![q_initial.to_vec()];
-        starts.extend(restarts.iter().cloned());
         let sol = tool.solve_with_restarts(model, &q, &starts, p, a, tol);
         if sol.reached {
             plan.max_position_error_m = plan.max_position_error_m.max(sol.position_error_m);

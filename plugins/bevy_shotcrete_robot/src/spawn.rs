@@ -353,8 +353,7 @@ pub fn spawn_rigs(
                 })?;
                 let scale = DVec3::from(*scale);
                 let vertices: Vec<DVec3> = vertices.into_iter().map(|v| v * scale).collect();
-                let lo = vertices.iter().copied().fold(DVec3::INFINITY, DVec3::min);
-                let hi = vertices.iter().copied().fold(DVec3::NEG_INFINITY, DVec3::max);
+                let (lo, hi) = crate::model::vertex_bounds(&vertices);
                 let geometry = ColliderGeometry::Mesh {
                     vertices: vertices.iter().map(|v| v.as_vec3()).collect(),
                     triangles: triangles.clone(),
