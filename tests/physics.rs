@@ -259,31 +259,42 @@ fn rebar_casts_a_shadow_on_the_wall_behind_it() {
 #[test]
 fn skipping_provably_free_flight_changes_no_result() {
     // With skip_free_flight the collision tests of provably free steps are skipped and particles that can
-    // never reach a surface again are retired early: nothing that lands may change.
-    let run = |skip: bool| {
-        let mut scene = quick(scene("rebar.ron"), 0.4, 0.2);
-        scene.simulation.skip_free_flight = skip;
-        let mut app = simulated(&scene);
-        let world = app.world_mut();
-        let fields = heightfield_bits(world);
-        let pool = world.resource::<ParticlePool>();
-        let mut airborne: Vec<[u64; 3]> = pool.position.iter().map(|p| p.to_array().map(f64::to_bits)).collect();
-        airborne.sort();
-        (fields, world.resource::<MassLedger>().clone(), airborne)
-    };
-    let (with, without) = (run(true), run(false));
-    assert!(with.0 == without.0, "heightfields differ");
-    let (a, b) = (&with.1, &without.1);
-    assert_eq!(
-        (a.emitted_particles, a.rebound_events, a.deposited_mass_kg),
-        (b.emitted_particles, b.rebound_events, b.deposited_mass_kg)
-    );
-    assert!(a.unreachable_particles > 0 && b.unreachable_particles == 0);
-    // Each early-retired particle is, without skipping, still airborne or retired later out of bounds;
-    // every particle still airborne with skipping is airborne without it too, bit for bit.
-    let later_out = b.out_of_bounds_particles - a.out_of_bounds_particles;
-    assert_eq!(with.2.len() as u64 + a.unreachable_particles, without.2.len() as u64 + later_out);
-    assert!(with.2.iter().all(|p| without.2.binary_search(p).is_ok()), "an airborne particle differs");
+    // never reach a surface again are retired early: nothing that lands may change. Bars (box and wall
+    // bounds), a tunnel lining (from inside) and flight with drag (only the closing part of a velocity
+    // counts) each take their own branch of the bound.
+    let bars = quick(scene("rebar.ron"), 0.4, 0.2);
+    let mut tunnel = quick(scene("tunnel.ron"), 0.4, 0.2);
+    tunnel.simulation.bounds = None;
+    let mut drag = bars.clone();
+    drag.simulation.drag = Drag::Quadratic { coefficient_per_m: 0.023 };
+    for (name, base) in [("rebar", bars), ("tunnel", tunnel), ("rebar with drag", drag)] {
+        let run = |skip: bool| {
+            let mut scene = base.clone();
+            scene.simulation.skip_free_flight = skip;
+            let mut app = simulated(&scene);
+            let world = app.world_mut();
+            let fields = heightfield_bits(world);
+            let pool = world.resource::<ParticlePool>();
+            let mut airborne: Vec<[u64; 3]> = pool.position.iter().map(|p| p.to_array().map(f64::to_bits)).collect();
+            airborne.sort();
+            (fields, world.resource::<MassLedger>().clone(), airborne)
+        };
+        let (with, without) = (run(true), run(false));
+        assert!(with.0 == without.0, "{name}: heightfields differ");
+        let (a, b) = (&with.1, &without.1);
+        assert_eq!(
+            (a.emitted_particles, a.rebound_events, a.deposited_mass_kg),
+            (b.emitted_particles, b.rebound_events, b.deposited_mass_kg),
+            "{name}"
+        );
+        assert!(b.unreachable_particles == 0 && (name != "rebar" || a.unreachable_particles > 0), "{name}");
+        // Each early-retired particle is, without skipping, still airborne or retired later out of bounds;
+        // every particle still airborne with skipping is airborne without it too, bit for bit.
+        let later_out = b.out_of_bounds_particles - a.out_of_bounds_particles;
+        assert_eq!(with.2.len() as u64 + a.unreachable_particles, without.2.len() as u64 + later_out, "{name}");
+        assert!(with.2.iter().all(|p| without.2.binary_search(p).is_ok()), "{name}: an airborne particle differs");
+        assert!(a.deposited_mass_kg > 0.0, "{name}: nothing landed");
+    }
 }
 
 #[test]

@@ -2,8 +2,11 @@
 //! hundreds of bars costs a particle a few box tests rather than one test per bar.
 //!
 //! Two queries: which cylinders' boxes a segment's box overlaps (for the exact test), and a lower bound on
-//! the distance from a point to the nearest cylinder wall (for the time-to-contact bound that lets a
-//! particle skip collision tests, [`crate::surface::SurfaceIndex::time_to_reach`]).
+//! the time before a particle can strike any cylinder (for the free-flight bound that lets a particle skip
+//! collision tests, [`crate::surface::SurfaceIndex::time_to_reach`]). The time bound works per axis: to
+//! enter a box a particle must close its gap on every axis it lies outside of, each at the speed and
+//! acceleration of that axis alone ([`FreeFlight::box_time`]), so a particle crossing the plane of a mesh
+//! between its bars, or falling parallel to them, gets a long bound although a bar is near.
 
 use bevy::math::DVec3;
 
@@ -132,58 +135,137 @@ impl CylinderTree {
         found
     }
 
-    /// Lower bounds on the distance from `p` to the nearest cylinder wall: `(outside, inside)`, the nearest
-    /// among cylinders whose solid `p` is outside of, and among those it is inside of (infinite when there
-    /// are none). For each cylinder the bound is the larger of the distance to its box and the distance to
-    /// its infinite wall. The search stops as soon as an outside bound at or below `enough` is found (the
-    /// caller has no use for a smaller one); with `enough = 0` the result is the exact minimum.
-    pub fn nearest_walls(&self, p: DVec3, enough: f64) -> (f64, f64) {
-        let (mut outside, mut inside) = (f64::INFINITY, f64::INFINITY);
+    /// A lower bound on the time before a particle in `motion` can strike any cylinder, or `best` if that
+    /// is smaller (the search prunes every branch that cannot go below it, and stops once the bound is at
+    /// most `enough`). Each cylinder's bound is the larger of two: the time to enter its box
+    /// ([`FreeFlight::box_time`]) and the time to cover the distance to its infinite wall at the full
+    /// speed bound (less one step `dt` from outside, where a chord between two points outside can cut it;
+    /// none from inside, the solid cylinder being convex). A node's box bounds every cylinder below it; a
+    /// node whose bound is within a step or an eighth of the best found is not opened (the result may be
+    /// that much lower than the exact minimum, never higher).
+    pub fn time_to_enter(&self, motion: &FreeFlight, dt: f64, mut best: f64, enough: f64) -> f64 {
         if self.nodes.is_empty() {
-            return (outside, inside);
+            return best;
         }
-        let box_distance_sq = |b: &Aabb| (b.min - p).max(p - b.max).max(DVec3::ZERO).length_squared();
+        let root = motion.box_time(self.nodes[0].aabb());
         let mut stack = [(0u32, 0.0f64); 64];
+        stack[0] = (0, root);
         let mut top = 1;
         while top > 0 {
             top -= 1;
-            let (id, d2) = stack[top];
-            // A box farther than the nearest outside wall found cannot hold a nearer one, nor (d > 0)
-            // a cylinder `p` is inside of.
-            if d2 > 0.0 && d2 >= outside * outside {
+            let (id, t_box) = stack[top];
+            // Found something sooner since this node was pushed.
+            if t_box >= best {
+                continue;
+            }
+            // Close enough: looking deeper could raise the bound by less than a step or an eighth, not
+            // worth the visit; the node's own bound stands for everything below it.
+            if t_box >= best - dt.max(0.125 * best) {
+                best = t_box;
                 continue;
             }
             match self.nodes[id as usize] {
                 Node::Leaf { start, count, .. } => {
                     for e in &self.entries[start as usize..(start + count) as usize] {
-                        let r = p - e.origin;
+                        let t_box = motion.box_time(&e.aabb);
+                        if t_box >= best {
+                            continue;
+                        }
+                        let r = motion.p - e.origin;
                         let a = r.dot(e.axis);
                         let w = (r - e.axis * a).length();
-                        if w < e.radius && a.abs() < e.half_length {
-                            inside = inside.min(e.radius - w);
+                        let t_wall = if w < e.radius && a.abs() < e.half_length {
+                            reach(e.radius - w, motion.speed, motion.accel)
                         } else {
-                            let d = box_distance_sq(&e.aabb).sqrt().max((w - e.radius).abs());
-                            outside = outside.min(d);
-                        }
+                            let gap = (e.aabb.min - motion.p).max(motion.p - e.aabb.max).max(DVec3::ZERO).length();
+                            reach(gap.max((w - e.radius).abs()), motion.speed, motion.accel) - dt
+                        };
+                        best = best.min(t_box.max(t_wall));
                     }
-                    if outside <= enough {
-                        return (outside, inside);
+                    if best <= enough {
+                        return best;
                     }
                 }
                 Node::Inner { left, right, .. } => {
-                    let (dl, dr) = (
-                        box_distance_sq(self.nodes[left as usize].aabb()),
-                        box_distance_sq(self.nodes[right as usize].aabb()),
+                    let (tl, tr) = (
+                        motion.box_time(self.nodes[left as usize].aabb()),
+                        motion.box_time(self.nodes[right as usize].aabb()),
                     );
-                    // Nearer child on top of the stack: visited first, it shrinks `outside` sooner.
-                    let (near, far) = if dl <= dr { ((left, dl), (right, dr)) } else { ((right, dr), (left, dl)) };
+                    // The sooner child on top of the stack: visited first, it lowers `best` sooner.
+                    let (near, far) = if tl <= tr { ((left, tl), (right, tr)) } else { ((right, tr), (left, tl)) };
                     stack[top] = far;
                     stack[top + 1] = near;
                     top += 2;
                 }
             }
         }
-        (outside, inside)
+        best
+    }
+}
+
+/// Smallest `t >= 0` with `a t^2 / 2 + b t >= d` (`a >= 0`; `b` may be negative): how soon a gap `d` can
+/// close at initial closing speed `b` and closing acceleration at most `a`. Infinite when it never can.
+#[inline]
+pub fn reach(d: f64, b: f64, a: f64) -> f64 {
+    if d <= 0.0 {
+        0.0
+    } else if a > 0.0 {
+        // The stable root of the quadratic (b + sqrt(..) > 0 even for negative b).
+        2.0 * d / (b + (b * b + 2.0 * a * d).sqrt())
+    } else if b > 0.0 {
+        d / b
+    } else {
+        f64::INFINITY
+    }
+}
+
+/// What free-flight bounds know of a particle: where it is, how fast it goes, and how its velocity may
+/// change. Each velocity component changes by at most the matching component of `|g|` per second (true of
+/// the exact flight with any drag, and of explicit Euler without drag); with drag the change can also
+/// slow a component down, so only its closing part counts.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FreeFlight {
+    pub p: DVec3,
+    pub v: DVec3,
+    /// Per-axis magnitude of gravity.
+    pub g_abs: DVec3,
+    /// `|v|` and `|g|`, for distance bounds.
+    pub speed: f64,
+    pub accel: f64,
+    /// No drag: the velocity is exactly `v + g t`, so a component moving away counts as negative closing
+    /// speed (gravity must first turn it round).
+    pub drag_free: bool,
+}
+
+impl FreeFlight {
+    pub fn new(p: DVec3, v: DVec3, g: DVec3, drag_free: bool) -> Self {
+        Self { p, v, g_abs: g.abs(), speed: v.length(), accel: g.length(), drag_free }
+    }
+
+    /// How soon a gap `d` closes at closing velocity `toward` with acceleration at most `a`.
+    #[inline]
+    pub fn gap_time(&self, d: f64, toward: f64, a: f64) -> f64 {
+        reach(d, if self.drag_free { toward } else { toward.max(0.0) }, a)
+    }
+
+    /// A lower bound on the time before the particle can be inside `b` (before any chord of its flight
+    /// can have a box that overlaps `b`): on each axis the particle lies outside of, the gap must close,
+    /// and all of them must, so the bound is the largest per-axis time. Zero inside the box.
+    #[inline]
+    pub fn box_time(&self, b: &Aabb) -> f64 {
+        let mut t: f64 = 0.0;
+        for a in 0..3 {
+            let (x, v) = (self.p[a], self.v[a]);
+            let axis = if x < b.min[a] {
+                self.gap_time(b.min[a] - x, v, self.g_abs[a])
+            } else if x > b.max[a] {
+                self.gap_time(x - b.max[a], -v, self.g_abs[a])
+            } else {
+                0.0
+            };
+            t = t.max(axis);
+        }
+        t
     }
 }
 
@@ -203,7 +285,8 @@ mod tests {
         }
     }
 
-    fn brute(entries: &[CylinderEntry], p: DVec3) -> (f64, f64) {
+    /// The tree's bound with every cylinder looked at: one leaf holding them all.
+    fn brute(entries: &[CylinderEntry], motion: &FreeFlight, dt: f64) -> f64 {
         let tree = CylinderTree {
             entries: entries.to_vec(),
             nodes: vec![Node::Leaf {
@@ -212,20 +295,31 @@ mod tests {
                 count: entries.len() as u32,
             }],
         };
-        tree.nearest_walls(p, 0.0)
+        tree.time_to_enter(motion, dt, f64::INFINITY, 0.0)
     }
 
     #[test]
-    fn overlaps_and_nearest_walls_match_a_linear_scan() {
+    fn overlaps_and_entry_bounds_match_a_linear_scan() {
         let entries: Vec<_> = (0..200).map(|k| bar(k, k as f64 * 0.15)).collect();
         let tree = CylinderTree::new(entries.clone());
+        let g = DVec3::new(0.0, -9.81, 0.0);
         for k in 0..500 {
             let p = DVec3::new(k as f64 * 0.061 - 1.0, (k % 7) as f64 * 0.4 - 1.2, (k % 5) as f64 * 0.02 - 0.04);
-            assert_eq!(tree.nearest_walls(p, 0.0), brute(&entries, p), "at {p}");
-            // Stopping early never reports a bound above the exact one, nor one below what was asked for.
-            let (exact, _) = tree.nearest_walls(p, 0.0);
-            let (early, _) = tree.nearest_walls(p, 0.05);
-            assert!(early >= exact && (early <= 0.05 || early == exact));
+            let v = DVec3::new((k % 3) as f64 - 1.0, (k % 4) as f64 * 2.0 - 3.0, (k % 11) as f64 - 5.0);
+            for drag_free in [true, false] {
+                let motion = FreeFlight::new(p, v, g, drag_free);
+                let exact = brute(&entries, &motion, 1e-3);
+                // Never above the exact minimum (it is a lower bound still), and not far below it.
+                let tree_bound = tree.time_to_enter(&motion, 1e-3, f64::INFINITY, 0.0);
+                assert!(tree_bound <= exact, "at {p}: {tree_bound} above {exact}");
+                assert!(tree_bound >= 0.5 * exact - 2e-3, "at {p}: {tree_bound} far below {exact}");
+                // Stopping early never reports a bound above the exact one, nor one below what was asked for.
+                let early = tree.time_to_enter(&motion, 1e-3, f64::INFINITY, 0.01);
+                assert!(early <= exact && (early <= 0.01 || early == tree_bound));
+                // A smaller bound passed in comes back when nothing is sooner.
+                let given = exact.min(0.5) * 0.5;
+                assert!(tree.time_to_enter(&motion, 1e-3, given, 0.0) <= given.min(exact));
+            }
             let seg = Aabb::of_segment(p, p + DVec3::new(0.2, 0.0, 0.05));
             let mut found: Vec<u32> = Vec::new();
             tree.for_each_overlap(&seg, |e| found.push(e.surface));
@@ -233,5 +327,58 @@ mod tests {
             let expected: Vec<u32> = entries.iter().filter(|e| e.aabb.overlaps(&seg)).map(|e| e.surface).collect();
             assert_eq!(found, expected);
         }
+    }
+
+    #[test]
+    fn no_chord_overlaps_a_box_before_the_entry_bound() {
+        // Parabolas from many starts toward a bar's box, flown in 1 ms chords: every chord that ends before
+        // the bound keeps its box clear of the bar's box, and the bound is not far below the first overlap.
+        let b = bar(0, 0.0).aabb;
+        let g = DVec3::new(0.0, -9.81, 0.0);
+        let (mut tight, mut hits) = (0, 0);
+        for k in 0..2000 {
+            let f = k as f64;
+            let p = DVec3::new((f * 0.37).sin() * 0.05, 0.2 + (f * 0.11).cos() * 0.5, 0.3 + (f * 0.23).sin() * 0.25);
+            let v = DVec3::new((f * 0.7).cos() * 0.3, (f * 0.3).sin() * 4.0, -(f * 0.05).sin().abs() * 20.0 - 1.0);
+            let motion = FreeFlight::new(p, v, g, true);
+            let bound = motion.box_time(&b);
+            let dt = 1e-3;
+            let mut first_overlap = None;
+            for step in 0..2000 {
+                let (t0, t1) = (step as f64 * dt, (step + 1) as f64 * dt);
+                let at = |t: f64| p + v * t + g * (0.5 * t * t);
+                if Aabb::of_segment(at(t0), at(t1)).overlaps(&b) {
+                    first_overlap = Some(t1);
+                    break;
+                }
+            }
+            if let Some(t1) = first_overlap {
+                hits += 1;
+                assert!(t1 >= bound, "chord ending at {t1} overlaps before the bound {bound} (start {p}, v {v})");
+                if t1 - bound < 2.0 * dt {
+                    tight += 1;
+                }
+            }
+        }
+        // Most of these cross the bar's box head-on, where the per-axis bound is all but exact.
+        assert!(hits > 200 && tight * 10 > hits * 8, "{tight} of {hits} overlaps within two steps of the bound");
+    }
+
+    #[test]
+    fn moving_away_without_drag_is_never_reached_and_with_drag_is_bounded_by_the_closing_part() {
+        let b = Aabb { min: DVec3::new(-1.0, -1.0, -1.0), max: DVec3::new(1.0, 1.0, 1.0) };
+        // Above the box, moving up with gravity along x only: the y gap never closes.
+        let sideways = DVec3::new(-9.81, 0.0, 0.0);
+        let m = FreeFlight::new(DVec3::new(0.0, 2.0, 0.0), DVec3::new(0.0, 3.0, 0.0), sideways, true);
+        assert_eq!(m.box_time(&b), f64::INFINITY);
+        // Above it moving up under downward gravity: it comes back (3/9.81 up, then falls 1 m + the climb).
+        let down = DVec3::new(0.0, -9.81, 0.0);
+        let m = FreeFlight::new(DVec3::new(0.0, 2.0, 0.0), DVec3::new(0.0, 3.0, 0.0), down, true);
+        let t = 2.0 * 1.0 / (-3.0 + (9.0f64 + 2.0 * 9.81).sqrt());
+        assert!((m.box_time(&b) - t).abs() < 1e-12);
+        // With drag the upward speed counts as zero (drag may stop it sooner): free fall over 1 m.
+        let m = FreeFlight::new(DVec3::new(0.0, 2.0, 0.0), DVec3::new(0.0, 3.0, 0.0), down, false);
+        assert!((m.box_time(&b) - (2.0 / 9.81f64).sqrt()).abs() < 1e-12);
+        assert_eq!(FreeFlight::new(DVec3::ZERO, DVec3::X, down, true).box_time(&b), 0.0);
     }
 }

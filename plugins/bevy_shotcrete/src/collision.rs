@@ -244,6 +244,7 @@ pub fn collide_particles_with<O: ObstacleCaster + ?Sized>(world: CollisionWorld,
     let t_end = clock.time_s + settings.dt_s;
     let can_skip = settings.skip_free_flight && flight.velocity_change_is_bounded_by_gravity();
     let bounds = settings.bounds.map(|_| (lo, hi));
+    let drag_free = settings.drag == crate::integrator::Drag::None;
     let g = gravity.0;
     // Layers, by surface index, for materials whose rebound depends on the local thickness.
     let layers: Vec<Option<&Heightfield>> = if index.surfaces.iter().any(|s| s.material.cushion.is_some()) {
@@ -340,8 +341,10 @@ pub fn collide_particles_with<O: ObstacleCaster + ?Sized>(world: CollisionWorld,
                     let age = t_end - birth[i];
                     if can_skip && step.adhered.is_none() {
                         let to_expiry = max_age - age;
-                        safe[j] =
-                            t_end + index.time_to_reach(step.position, step.velocity, g, dt, bounds).min(to_expiry);
+                        safe[j] = t_end
+                            + index
+                                .time_to_reach(step.position, step.velocity, g, dt, bounds, drag_free)
+                                .min(to_expiry);
                     }
                     let fate = if let Some(contact) = step.adhered {
                         match contact {

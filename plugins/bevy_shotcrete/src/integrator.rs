@@ -152,17 +152,14 @@ pub fn integrate_particles(
     let g = flight.gravity;
     // Particles from earlier steps. The loop is specialised so that a scene without drag does no drag work.
     match (flight.integrator, flight.drag) {
-        (Integrator::Analytic, Drag::None) => {
-            let step = Step { dt, t_end, can_skip, anchored: true };
-            advance_old(pool, step, parallel, |p, v, tau| ballistic(g, p, v, tau));
-        }
+        (Integrator::Analytic, Drag::None) => advance_anchored(pool, t_end, can_skip, g),
         (Integrator::ExplicitEuler, Drag::None) => {
-            let step = Step { dt, t_end, can_skip, anchored: false };
+            let step = Step { dt, t_end, can_skip };
             let dv = g * dt;
             advance_old(pool, step, parallel, |p, v, _| (p + v * dt, v + dv));
         }
         _ => {
-            let step = Step { dt, t_end, can_skip, anchored: false };
+            let step = Step { dt, t_end, can_skip };
             advance_old(pool, step, parallel, |p, v, _| flight.advance(p, v, dt))
         }
     }
@@ -182,15 +179,49 @@ struct Step {
     dt: f64,
     t_end: f64,
     can_skip: bool,
-    /// States are kept from the anchor time (analytic flight without drag) rather than advanced.
-    anchored: bool,
+}
+
+/// Anchored flight (analytic, no drag): a particle asleep over this step needs nothing at all, so the
+/// awake ones are found by a pass over `safe_until_s` alone (vectorised: blocks of eight with none awake
+/// cost one comparison each), and only they get an end state.
+fn advance_anchored(pool: &mut crate::particles::ParticlePool, t_end: f64, can_skip: bool, g: DVec3) {
+    let n = pool.first_new.min(pool.len());
+    let safe = &pool.safe_until_s[..n];
+    let candidates = &mut pool.candidates;
+    if can_skip {
+        const BLOCK: usize = 8;
+        let mut blocks = safe.chunks_exact(BLOCK);
+        for (b, block) in blocks.by_ref().enumerate() {
+            // No short cut inside the block, so that the comparison vectorises.
+            if block.iter().fold(false, |any, &s| any | !(s > t_end)) {
+                for (k, &s) in block.iter().enumerate() {
+                    if !(s > t_end) {
+                        candidates.push((b * BLOCK + k) as u32);
+                    }
+                }
+            }
+        }
+        let base = n - blocks.remainder().len();
+        for (k, &s) in blocks.remainder().iter().enumerate() {
+            if !(s > t_end) {
+                candidates.push((base + k) as u32);
+            }
+        }
+    } else {
+        candidates.extend(0..n as u32);
+    }
+    for &i in candidates.iter() {
+        let i = i as usize;
+        (pool.end_position[i], pool.end_velocity[i]) =
+            ballistic(g, pool.position[i], pool.velocity[i], t_end - pool.anchor_time_s[i]);
+    }
 }
 
 /// Particles integrated per parallel job.
 const INTEGRATE_CHUNK: usize = 4096;
 
-/// Flies every particle from earlier steps, in chunks; collects the collision candidates in index order.
-/// `f(p, v, tau)` advances a state by `tau` (anchored) or by one step (otherwise).
+/// Flies every particle from earlier steps one step, in chunks; collects the collision candidates in index
+/// order. `f(p, v, dt)` advances a state by one step; a particle asleep takes the new state at once.
 fn advance_old(
     pool: &mut crate::particles::ParticlePool,
     step: Step,
@@ -201,7 +232,7 @@ fn advance_old(
     let n = pool.first_new.min(pool.len());
     let lengths: Vec<usize> = (0..n).step_by(INTEGRATE_CHUNK).map(|s| INTEGRATE_CHUNK.min(n - s)).collect();
     let f = &f;
-    let Step { dt, t_end, can_skip, anchored } = step;
+    let Step { dt, t_end, can_skip } = step;
     let jobs: Vec<_> = split_lengths(&mut pool.position[..n], &lengths)
         .into_iter()
         .zip(split_lengths(&mut pool.velocity[..n], &lengths))
@@ -222,20 +253,12 @@ fn advance_old(
                     .zip(safe.iter())
                     .zip(anchor.iter_mut());
                 for (j, (((((pos, vel), end_p), end_v), safe), anchor)) in rows.enumerate() {
-                    let asleep = can_skip && *safe > t_end;
-                    if anchored {
-                        if !asleep {
-                            (*end_p, *end_v) = f(*pos, *vel, t_end - *anchor);
-                            candidates.push((base + j) as u32);
-                        }
+                    let (p, v) = f(*pos, *vel, dt);
+                    if can_skip && *safe > t_end {
+                        (*pos, *vel, *anchor) = (p, v, t_end);
                     } else {
-                        let (p, v) = f(*pos, *vel, dt);
-                        if asleep {
-                            (*pos, *vel, *anchor) = (p, v, t_end);
-                        } else {
-                            (*end_p, *end_v) = (p, v);
-                            candidates.push((base + j) as u32);
-                        }
+                        (*end_p, *end_v) = (p, v);
+                        candidates.push((base + j) as u32);
                     }
                 }
                 candidates

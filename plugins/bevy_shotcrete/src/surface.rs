@@ -148,63 +148,54 @@ impl SurfaceIndex {
     }
 
     /// A lower bound on the time a particle at `p` with velocity `v` needs to reach any surface, assuming
-    /// its velocity changes by at most `|g| t` in time `t` (true of the exact flight under gravity and any
-    /// drag, and of explicit Euler without drag). For a plane the bound uses the distance to the infinite
-    /// plane and the normal components; for a cylinder the distance to the infinite cylinder and the full
-    /// speed, less one step `dt` when the particle is outside it (a segment between two points outside a
-    /// cylinder can still cut it; inside, the solid cylinder is convex). Shrunk by a
-    /// relative 1e-6 so that a step is skipped only when it ends strictly before any contact.
-    /// `bounds`, when given, counts as a surface too (from inside the box, per axis). Obstacles count by the
-    /// distance to the nearest obstacle box (to the box around them all when farther than 0.5 m from it or
-    /// when there are more than 64) and the full speed, less one step, like a cylinder.
-    pub fn time_to_reach(&self, p: DVec3, v: DVec3, g: DVec3, dt: f64, bounds: Option<(DVec3, DVec3)>) -> f64 {
-        // Smallest t >= 0 with a t^2 / 2 + b t >= d.
-        let reach = |d: f64, b: f64, a: f64| {
-            if d <= 0.0 {
-                0.0
-            } else if a > 0.0 {
-                2.0 * d / (b + (b * b + 2.0 * a * d).sqrt())
-            } else if b > 0.0 {
-                d / b
-            } else {
-                f64::INFINITY
-            }
-        };
+    /// each velocity component changes by at most the matching component of `|g| t` in time `t` (true of
+    /// the exact flight under gravity and any drag, and of explicit Euler without drag); `drag_free` says
+    /// the velocity is exactly `v + g t`, so that moving away from a surface counts as moving away. The
+    /// bound is the soonest of:
+    /// - each plane: its signed distance closed by the normal components;
+    /// - `bounds`, when given (from inside the box, per face, like planes);
+    /// - each cylinder: the later of entering its box and covering the distance to its wall at full speed
+    ///   ([`crate::broad_phase::CylinderTree::time_to_enter`]);
+    /// - obstacles: entering the box around them all, or near it (within 0.5 m and with at most 64 boxes)
+    ///   the soonest of entering each box.
+    ///
+    /// Box bounds hold for chords of the flight too (a chord's box overlaps a box only once every axis has
+    /// closed), so the bound says when a step's segment may first be tested positive. Shrunk by a relative
+    /// 1e-6 so that a step is skipped only when it ends strictly before any contact.
+    pub fn time_to_reach(
+        &self,
+        p: DVec3,
+        v: DVec3,
+        g: DVec3,
+        dt: f64,
+        bounds: Option<(DVec3, DVec3)>,
+        drag_free: bool,
+    ) -> f64 {
+        let motion = crate::broad_phase::FreeFlight::new(p, v, g, drag_free);
         let mut t = f64::INFINITY;
         if let Some((lo, hi)) = bounds {
-            let d = (p - lo).min(hi - p);
-            let (va, ga) = (v.abs(), g.abs());
-            t = reach(d.x, va.x, ga.x).min(reach(d.y, va.y, ga.y)).min(reach(d.z, va.z, ga.z));
+            for a in 0..3 {
+                let ga = motion.g_abs[a];
+                t = t.min(motion.gap_time(p[a] - lo[a], -v[a], ga)).min(motion.gap_time(hi[a] - p[a], v[a], ga));
+            }
         }
         for &(origin, normal) in &self.planes {
-            t = t.min(reach((p - origin).dot(normal).abs(), v.dot(normal).abs(), g.dot(normal).abs()));
-        }
-        if !self.cylinder_tree.is_empty() {
-            // The speed bound is the same for every cylinder, so the nearest wall outside and the nearest
-            // inside give the bound.
-            let (speed, accel) = (v.length(), g.length());
-            // A wall within two steps' reach leaves a bound under one step, which the caller treats like
-            // zero (the particle is tested next step): no need to find the nearest wall exactly.
-            let two_steps = 2.0 * dt;
-            let enough = speed * two_steps + 0.5 * accel * two_steps * two_steps;
-            let (outside, inside) = self.cylinder_tree.nearest_walls(p, enough);
-            if outside.is_finite() {
-                t = t.min(reach(outside, speed, accel) - dt);
-            }
-            if inside.is_finite() {
-                t = t.min(reach(inside, speed, accel));
-            }
+            let d = (p - origin).dot(normal);
+            let (vn, gn) = (v.dot(normal), g.dot(normal).abs());
+            // Closing speed: toward the plane from whichever side the particle is on.
+            t = t.min(if d > 0.0 { motion.gap_time(d, -vn, gn) } else { motion.gap_time(-d, vn, gn) });
         }
         if let Some(all) = self.obstacle_all {
-            let gap_to = |r: &Aabb| (r.min - p).max(p - r.max).max(DVec3::ZERO).length();
-            // Far from the box around them all, that box gives a long enough bound; near it, the nearest
-            // box (when there are not too many) gives a tighter one.
-            let mut gap = gap_to(&all);
-            if gap < OBSTACLE_NEAR_M && self.obstacle_reach.len() <= 64 {
-                gap = self.obstacle_reach.iter().map(gap_to).fold(f64::INFINITY, f64::min);
-            }
-            t = t.min(reach(gap, v.length(), g.length()) - dt);
+            let gap = (all.min - p).max(p - all.max).max(DVec3::ZERO).length();
+            let t_obstacles = if gap < OBSTACLE_NEAR_M && self.obstacle_reach.len() <= 64 {
+                self.obstacle_reach.iter().map(|r| motion.box_time(r)).fold(f64::INFINITY, f64::min)
+            } else {
+                motion.box_time(&all)
+            };
+            t = t.min(t_obstacles);
         }
+        // A bound under one step means a test next step, however small: the search stops there.
+        t = self.cylinder_tree.time_to_enter(&motion, dt, t, dt);
         (t * (1.0 - 1e-6)).max(0.0)
     }
 
