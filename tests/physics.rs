@@ -262,7 +262,7 @@ fn skipping_provably_free_flight_changes_no_result() {
     // never reach a surface again are retired early: nothing that lands may change. Bars (box and wall
     // bounds), a tunnel lining (from inside) and flight with drag (only the closing part of a velocity
     // counts) each take their own branch of the bound.
-    let bars = quick(scene("rebar.ron"), 0.4, 0.2);
+    let bars = quick(scene("rebar.ron"), 0.8, 0.2);
     let mut tunnel = quick(scene("tunnel.ron"), 0.4, 0.2);
     tunnel.simulation.bounds = None;
     let mut drag = bars.clone();
@@ -280,14 +280,29 @@ fn skipping_provably_free_flight_changes_no_result() {
             (fields, world.resource::<MassLedger>().clone(), airborne)
         };
         let (with, without) = (run(true), run(false));
-        assert!(with.0 == without.0, "{name}: heightfields differ");
+        // The same particles land in the same cells. Early retirement rearranges the pool (retirement
+        // moves the last particle into the freed slot), so a step's deposits may reach a cell in another
+        // order: the sums then agree to rounding, not always to the bit.
+        assert_eq!(with.0.len(), without.0.len());
+        for ((name_a, thick_a, hits_a), (_, thick_b, hits_b)) in with.0.iter().zip(&without.0) {
+            assert!(hits_a == hits_b, "{name}: hit counts on {name_a} differ");
+            for (&x, &y) in thick_a.iter().zip(thick_b) {
+                let (x, y) = (f64::from_bits(x), f64::from_bits(y));
+                assert!((x - y).abs() <= 1e-12 * x.abs().max(y.abs()), "{name}: {name_a} thickness {x} vs {y}");
+            }
+        }
         let (a, b) = (&with.1, &without.1);
         assert_eq!(
             (a.emitted_particles, a.rebound_events, a.deposited_mass_kg),
             (b.emitted_particles, b.rebound_events, b.deposited_mass_kg),
             "{name}"
         );
-        assert!(b.unreachable_particles == 0 && (name != "rebar" || a.unreachable_particles > 0), "{name}");
+        assert!(
+            b.unreachable_particles == 0 && (name != "rebar" || a.unreachable_particles > 0),
+            "{name}: {} and {} retired early",
+            a.unreachable_particles,
+            b.unreachable_particles
+        );
         // Each early-retired particle is, without skipping, still airborne or retired later out of bounds;
         // every particle still airborne with skipping is airborne without it too, bit for bit.
         let later_out = b.out_of_bounds_particles - a.out_of_bounds_particles;

@@ -56,7 +56,11 @@ fn union(boxes: impl Iterator<Item = Aabb>) -> Aabb {
 }
 
 impl CylinderTree {
-    /// Builds the tree by median splits along the longest axis of the entries' centres.
+    /// Builds the tree top down, splitting each set of cylinders where the surface-area heuristic says a
+    /// random segment is least likely to have to visit both halves: over every axis and every cut of the
+    /// cylinders sorted by centre along it, the least `area(left box) * n_left + area(right box) * n_right`.
+    /// (A median split along the longest axis mixed the two directions of a mesh in every box near the
+    /// top, so that every box spanned the whole mesh.)
     pub fn new(mut entries: Vec<CylinderEntry>) -> Self {
         let mut nodes = Vec::new();
         if !entries.is_empty() {
@@ -69,23 +73,40 @@ impl CylinderTree {
     fn build(entries: &mut [CylinderEntry], start: usize, end: usize, nodes: &mut Vec<Node>) -> u32 {
         let aabb = union(entries[start..end].iter().map(|e| e.aabb));
         let id = nodes.len() as u32;
-        if end - start <= LEAF_SIZE {
-            nodes.push(Node::Leaf { aabb, start: start as u32, count: (end - start) as u32 });
+        let n = end - start;
+        if n <= LEAF_SIZE {
+            nodes.push(Node::Leaf { aabb, start: start as u32, count: n as u32 });
             return id;
         }
         let centre = |e: &CylinderEntry| (e.aabb.min + e.aabb.max) * 0.5;
-        let spread = union(entries[start..end].iter().map(|e| Aabb { min: centre(e), max: centre(e) }));
-        let ext = spread.max - spread.min;
-        let axis = if ext.x >= ext.y && ext.x >= ext.z {
-            0
-        } else if ext.y >= ext.z {
-            1
-        } else {
-            2
-        };
         // Sort by centre, ties by surface index: the tree depends only on the surfaces.
-        entries[start..end].sort_by(|a, b| centre(a)[axis].total_cmp(&centre(b)[axis]).then(a.surface.cmp(&b.surface)));
-        let mid = start + (end - start) / 2;
+        let sort = |set: &mut [CylinderEntry], axis: usize| {
+            set.sort_by(|a, b| centre(a)[axis].total_cmp(&centre(b)[axis]).then(a.surface.cmp(&b.surface)))
+        };
+        let area = |b: &Aabb| {
+            let d = (b.max - b.min).max(DVec3::ZERO);
+            d.x * d.y + d.y * d.z + d.z * d.x
+        };
+        let mut best = (f64::INFINITY, 0, n / 2);
+        for axis in 0..3 {
+            let set = &mut entries[start..end];
+            sort(set, axis);
+            let mut suffix = vec![set[n - 1].aabb; n];
+            for k in (0..n - 1).rev() {
+                suffix[k] = union([suffix[k + 1], set[k].aabb].into_iter());
+            }
+            let mut prefix = set[0].aabb;
+            for cut in 1..n {
+                let cost = area(&prefix) * cut as f64 + area(&suffix[cut]) * (n - cut) as f64;
+                if cost < best.0 {
+                    best = (cost, axis, cut);
+                }
+                prefix = union([prefix, set[cut].aabb].into_iter());
+            }
+        }
+        let (_, axis, cut) = best;
+        sort(&mut entries[start..end], axis);
+        let mid = start + cut;
         nodes.push(Node::Inner { aabb, left: 0, right: 0 });
         let left = Self::build(entries, start, mid, nodes);
         let right = Self::build(entries, mid, end, nodes);
@@ -147,30 +168,33 @@ impl CylinderTree {
         if self.nodes.is_empty() {
             return best;
         }
-        let root = motion.box_time(self.nodes[0].aabb());
-        let mut stack = [(0u32, 0.0f64); 64];
-        stack[0] = (0, root);
+        let mut stack = [0u32; 64];
         let mut top = 1;
         while top > 0 {
             top -= 1;
-            let (id, t_box) = stack[top];
-            // Found something sooner since this node was pushed.
-            if t_box >= best {
+            let node = &self.nodes[stack[top] as usize];
+            // Nothing below can be entered before the best bound found: nothing to learn here. (A yes/no
+            // answer needs no square root; the times themselves are worked out only where they count.)
+            if !motion.reaches_within(node.aabb(), best) {
                 continue;
             }
             // Close enough: looking deeper could raise the bound by less than a step or an eighth, not
             // worth the visit; the node's own bound stands for everything below it.
-            if t_box >= best - dt.max(0.125 * best) {
-                best = t_box;
+            let close = if best.is_finite() { best - dt.max(0.125 * best) } else { f64::INFINITY };
+            if close <= 0.0 || !motion.reaches_within(node.aabb(), close) {
+                best = best.min(motion.box_time(node.aabb()));
+                if best <= enough {
+                    return best;
+                }
                 continue;
             }
-            match self.nodes[id as usize] {
+            match *node {
                 Node::Leaf { start, count, .. } => {
                     for e in &self.entries[start as usize..(start + count) as usize] {
-                        let t_box = motion.box_time(&e.aabb);
-                        if t_box >= best {
+                        if !motion.reaches_within(&e.aabb, best) {
                             continue;
                         }
+                        let t_box = motion.box_time(&e.aabb);
                         let r = motion.p - e.origin;
                         let a = r.dot(e.axis);
                         let w = (r - e.axis * a).length();
@@ -187,12 +211,12 @@ impl CylinderTree {
                     }
                 }
                 Node::Inner { left, right, .. } => {
-                    let (tl, tr) = (
-                        motion.box_time(self.nodes[left as usize].aabb()),
-                        motion.box_time(self.nodes[right as usize].aabb()),
-                    );
-                    // The sooner child on top of the stack: visited first, it lowers `best` sooner.
-                    let (near, far) = if tl <= tr { ((left, tl), (right, tr)) } else { ((right, tr), (left, tl)) };
+                    // The nearer child on top of the stack: visited first, it lowers `best` sooner.
+                    let gap = |id: u32| {
+                        let b = self.nodes[id as usize].aabb();
+                        (b.min - motion.p).max(motion.p - b.max).max(DVec3::ZERO).length_squared()
+                    };
+                    let (near, far) = if gap(left) <= gap(right) { (left, right) } else { (right, left) };
                     stack[top] = far;
                     stack[top + 1] = near;
                     top += 2;
@@ -246,6 +270,41 @@ impl FreeFlight {
     #[inline]
     pub fn gap_time(&self, d: f64, toward: f64, a: f64) -> f64 {
         reach(d, if self.drag_free { toward } else { toward.max(0.0) }, a)
+    }
+
+    /// Whether a gap `d` can close within time `t` (`gap_time(d, toward, a) <= t`), without a square root.
+    #[inline]
+    pub fn can_close_within(&self, d: f64, toward: f64, a: f64, t: f64) -> bool {
+        let b = if self.drag_free { toward } else { toward.max(0.0) };
+        if d <= 0.0 {
+            true
+        } else if t == f64::INFINITY {
+            // Given long enough, any closing speed or acceleration closes it (and 0 * inf is no answer).
+            a > 0.0 || b > 0.0
+        } else {
+            d <= t * (b + 0.5 * a * t)
+        }
+    }
+
+    /// `min(t, gap_time(d, toward, a))`, the time worked out only when it is the smaller.
+    #[inline]
+    pub fn gap_time_below(&self, d: f64, toward: f64, a: f64, t: f64) -> f64 {
+        if self.can_close_within(d, toward, a, t) { t.min(self.gap_time(d, toward, a)) } else { t }
+    }
+
+    /// Whether the particle may be inside `b` within time `t` (`box_time(b) <= t`).
+    #[inline]
+    pub fn reaches_within(&self, b: &Aabb, t: f64) -> bool {
+        (0..3).all(|a| {
+            let (x, v) = (self.p[a], self.v[a]);
+            if x < b.min[a] {
+                self.can_close_within(b.min[a] - x, v, self.g_abs[a], t)
+            } else if x > b.max[a] {
+                self.can_close_within(x - b.max[a], -v, self.g_abs[a], t)
+            } else {
+                true
+            }
+        })
     }
 
     /// A lower bound on the time before the particle can be inside `b` (before any chord of its flight
@@ -362,6 +421,30 @@ mod tests {
         }
         // Most of these cross the bar's box head-on, where the per-axis bound is all but exact.
         assert!(hits > 200 && tight * 10 > hits * 8, "{tight} of {hits} overlaps within two steps of the bound");
+    }
+
+    #[test]
+    fn the_yes_no_answers_agree_with_the_times() {
+        let g = DVec3::new(0.0, -9.81, 0.0);
+        let b = Aabb { min: DVec3::new(-0.1, 0.9, -0.02), max: DVec3::new(0.1, 1.1, 0.02) };
+        let mut checked = 0;
+        for k in 0..20_000 {
+            let f = k as f64;
+            let p = DVec3::new((f * 0.37).sin(), 1.0 + (f * 0.11).cos(), (f * 0.23).sin());
+            let v = DVec3::new((f * 0.7).cos() * 5.0, (f * 0.3).sin() * 5.0, (f * 0.05).sin() * 20.0);
+            let m = FreeFlight::new(p, v, g, k % 2 == 0);
+            let t_box = m.box_time(&b);
+            for t in [0.001, 0.01, 0.05, 0.2] {
+                // Away from equality (where rounding may go either way) the two must agree.
+                if (t_box - t).abs() > 1e-9 * t {
+                    assert_eq!(m.reaches_within(&b, t), t_box <= t, "p {p} v {v} t {t} box time {t_box}");
+                    checked += 1;
+                }
+            }
+            let (d, toward) = (p.x.abs() + 0.01, v.x);
+            assert_eq!(m.gap_time_below(d, toward, 9.81, 0.05), m.gap_time(d, toward, 9.81).min(0.05));
+        }
+        assert!(checked > 70_000);
     }
 
     #[test]

@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::ledger::MassLedger;
 use crate::particles::{NewParticle, ParticlePool};
-use crate::rng::stream_rng;
+use crate::rng::{ParticleRng, stream_rng};
 use crate::schedule::{SimulationClock, SimulationSettings};
 
 /// How spray directions are distributed inside the cone.
@@ -284,35 +284,69 @@ fn unit_circle(rng: &mut impl RngCore) -> (f64, f64) {
     }
 }
 
-/// Draws a spray direction in the nozzle's local frame (axis -Z).
-pub fn sample_direction(nozzle: &Nozzle, rng: &mut impl RngCore) -> DVec3 {
-    let half = (nozzle.spread_deg * 0.5).to_radians();
-    let (cos_theta, sin_theta) = match nozzle.cone {
-        ConeDistribution::Uniform => {
-            let c = (1.0 - rng.random::<f64>() * (1.0 - half.cos())).clamp(-1.0, 1.0);
-            (c, (1.0 - c * c).max(0.0).sqrt())
-        }
-        ConeDistribution::Gaussian { sigma_deg } => {
-            let sigma = sigma_deg.to_radians();
-            loop {
-                // The length of a 2D normal deflection (Rayleigh), by inverting its distribution.
-                let r = (-2.0 * (1.0 - rng.random::<f64>()).ln()).sqrt() * sigma;
-                if r <= half {
-                    let (s, c) = r.sin_cos();
-                    break (c, s);
+/// A nozzle's sampling constants, worked out once per step rather than once per particle.
+#[derive(Clone, Copy, Debug)]
+pub struct EmissionSampler<'a> {
+    nozzle: &'a Nozzle,
+    /// Half the spread angle, in radians, and `1 - cos` of it.
+    half: f64,
+    one_minus_cos_half: f64,
+    radius: f64,
+}
+
+impl<'a> EmissionSampler<'a> {
+    pub fn new(nozzle: &'a Nozzle) -> Self {
+        let half = (nozzle.spread_deg * 0.5).to_radians();
+        Self { nozzle, half, one_minus_cos_half: 1.0 - half.cos(), radius: 0.5 * nozzle.aperture_diameter_m }
+    }
+
+    /// Draws a spray direction in the nozzle's local frame (axis -Z).
+    pub fn direction(&self, rng: &mut impl RngCore) -> DVec3 {
+        let (cos_theta, sin_theta) = match self.nozzle.cone {
+            ConeDistribution::Uniform => {
+                let c = (1.0 - rng.random::<f64>() * self.one_minus_cos_half).clamp(-1.0, 1.0);
+                (c, (1.0 - c * c).max(0.0).sqrt())
+            }
+            ConeDistribution::Gaussian { sigma_deg } => {
+                let sigma = sigma_deg.to_radians();
+                loop {
+                    // The length of a 2D normal deflection (Rayleigh), by inverting its distribution.
+                    let r = (-2.0 * (1.0 - rng.random::<f64>()).ln()).sqrt() * sigma;
+                    if r <= self.half {
+                        let (s, c) = r.sin_cos();
+                        break (c, s);
+                    }
                 }
             }
-        }
-    };
-    let (ca, sa) = unit_circle(rng);
-    DVec3::new(sin_theta * ca, sin_theta * sa, -cos_theta)
+        };
+        let (ca, sa) = unit_circle(rng);
+        DVec3::new(sin_theta * ca, sin_theta * sa, -cos_theta)
+    }
+
+    /// Draws a start point on the aperture disc, in the nozzle's local frame.
+    pub fn origin(&self, rng: &mut impl RngCore) -> DVec3 {
+        let (x, y) = unit_disc(rng);
+        DVec3::new(self.radius * x, self.radius * y, 0.0)
+    }
+
+    /// Draws one particle leaving the nozzle at `pose`: its world position and velocity, and its own
+    /// random seed.
+    pub fn particle(&self, position: DVec3, rotation: DQuat, rng: &mut impl RngCore) -> (DVec3, DVec3, u64) {
+        let origin = position + rotation * self.origin(rng);
+        let direction = rotation * self.direction(rng);
+        let speed = self.nozzle.speed_m_s;
+        (origin, direction * (speed.min + rng.random::<f64>() * (speed.max - speed.min)), rng.next_u64())
+    }
+}
+
+/// Draws a spray direction in the nozzle's local frame (axis -Z).
+pub fn sample_direction(nozzle: &Nozzle, rng: &mut impl RngCore) -> DVec3 {
+    EmissionSampler::new(nozzle).direction(rng)
 }
 
 /// Draws a start point on the aperture disc, in the nozzle's local frame.
 pub fn sample_origin(nozzle: &Nozzle, rng: &mut impl RngCore) -> DVec3 {
-    let (x, y) = unit_disc(rng);
-    let r = 0.5 * nozzle.aperture_diameter_m;
-    DVec3::new(r * x, r * y, 0.0)
+    EmissionSampler::new(nozzle).origin(rng)
 }
 
 /// Draws one particle leaving a nozzle at `pose`: its world position and velocity, and its own random seed.
@@ -322,10 +356,7 @@ pub fn sample_particle(
     rotation: DQuat,
     rng: &mut impl RngCore,
 ) -> (DVec3, DVec3, u64) {
-    let origin = position + rotation * sample_origin(nozzle, rng);
-    let direction = rotation * sample_direction(nozzle, rng);
-    let speed = nozzle.speed_m_s.min + rng.random::<f64>() * (nozzle.speed_m_s.max - nozzle.speed_m_s.min);
-    (origin, direction * speed, rng.next_u64())
+    EmissionSampler::new(nozzle).particle(position, rotation, rng)
 }
 
 /// How many particles a nozzle emits in a step of `dt` seconds, and how long before the end of the step
@@ -373,6 +404,7 @@ pub fn emit_particles(
         let base_rotation = rot.as_dquat();
         let mass = nozzle.particle_mass_kg();
         let interval = 1.0 / nozzle.rate_per_s;
+        let sampler = EmissionSampler::new(nozzle);
         for j in 0..count {
             if pool.free() == 0 {
                 let skipped = count - j;
@@ -387,7 +419,9 @@ pub fn emit_particles(
                 Some(m) => m.pose_at(base_position, base_rotation, t_end - remaining),
                 None => (base_position, base_rotation),
             };
-            let (position, velocity, seed) = sample_particle(nozzle, position, rotation, rng);
+            // One draw of the nozzle's portable stream seeds the particle's own fast stream, which draws
+            // its emission and then its impacts.
+            let (position, velocity, seed) = sampler.particle(position, rotation, &mut ParticleRng(rng.next_u64()));
             if !(position.is_finite() && velocity.is_finite()) {
                 ledger.faults.particles_rejected_at_emission += 1;
                 continue;

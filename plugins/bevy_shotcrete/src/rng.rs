@@ -3,8 +3,9 @@
 //! Two kinds of randomness drive the simulation:
 //! - each [`Nozzle`](crate::emission::Nozzle) owns a seeded [`rand_chacha::ChaCha8Rng`]: a portable generator
 //!   whose output is the same on every platform, drawn in emission order;
-//! - each particle carries a 64-bit [`ParticleRng`] state seeded from its nozzle's generator at emission.
-//!   Its impacts draw from that state alone, so the outcome of a collision does not depend on which other
+//! - each particle carries a 64-bit [`ParticleRng`] state seeded by one draw from its nozzle's generator
+//!   at emission; its start point, direction and speed are drawn from that fast stream, and so are its
+//!   impacts. The impacts draw from that state alone, so the outcome of a collision does not depend on which other
 //!   particles were processed before it, nor on how the pool is split between threads.
 
 use rand::SeedableRng;
@@ -27,6 +28,26 @@ impl ParticleRng {
     #[inline]
     pub fn next_f64(&mut self) -> f64 {
         (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+    }
+}
+
+/// So that the samplers written against [`rand::RngCore`] can draw from a particle's stream.
+impl rand::RngCore for ParticleRng {
+    #[inline]
+    fn next_u32(&mut self) -> u32 {
+        (self.next_u64() >> 32) as u32
+    }
+
+    #[inline]
+    fn next_u64(&mut self) -> u64 {
+        ParticleRng::next_u64(self)
+    }
+
+    fn fill_bytes(&mut self, dst: &mut [u8]) {
+        for chunk in dst.chunks_mut(8) {
+            let bytes = ParticleRng::next_u64(self).to_le_bytes();
+            chunk.copy_from_slice(&bytes[..chunk.len()]);
+        }
     }
 }
 

@@ -153,7 +153,8 @@ impl SurfaceIndex {
     /// the velocity is exactly `v + g t`, so that moving away from a surface counts as moving away. The
     /// bound is the soonest of:
     /// - each plane: its signed distance closed by the normal components;
-    /// - `bounds`, when given (from inside the box, per face, like planes);
+    /// - `bounds`, when given (from inside the box, per face, like planes), and likewise the box of all
+    ///   surfaces while early retirement is on (leaving it is when a particle may become unreachable);
     /// - each cylinder: the later of entering its box and covering the distance to its wall at full speed
     ///   ([`crate::broad_phase::CylinderTree::time_to_enter`]);
     /// - obstacles: entering the box around them all, or near it (within 0.5 m and with at most 64 boxes)
@@ -173,26 +174,42 @@ impl SurfaceIndex {
     ) -> f64 {
         let motion = crate::broad_phase::FreeFlight::new(p, v, g, drag_free);
         let mut t = f64::INFINITY;
-        if let Some((lo, hi)) = bounds {
-            for a in 0..3 {
-                let ga = motion.g_abs[a];
-                t = t.min(motion.gap_time(p[a] - lo[a], -v[a], ga)).min(motion.gap_time(hi[a] - p[a], v[a], ga));
-            }
-        }
+        // Planes first: usually the nearest, so that the tests after them mostly end without a root.
         for &(origin, normal) in &self.planes {
             let d = (p - origin).dot(normal);
             let (vn, gn) = (v.dot(normal), g.dot(normal).abs());
             // Closing speed: toward the plane from whichever side the particle is on.
-            t = t.min(if d > 0.0 { motion.gap_time(d, -vn, gn) } else { motion.gap_time(-d, vn, gn) });
+            t = if d > 0.0 { motion.gap_time_below(d, -vn, gn, t) } else { motion.gap_time_below(-d, vn, gn, t) };
+        }
+        if let Some((lo, hi)) = bounds {
+            for a in 0..3 {
+                let ga = motion.g_abs[a];
+                t = motion.gap_time_below(p[a] - lo[a], -v[a], ga, t);
+                t = motion.gap_time_below(hi[a] - p[a], v[a], ga, t);
+            }
+        }
+        // Leaving the box of everything is when a particle may become unreachable (and be retired early,
+        // [`SurfaceIndex::unreachable`]): a test then, or it would fly on untested to the bounds.
+        if let Some(all) = self.all.filter(|_| !self.changed_since_start && !self.obstacles_unbounded) {
+            for a in 0..3 {
+                if (all.min[a]..=all.max[a]).contains(&p[a]) {
+                    let ga = motion.g_abs[a];
+                    t = motion.gap_time_below(p[a] - all.min[a], -v[a], ga, t);
+                    t = motion.gap_time_below(all.max[a] - p[a], v[a], ga, t);
+                }
+            }
         }
         if let Some(all) = self.obstacle_all {
             let gap = (all.min - p).max(p - all.max).max(DVec3::ZERO).length();
-            let t_obstacles = if gap < OBSTACLE_NEAR_M && self.obstacle_reach.len() <= 64 {
-                self.obstacle_reach.iter().map(|r| motion.box_time(r)).fold(f64::INFINITY, f64::min)
-            } else {
-                motion.box_time(&all)
-            };
-            t = t.min(t_obstacles);
+            if gap < OBSTACLE_NEAR_M && self.obstacle_reach.len() <= 64 {
+                for r in &self.obstacle_reach {
+                    if motion.reaches_within(r, t) {
+                        t = t.min(motion.box_time(r));
+                    }
+                }
+            } else if motion.reaches_within(&all, t) {
+                t = t.min(motion.box_time(&all));
+            }
         }
         // A bound under one step means a test next step, however small: the search stops there.
         t = self.cylinder_tree.time_to_enter(&motion, dt, t, dt);
