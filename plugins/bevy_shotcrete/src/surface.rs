@@ -189,13 +189,18 @@ impl SurfaceIndex {
             }
         }
         // Leaving the box of everything is when a particle may become unreachable (and be retired early,
-        // [`SurfaceIndex::unreachable`]): a test then, or it would fly on untested to the bounds.
+        // [`SurfaceIndex::unreachable`]): a test then, or it would fly on untested to the bounds. Only
+        // faces that gravity does not pull back toward count (over the top, a particle comes back).
         if let Some(all) = self.all.filter(|_| !self.changed_since_start && !self.obstacles_unbounded) {
             for a in 0..3 {
                 if (all.min[a]..=all.max[a]).contains(&p[a]) {
                     let ga = motion.g_abs[a];
-                    t = motion.gap_time_below(p[a] - all.min[a], -v[a], ga, t);
-                    t = motion.gap_time_below(all.max[a] - p[a], v[a], ga, t);
+                    if g[a] <= 0.0 {
+                        t = motion.gap_time_below(p[a] - all.min[a], -v[a], ga, t);
+                    }
+                    if g[a] >= 0.0 {
+                        t = motion.gap_time_below(all.max[a] - p[a], v[a], ga, t);
+                    }
                 }
             }
         }
