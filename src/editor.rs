@@ -484,6 +484,16 @@ fn inspector(ui: &mut egui::Ui, state: &mut EditorState, aim: &mut bool) {
                 );
             });
             ui.horizontal(|ui| {
+                ui.label("collision test");
+                egui::ComboBox::from_id_salt("collision_test")
+                    .selected_text(format!("{:?}", s.collision_test))
+                    .show_ui(ui, |ui| {
+                        for t in [CollisionTest::Segment, CollisionTest::EndPoint] {
+                            ui.selectable_value(&mut s.collision_test, t, format!("{t:?}"));
+                        }
+                    });
+            });
+            ui.horizontal(|ui| {
                 ui.label("seed");
                 ui.add(egui::DragValue::new(&mut s.seed));
             });

@@ -32,6 +32,7 @@ pub enum RunError {
     Robot { scene: PathBuf, source: bevy_shotcrete_robot::RobotError },
     /// The editor's window failed (no display, no graphics adapter, a screenshot not taken).
     #[error("{0}")]
+    #[cfg_attr(not(feature = "editor"), allow(dead_code))]
     Editor(String),
 }
 

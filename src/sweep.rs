@@ -192,6 +192,43 @@ pub fn sweep(scene_path: &Path, out: &Path, quick: bool) -> Result<Vec<Point>, R
             &reference,
         );
     }
+    // The collision test, on the scene with a reinforcement mesh 5 cm in front of its wall (12 mm bars
+    // at 15 cm), against its own converged reference (segment test, 0.1 ms): the end-point test lets
+    // particles through the bars at long steps, and the wall loses the mesh's shadow.
+    let meshed = |s: &mut Scene| {
+        let (x, y, z) = s.surfaces[0].pose.translation;
+        s.rebar_grids.push(bevy_shotcrete::scene::RebarGridSpec {
+            name: "mesh".into(),
+            pose: bevy_shotcrete::scene::Pose { translation: (x, y, z + 0.05), ..Default::default() },
+            size_m: (1.8, 1.8),
+            spacing_m: (0.15, 0.15),
+            bar_diameter_m: 0.012,
+            material: s.surfaces[0].material.clone(),
+            cell_size_m: 0.01,
+        });
+    };
+    let reference_mesh = run(
+        &with(&|s| {
+            meshed(s);
+            fine(s);
+        }),
+        &wall,
+    );
+    let collision_dts: &[f64] = if quick { &[1e-3, 1e-2] } else { &[1e-4, 1e-3, 3e-3, 1e-2] };
+    for &test in &[CollisionTest::Segment, CollisionTest::EndPoint] {
+        for &dt in collision_dts {
+            let scene = with(&|s| {
+                meshed(s);
+                s.simulation.collision_test = test;
+                s.simulation.dt_s = dt;
+            });
+            let group = match test {
+                CollisionTest::Segment => "collision/segment",
+                CollisionTest::EndPoint => "collision/end-point",
+            };
+            point(group, format!("{test:?} over rebar dt {} ms", dt * 1e3), scene, &reference_mesh);
+        }
+    }
     // A pencil jet: every particle leaves the tip along the axis at one speed, so the mean hit height has
     // an analytic answer, y0 - g t^2 / 2 with t = d / v (no drag).
     let pencil = |s: &mut Scene| {
@@ -273,8 +310,19 @@ where
         .y_desc("misplaced volume on the wall / emitted volume")
         .draw()
         .map_err(err)?;
-    let groups =
-        ["dt/Euler", "dt/semi-implicit", "dt/analytic", "drag", "stability", "rate", "cell size", "splat", "skipping"];
+    let groups = [
+        "dt/Euler",
+        "dt/semi-implicit",
+        "dt/analytic",
+        "drag",
+        "stability",
+        "rate",
+        "cell size",
+        "splat",
+        "skipping",
+        "collision/segment",
+        "collision/end-point",
+    ];
     for (k, group) in groups.iter().enumerate() {
         let colour = Palette99::pick(k).to_rgba();
         let series: Vec<(f64, f64)> =

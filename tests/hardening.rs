@@ -326,7 +326,7 @@ proptest! {
         let flight = Flight { integrator: Integrator::Analytic, gravity: DVec3::new(0.0, -9.81, 0.0), drag: Drag::None };
         let (end_p, end_v) = flight.advance(p, v, tau);
         let mut rng = ParticleRng(seed);
-        let out = resolve_step(&flight, &index, (&bevy_shotcrete::obstacle::NoObstacles, &bevy_shotcrete::ObstacleSet::default()), p, v, end_p, end_v, tau, &mut rng, ContactLimits { max_impacts: 10_000, rest_speed_m_s: 0.0 }, |_, _| 0.0, |_, _| {});
+        let out = resolve_step(&flight, &index, (&bevy_shotcrete::obstacle::NoObstacles, &bevy_shotcrete::ObstacleSet::default()), p, v, end_p, end_v, tau, &mut rng, ContactLimits { max_impacts: 10_000, rest_speed_m_s: 0.0, test: Default::default() }, |_, _| 0.0, |_, _| {});
         prop_assert!(out.adhered.is_none() || out.position.abs().max_element() <= 0.1 + 1e-9);
         prop_assert!(out.position.abs().max_element() < 0.1, "escaped to {}", out.position);
     }

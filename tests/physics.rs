@@ -98,6 +98,45 @@ fn restitution_scales_the_normal_and_tangential_parts() {
     }
 }
 
+/// Fires 1000 particles at 40 m/s from 1.37 m at an 8 mm bar, every line through it; returns how many
+/// the bar caught.
+fn fire_at_a_bar(dt: f64, test: CollisionTest) -> u64 {
+    let mut settings = no_gravity_settings(dt);
+    settings.collision_test = test;
+    let mut app = app(settings, bevy::math::DVec3::ZERO);
+    let bar = spawn_at(
+        &mut app,
+        Transform::IDENTITY,
+        SpraySurface {
+            shape: SurfaceShape::Cylinder { radius_m: 0.004, length_m: 1.0, arc_deg: (0.0, 360.0) },
+            material: MaterialPreset::CatchPlane.material(),
+            cell_size_m: 0.001,
+        },
+    );
+    let tip = Transform::from_xyz(0.0, 0.0, 1.37).looking_at(Vec3::ZERO, Vec3::Y);
+    let mut nozzle = pencil(40.0, 10_000.0);
+    nozzle.aperture_diameter_m = 0.004;
+    let nozzle = spawn_at(&mut app, tip, nozzle);
+    let n = (0.1 / dt).round() as u64;
+    steps(app.world_mut(), n);
+    app.world_mut().get_mut::<Nozzle>(nozzle).unwrap().enabled = false;
+    steps(app.world_mut(), 2 * n);
+    assert_eq!(app.world().resource::<MassLedger>().emitted_particles, 1000);
+    app.world().get::<SurfaceTally>(bar).unwrap().deposited_particles
+}
+
+#[test]
+fn the_end_point_test_tunnels_through_a_bar_where_the_segment_test_does_not() {
+    // At 10 ms a step covers 40 cm: only the particles whose end point happens to fall inside the bar
+    // (8 mm of the 40 cm, about 2 %) are caught by the end-point test, while the segment test catches all.
+    let segment = fire_at_a_bar(0.01, CollisionTest::Segment);
+    let end_point = fire_at_a_bar(0.01, CollisionTest::EndPoint);
+    assert_eq!(segment, 1000);
+    assert!(end_point < 100, "the end-point test caught {end_point} of 1000 at 10 ms");
+    // Steps of 0.1 ms (4 mm, half the bar) leave an end point inside the bar for every particle.
+    assert_eq!(fire_at_a_bar(1e-4, CollisionTest::EndPoint), 1000);
+}
+
 #[test]
 fn no_tunnelling_through_an_8_mm_bar_at_10_ms_and_40_m_per_s() {
     let mut app = app(no_gravity_settings(0.01), bevy::math::DVec3::ZERO);

@@ -80,6 +80,39 @@ pub fn earliest_hit(index: &SurfaceIndex, p0: DVec3, p1: DVec3) -> Option<(u32, 
     best
 }
 
+/// The first contact of segment `p0 -> p1` by the end-point test ([`crate::geometry::PlacedShape::end_point_hit`]),
+/// for [`CollisionTest::EndPoint`]; among several, the lowest index.
+#[inline]
+pub fn end_point_hit(index: &SurfaceIndex, p0: DVec3, p1: DVec3) -> Option<(u32, Hit)> {
+    let mut best: Option<(u32, Hit)> = None;
+    let mut consider = |k: u32| {
+        if best.is_none_or(|(bk, _)| k < bk)
+            && let Some(hit) = index.surfaces[k as usize].shape.end_point_hit(p0, p1)
+        {
+            best = Some((k, hit));
+        }
+    };
+    for &k in &index.plane_surfaces {
+        consider(k);
+    }
+    if !index.cylinder_tree.is_empty() {
+        index.cylinder_tree.for_each_overlap(&Aabb::of_segment(p0, p1), |e| consider(e.surface));
+    }
+    best
+}
+
+/// How a step's flight is tested against the surfaces.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+pub enum CollisionTest {
+    /// The whole segment (chord) of the step: nothing it crosses is missed at any step length.
+    #[default]
+    Segment,
+    /// Only where the step ends: a contact when the end point has crossed a surface, placed at its
+    /// projection. Cheaper per test in principle, but a step longer than a bar is thick tunnels through
+    /// it, and contacts land up to a step's travel off. For comparison on the speed/accuracy chart.
+    EndPoint,
+}
+
 /// When an impact ends in adhesion whatever the rebound draw.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ContactLimits {
@@ -87,6 +120,8 @@ pub struct ContactLimits {
     pub max_impacts: u32,
     /// An impact slower than this along the normal adheres: the particle comes to rest.
     pub rest_speed_m_s: f64,
+    /// How segments are tested against the surfaces.
+    pub test: CollisionTest,
 }
 
 /// What a particle struck.
@@ -131,7 +166,10 @@ pub fn resolve_step<O: ObstacleCaster + ?Sized>(
     let (caster, set) = obstacles;
     let mut impacts = 0;
     loop {
-        let surface_hit = earliest_hit(index, p, end_p);
+        let surface_hit = match limits.test {
+            CollisionTest::Segment => earliest_hit(index, p, end_p),
+            CollisionTest::EndPoint => end_point_hit(index, p, end_p),
+        };
         // Obstacles are cast only up to the surface hit, and only where they can be.
         let reach_end = surface_hit.map_or(end_p, |(_, h)| h.point);
         let obstacle_hit = if index.may_hit_obstacle(p, reach_end) { caster.first_hit(p, reach_end) } else { None };
@@ -234,8 +272,11 @@ pub fn collide_particles_with<O: ObstacleCaster + ?Sized>(world: CollisionWorld,
     pending.rebounds.clear();
     pending.rebounds.resize(index.surfaces.len(), 0);
     let dt = settings.dt_s;
-    let limits =
-        ContactLimits { max_impacts: settings.max_impacts_per_step.max(1), rest_speed_m_s: settings.rest_speed_m_s };
+    let limits = ContactLimits {
+        max_impacts: settings.max_impacts_per_step.max(1),
+        rest_speed_m_s: settings.rest_speed_m_s,
+        test: settings.collision_test,
+    };
     let (lo, hi) = match settings.bounds {
         Some(b) => (DVec3::from(b.min), DVec3::from(b.max)),
         None => (DVec3::NEG_INFINITY, DVec3::INFINITY),

@@ -180,6 +180,60 @@ impl PlacedShape {
         }
     }
 
+    /// The end-point test (the discrete method of simple particle systems, kept for comparison): a
+    /// contact only when the end point `p1` lies on the far side of the surface from `p0` (behind a
+    /// rectangle's plane, or across a cylinder's wall) and its projection falls on the shape; the contact
+    /// is that projection, at `t = 1`. What the segment crosses in between goes unseen, so a step longer
+    /// than a bar is thick passes through it.
+    #[inline]
+    pub fn end_point_hit(&self, p0: DVec3, p1: DVec3) -> Option<Hit> {
+        match self {
+            PlacedShape::Rectangle { frame, half } => {
+                let (r0, r1) = (p0 - frame.origin, p1 - frame.origin);
+                let (d0, d1) = (r0.dot(frame.z), r1.dot(frame.z));
+                if !((d0 > 0.0 && d1 <= 0.0) || (d0 < 0.0 && d1 >= 0.0)) {
+                    return None;
+                }
+                let (lx, ly) = (r1.dot(frame.x), r1.dot(frame.y));
+                if lx.abs() > half.x || ly.abs() > half.y {
+                    return None;
+                }
+                Some(Hit {
+                    t: 1.0,
+                    point: frame.origin + frame.x * lx + frame.y * ly,
+                    normal: if d0 > 0.0 { frame.z } else { -frame.z },
+                    uv: DVec2::new(lx + half.x, ly + half.y),
+                    front: d0 > 0.0,
+                })
+            }
+            PlacedShape::Cylinder { frame, radius, half_length, theta_start, theta_span } => {
+                let radial_of = |p: DVec3| {
+                    let r = p - frame.origin;
+                    (DVec2::new(r.dot(frame.x), r.dot(frame.z)), r.dot(frame.y))
+                };
+                let ((w0, _), (w1, axial)) = (radial_of(p0), radial_of(p1));
+                let (outside0, outside1) = (w0.length() > *radius, w1.length() >= *radius);
+                let len = w1.length();
+                if outside0 == outside1 || axial.abs() > *half_length || len == 0.0 {
+                    return None;
+                }
+                let along = ((-w1.y).atan2(w1.x) - theta_start).rem_euclid(std::f64::consts::TAU);
+                if along > *theta_span {
+                    return None;
+                }
+                let radial = (frame.x * w1.x + frame.z * w1.y) / len;
+                let side = if outside0 { 1.0 } else { -1.0 };
+                Some(Hit {
+                    t: 1.0,
+                    point: frame.origin + frame.y * axial + radial * *radius,
+                    normal: radial * side,
+                    uv: DVec2::new(radius * along, axial + half_length),
+                    front: outside0,
+                })
+            }
+        }
+    }
+
     /// The surface point at heightfield coordinates `uv` and the unit normal of its front (a rectangle's +Z,
     /// a cylinder's outward radial direction).
     pub fn point_at(&self, uv: DVec2) -> (DVec3, DVec3) {
@@ -504,5 +558,27 @@ mod tests {
                 assert!(p.cmpge(bb.min - 1e-12).all() && p.cmple(bb.max + 1e-12).all(), "{p} outside {bb:?}");
             }
         }
+    }
+
+    #[test]
+    fn the_end_point_test_sees_only_where_a_step_ends() {
+        let w = wall();
+        // Crossing the wall, ending 10 cm behind it: the contact is the end point's projection.
+        let hit = w.end_point_hit(DVec3::new(0.2, 0.1, 0.5), DVec3::new(0.3, 0.1, -0.1)).unwrap();
+        assert_eq!((hit.t, hit.point, hit.normal, hit.front), (1.0, DVec3::new(0.3, 0.1, 0.0), DVec3::Z, true));
+        assert!((hit.uv - DVec2::new(1.3, 0.6)).length() < 1e-12);
+        // Crossing inside the wall but ending beyond its edge: missed (the segment test finds it).
+        let (p0, p1) = (DVec3::new(0.9, 0.0, 0.1), DVec3::new(1.1, 0.0, -0.1));
+        assert!(w.end_point_hit(p0, p1).is_none() && w.intersect(p0, p1).is_some());
+        // A bar crossed in one step: missed; a step ending inside it: struck from outside.
+        let b = bar(0.004);
+        let (p0, p1) = (DVec3::new(0.0, 0.0, 0.2), DVec3::new(0.0, 0.0, -0.2));
+        assert!(b.end_point_hit(p0, p1).is_none() && b.intersect(p0, p1).is_some());
+        let hit = b.end_point_hit(p0, DVec3::new(0.0, 0.0, 0.001)).unwrap();
+        assert!((hit.point - DVec3::new(0.0, 0.0, 0.004)).length() < 1e-12 && hit.front);
+        assert!((hit.normal - DVec3::Z).length() < 1e-12);
+        // From inside a tube (a tunnel), ending beyond its wall: struck on the inside.
+        let hit = bar(1.0).end_point_hit(DVec3::ZERO, DVec3::new(1.2, 0.0, 0.0)).unwrap();
+        assert!(!hit.front && (hit.normal + DVec3::X).length() < 1e-12 && (hit.point - DVec3::X).length() < 1e-12);
     }
 }

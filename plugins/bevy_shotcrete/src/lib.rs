@@ -58,7 +58,7 @@ pub mod surface;
 use bevy::app::{App, Plugin, PluginGroup, PluginGroupBuilder};
 use bevy::ecs::schedule::IntoScheduleConfigs;
 
-pub use collision::PendingDeposits;
+pub use collision::{CollisionTest, PendingDeposits};
 pub use emission::{Nozzle, NozzleEmitter, NozzleMotion};
 pub use geometry::SurfaceShape;
 pub use heightfield::{Heightfield, Splat};
@@ -75,6 +75,7 @@ pub use surface::{SpraySurface, SurfaceIndex, SurfaceTally};
 /// The common imports.
 pub mod prelude {
     pub use crate::ShotcretePlugins;
+    pub use crate::collision::CollisionTest;
     pub use crate::emission::{ConeDistribution, Flow, Nozzle, NozzleMotion, SpeedRange};
     pub use crate::geometry::SurfaceShape;
     pub use crate::heightfield::{Heightfield, Splat};

@@ -74,6 +74,9 @@ pub struct SimulationSettings {
     pub seed: u64,
     /// How an adhered particle's volume is spread onto the heightfield.
     pub splat: Splat,
+    /// How a step's flight is tested against the surfaces: the whole segment (the default) or, for
+    /// comparison, only its end point (which tunnels through thin bars at long steps).
+    pub collision_test: crate::collision::CollisionTest,
     /// Impacts one particle may have in one step; at the last one it adheres.
     pub max_impacts_per_step: u32,
     /// An impact slower than this along the surface normal adheres (the particle comes to rest).
@@ -101,6 +104,7 @@ impl Default for SimulationSettings {
             pool_capacity: 1_000_000,
             seed: 0,
             splat: Splat::Bilinear,
+            collision_test: crate::collision::CollisionTest::Segment,
             max_impacts_per_step: 16,
             rest_speed_m_s: 0.05,
             skip_free_flight: true,
