@@ -273,7 +273,7 @@ impl FreeFlight {
     }
 
     /// Whether a gap `d` can close within time `t` (`gap_time(d, toward, a) <= t`), without a square root.
-    #[inline]
+    #[inline(always)]
     pub fn can_close_within(&self, d: f64, toward: f64, a: f64, t: f64) -> bool {
         let b = if self.drag_free { toward } else { toward.max(0.0) };
         if d <= 0.0 {
@@ -293,18 +293,21 @@ impl FreeFlight {
     }
 
     /// Whether the particle may be inside `b` within time `t` (`box_time(b) <= t`).
-    #[inline]
+    #[inline(always)]
     pub fn reaches_within(&self, b: &Aabb, t: f64) -> bool {
-        (0..3).all(|a| {
-            let (x, v) = (self.p[a], self.v[a]);
-            if x < b.min[a] {
-                self.can_close_within(b.min[a] - x, v, self.g_abs[a], t)
-            } else if x > b.max[a] {
-                self.can_close_within(x - b.max[a], -v, self.g_abs[a], t)
-            } else {
-                true
-            }
-        })
+        self.axis_reaches_within(b, t, 0) && self.axis_reaches_within(b, t, 1) && self.axis_reaches_within(b, t, 2)
+    }
+
+    #[inline(always)]
+    fn axis_reaches_within(&self, b: &Aabb, t: f64, a: usize) -> bool {
+        let (x, v) = (self.p[a], self.v[a]);
+        if x < b.min[a] {
+            self.can_close_within(b.min[a] - x, v, self.g_abs[a], t)
+        } else if x > b.max[a] {
+            self.can_close_within(x - b.max[a], -v, self.g_abs[a], t)
+        } else {
+            true
+        }
     }
 
     /// A lower bound on the time before the particle can be inside `b` (before any chord of its flight
