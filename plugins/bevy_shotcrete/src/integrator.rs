@@ -140,6 +140,7 @@ pub fn integrate_particles(
     settings: bevy::ecs::system::Res<crate::schedule::SimulationSettings>,
     clock: bevy::ecs::system::Res<crate::schedule::SimulationClock>,
     gravity: bevy::ecs::system::Res<Gravity>,
+    index: bevy::ecs::system::Res<crate::surface::SurfaceIndex>,
     mut pool: bevy::ecs::system::ResMut<crate::particles::ParticlePool>,
 ) {
     let flight = Flight { integrator: settings.integrator, gravity: gravity.0, drag: settings.drag };
@@ -164,7 +165,20 @@ pub fn integrate_particles(
         }
     }
     let first_new = pool.first_new.min(pool.len());
+    let anchored = (flight.integrator, flight.drag) == (Integrator::Analytic, Drag::None);
+    let bounds = settings.bounds.map(|b| (DVec3::from(b.min), DVec3::from(b.max)));
     for i in first_new..pool.len() {
+        if can_skip && anchored {
+            // A new particle's flight is bounded from where it leaves the nozzle: one that provably
+            // reaches nothing this step is not tested in it (it stays anchored at its birth).
+            let birth = pool.birth_s[i];
+            let reach = index.time_to_reach(pool.position[i], pool.velocity[i], g, dt, bounds, true);
+            let safe = birth + reach.min(settings.max_lifetime_s);
+            pool.safe_until_s[i] = safe;
+            if safe > t_end {
+                continue;
+            }
+        }
         let tau = pool.new_step_time[i - first_new];
         let (p, v) = flight.advance(pool.position[i], pool.velocity[i], tau);
         pool.end_position[i] = p;
