@@ -207,9 +207,9 @@ fn advance_anchored(pool: &mut crate::particles::ParticlePool, t_end: f64, can_s
         let mut blocks = safe.chunks_exact(BLOCK);
         for (b, block) in blocks.by_ref().enumerate() {
             // No short cut inside the block, so that the comparison vectorises.
-            if block.iter().fold(false, |any, &s| any | !(s > t_end)) {
+            if block.iter().fold(false, |any, &s| any | awake(s, t_end)) {
                 for (k, &s) in block.iter().enumerate() {
-                    if !(s > t_end) {
+                    if awake(s, t_end) {
                         candidates.push((b * BLOCK + k) as u32);
                     }
                 }
@@ -217,7 +217,7 @@ fn advance_anchored(pool: &mut crate::particles::ParticlePool, t_end: f64, can_s
         }
         let base = n - blocks.remainder().len();
         for (k, &s) in blocks.remainder().iter().enumerate() {
-            if !(s > t_end) {
+            if awake(s, t_end) {
                 candidates.push((base + k) as u32);
             }
         }
@@ -229,6 +229,14 @@ fn advance_anchored(pool: &mut crate::particles::ParticlePool, t_end: f64, can_s
         (pool.end_position[i], pool.end_velocity[i]) =
             ballistic(g, pool.position[i], pool.velocity[i], t_end - pool.anchor_time_s[i]);
     }
+}
+
+/// Whether a particle safe until `safe` must be tested in the step ending at `t_end`. Written so that a
+/// NaN (which no bound should give) counts as awake.
+#[inline(always)]
+#[allow(clippy::neg_cmp_op_on_partial_ord)]
+fn awake(safe: f64, t_end: f64) -> bool {
+    !(safe > t_end)
 }
 
 /// Particles integrated per parallel job.
