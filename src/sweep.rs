@@ -4,10 +4,12 @@
 //! time per simulated second and the error of its wall heightfield against a converged reference: the L1
 //! difference of the deposited volume, binned on a common 10 cm grid, divided by the emitted volume
 //! (the fraction of the material that landed in the wrong place, or not at all). Method groups (integrator, drag, dt,
-//! splat, cell size, collision skipping, threads) are compared with a reference at the same emission
+//! splat, cell size, collision skipping) are compared with a reference at the same emission
 //! rate (Analytic, dt = 0.1 ms), so that both see the same particles and the difference is the method's;
 //! the rate group is compared with a reference at 1 000 000 particles/s, so the difference is the
-//! statistical noise. A pencil jet gives the hit-point error against the analytic parabola.
+//! statistical noise. The collision-test group (segment against end point) runs the scene with a
+//! reinforcement mesh in front of the wall, against a reference of its own. A pencil jet gives the
+//! hit-point error against the analytic parabola.
 //!
 //! Writes `sweep.csv`, `sweep.svg` and `sweep.png` into the output folder.
 
