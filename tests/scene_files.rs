@@ -88,3 +88,21 @@ fn rebar_grids_expand_into_bars_in_front_of_the_wall() {
         assert!((b.pose.translation.2 - 0.05).abs() < 0.013, "{:?}", b.pose.translation);
     }
 }
+
+#[test]
+fn a_rebar_grid_of_millions_of_bars_is_refused_without_being_built() {
+    // 10 km at 1 mm spacing would be 2 * 10^7 bars (gigabytes before any check): the bar count is refused,
+    // and the robot and obstacle checks, which look the bars up by name, do not expand the grid either.
+    let text = bundled("rebar.ron").replacen(
+        "rebar_grids: [",
+        "obstacles: [(name: \"post\", shape: Box(size_m: (0.1, 0.1, 0.1)), material: \"wet_mix\")],\n    rebar_grids: [",
+        1,
+    );
+    let text = text.replacen("size_m: (1.8, 1.8)", "size_m: (10000.0, 10000.0)", 1).replacen(
+        "spacing_m: (0.15, 0.15)",
+        "spacing_m: (0.001, 0.001)",
+        1,
+    );
+    let errors = errors_of(&text);
+    assert!(errors.iter().any(|e| e.contains("rebar_grids[0].spacing_m") && e.contains("at most 10000")), "{errors:?}");
+}

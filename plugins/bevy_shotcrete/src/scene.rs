@@ -164,7 +164,21 @@ pub struct RebarGridSpec {
     pub cell_size_m: f64,
 }
 
+/// The most bars one rebar grid may make.
+pub const MAX_BARS_PER_GRID: f64 = 10_000.0;
+
 impl RebarGridSpec {
+    /// How many bars the grid makes (NaN when its sizes are not numbers).
+    pub fn bar_count(&self) -> f64 {
+        (self.size_m.0 / self.spacing_m.0).floor() + (self.size_m.1 / self.spacing_m.1).floor() + 2.0
+    }
+
+    /// Whether [`RebarGridSpec::bars`] may be called: a bar count in range.
+    pub fn is_expandable(&self) -> bool {
+        let n = self.bar_count();
+        n.is_finite() && (0.0..=MAX_BARS_PER_GRID).contains(&n)
+    }
+
     /// The bars as surfaces.
     pub fn bars(&self) -> Vec<SurfaceSpec> {
         let (w, h) = self.size_m;
@@ -277,10 +291,12 @@ impl Scene {
             .expect("scene serialises")
     }
 
-    /// Every surface, rebar grids expanded into bars.
+    /// Every surface, rebar grids expanded into bars. A grid that would make more than
+    /// [`MAX_BARS_PER_GRID`] bars (which validation refuses) is left out: expanding it alone could take all
+    /// the memory there is.
     pub fn all_surfaces(&self) -> Vec<SurfaceSpec> {
         let mut all = self.surfaces.clone();
-        for grid in &self.rebar_grids {
+        for grid in self.rebar_grids.iter().filter(|g| g.is_expandable()) {
             all.extend(grid.bars());
         }
         all
@@ -334,8 +350,8 @@ impl Scene {
             v.range(&format!("{f}.spacing_m.1"), g.spacing_m.1, 1e-3, 1e4, "m");
             v.range(&format!("{f}.bar_diameter_m"), g.bar_diameter_m, 1e-4, 1.0, "m");
             if v.errors.is_empty() {
-                let bars = (g.size_m.0 / g.spacing_m.0).floor() + (g.size_m.1 / g.spacing_m.1).floor() + 2.0;
-                if bars > 10_000.0 {
+                if !g.is_expandable() {
+                    let bars = g.bar_count();
                     v.push(&format!("{f}.spacing_m"), format!("makes {bars} bars; at most 10000 are allowed"));
                 } else {
                     for bar in g.bars() {
