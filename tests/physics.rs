@@ -98,9 +98,9 @@ fn restitution_scales_the_normal_and_tangential_parts() {
     }
 }
 
-/// Fires 1000 particles at 40 m/s from 1.37 m at an 8 mm bar, every line through it; returns how many
-/// the bar caught.
-fn fire_at_a_bar(dt: f64, test: CollisionTest) -> u64 {
+/// Fires 1000 particles at 40 m/s from 1.37 m at an 8 mm bar, every line through it (a 4 mm aperture);
+/// returns how many the bar caught and how many escaped the scene.
+fn fire_at_a_bar(dt: f64, test: CollisionTest) -> (u64, u64) {
     let mut settings = no_gravity_settings(dt);
     settings.collision_test = test;
     let mut app = app(settings, bevy::math::DVec3::ZERO);
@@ -121,47 +121,28 @@ fn fire_at_a_bar(dt: f64, test: CollisionTest) -> u64 {
     steps(app.world_mut(), n);
     app.world_mut().get_mut::<Nozzle>(nozzle).unwrap().enabled = false;
     steps(app.world_mut(), 2 * n);
-    assert_eq!(app.world().resource::<MassLedger>().emitted_particles, 1000);
-    app.world().get::<SurfaceTally>(bar).unwrap().deposited_particles
+    let ledger = app.world().resource::<MassLedger>();
+    assert_eq!(ledger.emitted_particles, 1000);
+    (app.world().get::<SurfaceTally>(bar).unwrap().deposited_particles, ledger.escaped_particles)
 }
 
 #[test]
 fn the_end_point_test_tunnels_through_a_bar_where_the_segment_test_does_not() {
     // At 10 ms a step covers 40 cm: only the particles whose end point happens to fall inside the bar
     // (8 mm of the 40 cm, about 2 %) are caught by the end-point test, while the segment test catches all.
-    let segment = fire_at_a_bar(0.01, CollisionTest::Segment);
-    let end_point = fire_at_a_bar(0.01, CollisionTest::EndPoint);
-    assert_eq!(segment, 1000);
+    let (end_point, passed) = fire_at_a_bar(0.01, CollisionTest::EndPoint);
     assert!(end_point < 100, "the end-point test caught {end_point} of 1000 at 10 ms");
+    assert_eq!(end_point + passed, 1000, "the others flew through and out of the scene");
     // Steps of 0.1 ms (4 mm, half the bar) leave an end point inside the bar for every particle.
-    assert_eq!(fire_at_a_bar(1e-4, CollisionTest::EndPoint), 1000);
+    assert_eq!(fire_at_a_bar(1e-4, CollisionTest::EndPoint).0, 1000);
 }
 
 #[test]
 fn no_tunnelling_through_an_8_mm_bar_at_10_ms_and_40_m_per_s() {
-    let mut app = app(no_gravity_settings(0.01), bevy::math::DVec3::ZERO);
-    let bar = spawn_at(
-        &mut app,
-        Transform::IDENTITY,
-        SpraySurface {
-            shape: SurfaceShape::Cylinder { radius_m: 0.004, length_m: 1.0, arc_deg: (0.0, 360.0) },
-            material: MaterialPreset::CatchPlane.material(),
-            cell_size_m: 0.001,
-        },
-    );
-    // Aimed at the bar from 1.37 m with a 4 mm aperture: every particle's line passes through the bar.
-    let tip = Transform::from_xyz(0.0, 0.0, 1.37).looking_at(Vec3::ZERO, Vec3::Y);
-    let mut nozzle = pencil(40.0, 10_000.0);
-    nozzle.aperture_diameter_m = 0.004;
-    let nozzle = spawn_at(&mut app, tip, nozzle);
-    steps(app.world_mut(), 10);
-    app.world_mut().get_mut::<Nozzle>(nozzle).unwrap().enabled = false;
-    steps(app.world_mut(), 20);
-    let ledger = app.world().resource::<MassLedger>().clone();
-    let tally = app.world().get::<SurfaceTally>(bar).unwrap();
-    assert_eq!(ledger.emitted_particles, 1000);
-    assert_eq!(tally.deposited_particles, 1000, "particles passed through the bar");
-    assert_eq!(ledger.escaped_particles, 0);
+    // Every particle's line passes through the bar; the segment test catches them all at 40 cm per step.
+    let (caught, escaped) = fire_at_a_bar(0.01, CollisionTest::Segment);
+    assert_eq!(caught, 1000, "particles passed through the bar");
+    assert_eq!(escaped, 0);
 }
 
 #[test]
