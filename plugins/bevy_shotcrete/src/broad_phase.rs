@@ -201,7 +201,7 @@ impl CylinderTree {
                         let t_wall = if w < e.radius && a.abs() < e.half_length {
                             reach(e.radius - w, motion.speed, motion.accel)
                         } else {
-                            let gap = (e.aabb.min - motion.p).max(motion.p - e.aabb.max).max(DVec3::ZERO).length();
+                            let gap = e.aabb.gap(motion.p).length();
                             reach(gap.max((w - e.radius).abs()), motion.speed, motion.accel) - dt
                         };
                         best = best.min(t_box.max(t_wall));
@@ -212,10 +212,7 @@ impl CylinderTree {
                 }
                 Node::Inner { left, right, .. } => {
                     // The nearer child on top of the stack: visited first, it lowers `best` sooner.
-                    let gap = |id: u32| {
-                        let b = self.nodes[id as usize].aabb();
-                        (b.min - motion.p).max(motion.p - b.max).max(DVec3::ZERO).length_squared()
-                    };
+                    let gap = |id: u32| self.nodes[id as usize].aabb().gap(motion.p).length_squared();
                     let (near, far) = if gap(left) <= gap(right) { (left, right) } else { (right, left) };
                     stack[top] = far;
                     stack[top + 1] = near;

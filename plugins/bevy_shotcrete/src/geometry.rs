@@ -126,6 +126,12 @@ impl Aabb {
     pub fn contains(&self, p: DVec3) -> bool {
         self.min.cmple(p).all() && p.cmple(self.max).all()
     }
+
+    /// How far `p` lies outside the box along each axis (zero where it is within the box's range).
+    #[inline]
+    pub fn gap(&self, p: DVec3) -> DVec3 {
+        (self.min - p).max(p - self.max).max(DVec3::ZERO)
+    }
 }
 
 /// A shape placed in the world, ready for segment tests.

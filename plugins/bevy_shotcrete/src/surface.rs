@@ -205,7 +205,7 @@ impl SurfaceIndex {
             }
         }
         if let Some(all) = self.obstacle_all {
-            let gap = (all.min - p).max(p - all.max).max(DVec3::ZERO).length();
+            let gap = all.gap(p).length();
             if gap < OBSTACLE_NEAR_M && self.obstacle_reach.len() <= 64 {
                 for r in &self.obstacle_reach {
                     if motion.reaches_within(r, t) {
