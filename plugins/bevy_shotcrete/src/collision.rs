@@ -285,7 +285,6 @@ pub fn collide_particles_with<O: ObstacleCaster + ?Sized>(world: CollisionWorld,
     let t_end = clock.time_s + settings.dt_s;
     let can_skip = settings.skip_free_flight && flight.velocity_change_is_bounded_by_gravity();
     let bounds = settings.bounds.map(|_| (lo, hi));
-    let drag_free = settings.drag == crate::integrator::Drag::None;
     let g = gravity.0;
     // Layers, by surface index, for materials whose rebound depends on the local thickness.
     let layers: Vec<Option<&Heightfield>> = if index.surfaces.iter().any(|s| s.material.cushion.is_some()) {
@@ -319,6 +318,11 @@ pub fn collide_particles_with<O: ObstacleCaster + ?Sized>(world: CollisionWorld,
     let t_start = clock.time_s;
     let anchored = settings.integrator == crate::integrator::Integrator::Analytic
         && settings.drag == crate::integrator::Drag::None;
+    let foresight = match (anchored, settings.drag) {
+        (true, _) => crate::broad_phase::Foresight::Parabola { dt_s: dt },
+        (false, crate::integrator::Drag::None) => crate::broad_phase::Foresight::DragFree,
+        (false, _) => crate::broad_phase::Foresight::Dragged,
+    };
     let jobs: Vec<_> = split_lengths(&mut pool.position, &lengths)
         .into_iter()
         .zip(split_lengths(&mut pool.velocity, &lengths))
@@ -384,7 +388,7 @@ pub fn collide_particles_with<O: ObstacleCaster + ?Sized>(world: CollisionWorld,
                         let to_expiry = max_age - age;
                         safe[j] = t_end
                             + index
-                                .time_to_reach(step.position, step.velocity, g, dt, bounds, drag_free)
+                                .time_to_reach(step.position, step.velocity, g, dt, bounds, foresight)
                                 .min(to_expiry);
                     }
                     let fate = if let Some(contact) = step.adhered {

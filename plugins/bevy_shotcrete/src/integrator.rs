@@ -172,7 +172,8 @@ pub fn integrate_particles(
             // A new particle's flight is bounded from where it leaves the nozzle: one that provably
             // reaches nothing this step is not tested in it (it stays anchored at its birth).
             let birth = pool.birth_s[i];
-            let reach = index.time_to_reach(pool.position[i], pool.velocity[i], g, dt, bounds, true);
+            let foresight = crate::broad_phase::Foresight::Parabola { dt_s: dt };
+            let reach = index.time_to_reach(pool.position[i], pool.velocity[i], g, dt, bounds, foresight);
             let safe = birth + reach.min(settings.max_lifetime_s);
             pool.safe_until_s[i] = safe;
             if safe > t_end {

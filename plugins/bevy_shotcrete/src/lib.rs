@@ -34,6 +34,7 @@
 //!     .run();
 //! ```
 
+pub mod bar_layer;
 pub mod broad_phase;
 pub mod collision;
 pub mod detachment;

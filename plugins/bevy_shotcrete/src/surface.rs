@@ -10,6 +10,7 @@ use bevy::ecs::prelude::*;
 use bevy::math::DVec3;
 use bevy::transform::components::{GlobalTransform, Transform};
 
+use crate::bar_layer::BarLayer;
 use crate::broad_phase::{CylinderEntry, CylinderTree};
 use crate::geometry::{Aabb, Frame, PlacedShape, SurfaceShape};
 use crate::heightfield::{Heightfield, grid_size};
@@ -102,6 +103,10 @@ pub struct SurfaceIndex {
     pub plane_surfaces: Vec<u32>,
     /// The cylinders, in a bounding-volume hierarchy.
     pub cylinder_tree: CylinderTree,
+    /// The cylinders that lie in layers of parallel bars ([`BarLayer`]), for the exact free-flight bound,
+    /// and a tree of the others.
+    pub bar_layers: Vec<BarLayer>,
+    pub unlayered_tree: CylinderTree,
     /// Boxes the obstacles stay inside ([`crate::obstacle::ObstacleSet::reach`]).
     pub obstacle_reach: Vec<Aabb>,
     /// One box around all of them: the cheap test before the per-box ones, and the free-flight bound.
@@ -149,19 +154,22 @@ impl SurfaceIndex {
 
     /// A lower bound on the time a particle at `p` with velocity `v` needs to reach any surface, assuming
     /// each velocity component changes by at most the matching component of `|g| t` in time `t` (true of
-    /// the exact flight under gravity and any drag, and of explicit Euler without drag); `drag_free` says
-    /// the velocity is exactly `v + g t`, so that moving away from a surface counts as moving away. The
+    /// the exact flight under gravity and any drag, and of explicit Euler without drag); `foresight` says
+    /// what more is known (the velocity exactly `v + g t`, so that moving away from a surface counts as
+    /// moving away; or the position exactly the parabola, so that box entries are solved exactly). The
     /// bound is the soonest of:
     /// - each plane: its signed distance closed by the normal components;
     /// - `bounds`, when given (from inside the box, per face, like planes), and likewise the box of all
     ///   surfaces while early retirement is on (leaving it is when a particle may become unreachable);
     /// - each cylinder: the later of entering its box and covering the distance to its wall at full speed
-    ///   ([`crate::broad_phase::CylinderTree::time_to_enter`]);
+    ///   ([`crate::broad_phase::CylinderTree::time_to_enter`]); with the exact parabola, bars in layers
+    ///   (a rebar grid's two) by the layer's look-up instead ([`BarLayer::time_to_enter`]);
     /// - obstacles: entering the box around them all, or near it (within 0.5 m and with at most 64 boxes)
     ///   the soonest of entering each box.
     ///
-    /// Box bounds hold for chords of the flight too (a chord's box overlaps a box only once every axis has
-    /// closed), so the bound says when a step's segment may first be tested positive. Shrunk by a relative
+    /// Box bounds hold for chords of the flight too (per axis: a chord's box overlaps a box only once every
+    /// axis has closed; exact entries are solved for boxes widened by the chord's sag), so no step's
+    /// segment can touch a surface before the bound. Shrunk by a relative
     /// 1e-6 so that a step is skipped only when it ends strictly before any contact.
     pub fn time_to_reach(
         &self,
@@ -170,9 +178,9 @@ impl SurfaceIndex {
         g: DVec3,
         dt: f64,
         bounds: Option<(DVec3, DVec3)>,
-        drag_free: bool,
+        foresight: crate::broad_phase::Foresight,
     ) -> f64 {
-        let motion = crate::broad_phase::FreeFlight::new(p, v, g, drag_free);
+        let motion = crate::broad_phase::FreeFlight::new(p, v, g, foresight);
         let mut t = f64::INFINITY;
         // Planes first: usually the nearest, so that the tests after them mostly end without a root.
         for &(origin, normal) in &self.planes {
@@ -207,17 +215,23 @@ impl SurfaceIndex {
         if let Some(all) = self.obstacle_all {
             let gap = all.gap(p).length();
             if gap < OBSTACLE_NEAR_M && self.obstacle_reach.len() <= 64 {
+                // Per-axis bounds: obstacles move, and the exact entry buys too little here for its cost.
                 for r in &self.obstacle_reach {
-                    if motion.reaches_within(r, t) {
-                        t = t.min(motion.box_time(r));
-                    }
+                    t = t.min(motion.box_time_within(r, t));
                 }
-            } else if motion.reaches_within(&all, t) {
-                t = t.min(motion.box_time(&all));
+            } else {
+                t = t.min(motion.box_time_within(&all, t));
             }
         }
         // A bound under one step means a test next step, however small: the search stops there.
-        t = self.cylinder_tree.time_to_enter(&motion, dt, t, dt);
+        if motion.chord_margin.is_some() {
+            for layer in &self.bar_layers {
+                t = layer.time_to_enter(&motion, t);
+            }
+            t = self.unlayered_tree.time_to_enter(&motion, dt, t, dt);
+        } else {
+            t = self.cylinder_tree.time_to_enter(&motion, dt, t, dt);
+        }
         (t * (1.0 - 1e-6)).max(0.0)
     }
 
@@ -259,6 +273,9 @@ impl SurfaceIndex {
                 }),
             }
         }
+        let (layers, rest) = BarLayer::group(cylinders.clone());
+        self.bar_layers = layers;
+        self.unlayered_tree = CylinderTree::new(rest);
         self.cylinder_tree = CylinderTree::new(cylinders);
         self.all = self
             .surfaces

@@ -1,0 +1,429 @@
+//! Layers of parallel bars: the exact free-flight bound for a rebar mesh in a few operations.
+//!
+//! A rebar grid is two layers of bars, each a row of equal, parallel cylinders side by side in one plane.
+//! For such a layer the question "when can this parabola first enter one of its bars?" has a cheap answer
+//! that a tree of boxes does not give: the particle must be in the layer's slab (a window of time, or two:
+//! up through it and back down), and over that window its position across the bars spans a short range,
+//! so a binary search over the bars' sorted positions names the few (usually none) it can meet. A particle
+//! crossing a mesh between its bars costs two such look-ups instead of a walk down the tree.
+//!
+//! Used only where the flight is known to be the exact parabola ([`Foresight::Parabola`]); every bar
+//! stays in the tree for the segment tests and the other bounds.
+
+use bevy::math::DVec3;
+
+use crate::broad_phase::{CylinderEntry, FreeFlight, first_window};
+
+/// A layer holds at least this many bars; fewer stay in the tree.
+const MIN_BARS: usize = 3;
+
+/// An axis with its sign fixed: first clearly non-zero component positive.
+fn canonical(u: DVec3) -> DVec3 {
+    let first = [u.x, u.y, u.z].into_iter().find(|c| c.abs() > 1e-6).unwrap_or(1.0);
+    if first < 0.0 { -u } else { u }
+}
+
+/// `u` with components under a millionth set to zero, renormalised.
+fn snap(u: DVec3) -> DVec3 {
+    let snapped = DVec3::select(u.abs().cmplt(DVec3::splat(1e-6)), DVec3::ZERO, u);
+    if snapped == DVec3::ZERO { u } else { snapped.normalize() }
+}
+
+/// One coordinate of the parabola along a unit axis, relative to an offset: `a + b t + c t^2 / 2`.
+#[derive(Clone, Copy, Debug)]
+struct Coordinate {
+    a: f64,
+    b: f64,
+    c: f64,
+}
+
+impl Coordinate {
+    fn along(motion: &FreeFlight, axis: DVec3, offset: f64) -> Self {
+        Self { a: motion.p.dot(axis) - offset, b: motion.v.dot(axis), c: motion.g.dot(axis) }
+    }
+
+    fn at(&self, t: f64) -> f64 {
+        self.a + t * (self.b + 0.5 * self.c * t)
+    }
+
+    /// The earliest `s >= t` with the coordinate in `[lo, hi]`, or infinity.
+    fn next_inside(&self, lo: f64, hi: f64, t: f64) -> f64 {
+        self.window(lo, hi, t).map_or(f64::INFINITY, |w| w.0)
+    }
+
+    /// The first interval of times from `t` on with the coordinate in `[lo, hi]`.
+    fn window(&self, lo: f64, hi: f64, t: f64) -> Option<(f64, f64)> {
+        let (lo, hi) = (lo - self.a, hi - self.a);
+        if self.c != 0.0 {
+            return first_window(lo, hi, self.b, self.c, t);
+        }
+        if self.b == 0.0 {
+            return (lo <= 0.0 && hi >= 0.0).then_some((t, f64::INFINITY));
+        }
+        let (t0, t1) = if self.b > 0.0 { (lo / self.b, hi / self.b) } else { (hi / self.b, lo / self.b) };
+        (t <= t1).then_some((t.max(t0), t1))
+    }
+
+    /// Bounds on the value over `[t0, t1]` (`t1` finite): the ends, widened by the most a parabola can
+    /// bow away from its chord there, `|c| (t1 - t0)^2 / 8` (no division, and the window is short).
+    fn span(&self, t0: f64, t1: f64) -> (f64, f64) {
+        let (x0, x1) = (self.at(t0), self.at(t1));
+        let bow = 0.125 * self.c.abs() * (t1 - t0) * (t1 - t0);
+        (x0.min(x1) - bow, x0.max(x1) + bow)
+    }
+}
+
+/// Parallel bars of one radius and length, their axes in one plane.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BarLayer {
+    /// Along the bars, across them in the plane, and normal to the plane (unit, right-handed).
+    along: DVec3,
+    across: DVec3,
+    normal: DVec3,
+    /// `normal . x` of the plane and `along . x` of the bars' centres.
+    plane: f64,
+    centre: f64,
+    radius: f64,
+    half_length: f64,
+    /// How far any bar strays from this ideal (rounding of its pose), added to every box.
+    slack: f64,
+    /// `across . x` of each bar's axis, ascending.
+    positions: Vec<f64>,
+    /// `1 / spacing` when the bars are evenly spaced (to within the slack), for a look-up without search.
+    inv_spacing: Option<f64>,
+}
+
+impl BarLayer {
+    /// Splits cylinders into layers and the rest: bars of equal radius, length and axial centre with
+    /// parallel axes lying side by side in one plane (up to the rounding of their poses), at least three to a layer.
+    pub fn group(cylinders: Vec<CylinderEntry>) -> (Vec<BarLayer>, Vec<CylinderEntry>) {
+        use std::collections::BTreeMap;
+        // Keys to a millionth: rounding in the poses stays inside one key (almost always: a group split at
+        // a key's edge is two smaller layers, or bars left in the tree).
+        let q = |x: f64| (x * 1e6).round() as i64;
+        let mut groups: BTreeMap<[i64; 6], Vec<CylinderEntry>> = BTreeMap::new();
+        for e in cylinders {
+            let u = canonical(e.axis);
+            let key = [q(u.x), q(u.y), q(u.z), q(e.radius), q(e.half_length), q(e.origin.dot(u) * 1e-3)];
+            groups.entry(key).or_default().push(e);
+        }
+        let (mut layers, mut rest) = (Vec::new(), Vec::new());
+        for (_, bars) in groups {
+            match Self::from_bars(&bars) {
+                Some(layer) => layers.push(layer),
+                None => rest.extend(bars),
+            }
+        }
+        (layers, rest)
+    }
+
+    /// A layer of `bars` (already parallel, of equal size) if their axes lie in one plane. Poses come
+    /// through `f32` transforms, so bars stray from the ideal layer by rounding: the largest stray (off
+    /// the plane, along the axis, or by a tilt of the axis over the bar's length) is kept as `slack` and
+    /// widens every box, and a layer whose slack exceeds a hundredth of the radius is not made.
+    fn from_bars(bars: &[CylinderEntry]) -> Option<BarLayer> {
+        if bars.len() < MIN_BARS {
+            return None;
+        }
+        // Frames within a millionth of the world axes are snapped to them (the tilt joins the slack), so
+        // that gravity along a world axis has no part along the others: each coordinate stays linear or
+        // quadratic as it truly is, and linear ones need no square root.
+        let along = snap(canonical(bars[0].axis.normalize()));
+        let foot = |e: &CylinderEntry| e.origin - along * e.origin.dot(along);
+        let base = foot(&bars[0]);
+        let far = bars.iter().map(|e| foot(e) - base).max_by(|a, b| a.length().total_cmp(&b.length()))?;
+        if far.length() <= 4.0 * bars[0].radius {
+            return None;
+        }
+        let across = snap(far.normalize());
+        let across = (across - along * across.dot(along)).normalize();
+        let normal = along.cross(across).normalize();
+        let (plane, centre) = (base.dot(normal), bars[0].origin.dot(along));
+        let (radius, half_length) = (bars[0].radius, bars[0].half_length);
+        let slack = bars
+            .iter()
+            .map(|e| {
+                let tilt = (canonical(e.axis.normalize()) - along).length() * (e.half_length + e.radius);
+                let off_plane = (e.origin.dot(normal) - plane).abs();
+                let off_centre = (e.origin.dot(along) - centre).abs();
+                let size = (e.radius - radius).abs().max((e.half_length - half_length).abs());
+                tilt.max(off_plane).max(off_centre).max(size)
+            })
+            .fold(0.0, f64::max);
+        if slack.is_nan() || slack > 0.01 * radius {
+            return None;
+        }
+        let mut positions: Vec<f64> = bars.iter().map(|e| e.origin.dot(across)).collect();
+        positions.sort_by(f64::total_cmp);
+        let n = positions.len();
+        let spacing = (positions[n - 1] - positions[0]) / (n - 1) as f64;
+        // Evenly spaced to within a hundredth of the radius (a grid's bars, up to rounding): that stray
+        // joins the slack.
+        let uneven = positions.iter().enumerate().map(|(k, &x)| (x - (positions[0] + k as f64 * spacing)).abs());
+        let uneven = uneven.fold(0.0, f64::max);
+        let even = spacing > 0.0 && uneven <= 0.01 * radius;
+        let inv_spacing = even.then(|| 1.0 / spacing);
+        let slack = if even { slack.max(uneven) } else { slack };
+        Some(BarLayer { along, across, normal, plane, centre, radius, half_length, slack, positions, inv_spacing })
+    }
+
+    pub fn bar_count(&self) -> usize {
+        self.positions.len()
+    }
+
+    /// A lower bound on the time before the parabola of `motion` (which must carry a chord margin,
+    /// [`crate::broad_phase::Foresight::Parabola`]) can be inside the box of any bar of the layer (each bar
+    /// boxed in its own frame: its length by its diameter twice), if that is below `best`; else `best`.
+    /// Boxes are widened by the chord's sag and the rounding margin, so no chord of a step touches a bar
+    /// before the bound. At most one step early where the look-up finds at most four bars over a window
+    /// of the slab (each is then solved exactly); otherwise the window's start.
+    pub fn time_to_enter(&self, motion: &FreeFlight, mut best: f64) -> f64 {
+        let Some(margin) = motion.chord_margin else { return 0.0 };
+        let m = margin.max_element() + self.slack;
+        let (r, h) = (self.radius + m, self.half_length + m);
+        let d = Coordinate::along(motion, self.normal, self.plane);
+        let c = Coordinate::along(motion, self.across, 0.0);
+        let s = Coordinate::along(motion, self.along, self.centre);
+        if !(motion.p.is_finite() && motion.v.is_finite() && motion.g.is_finite()) {
+            return 0.0;
+        }
+        // At most two windows in the slab (up through it, back down): the third look finds none. Should the
+        // passes run out, everything before `from` has been looked at, so `from` is a bound.
+        let mut from = 0.0;
+        for _ in 0..3 {
+            let Some((t0, t1)) = d.window(-r, r, from) else { return best };
+            if t0.is_nan() {
+                return 0.0;
+            }
+            if t0 >= best {
+                return best;
+            }
+            if !t1.is_finite() {
+                // Moving in the plane of the layer for good: the window's start is the bound.
+                return t0;
+            }
+            let (s_lo, s_hi) = s.span(t0, t1);
+            if s_hi >= -h && s_lo <= h {
+                let (c_lo, c_hi) = c.span(t0, t1);
+                let (first, last) = self.bars_between(c_lo - r, c_hi + r);
+                if last.saturating_sub(first) > 4 {
+                    return best.min(t0);
+                }
+                for &x in &self.positions[first..last] {
+                    best = best.min(self.bar_entry(&d, &c, &s, x, (r, h), (t0, t1)));
+                }
+            }
+            // Past this window (a window holding `from` would come back starting at `from`, so none is
+            // skipped).
+            from = t1 + f64::EPSILON * t1 + f64::MIN_POSITIVE;
+        }
+        best.min(from)
+    }
+
+    /// The bars (as a range of indices into `positions`) whose axes lie in `[lo, hi]`, or a few more.
+    #[inline]
+    fn bars_between(&self, lo: f64, hi: f64) -> (usize, usize) {
+        let n = self.positions.len();
+        match self.inv_spacing {
+            Some(inv) => {
+                // Positions are x0 + k spacing to within the slack: widened by it, the ideal positions
+                // name every bar whose real one is in range (rounding of the index is far below it).
+                let x0 = self.positions[0];
+                let first = ((lo - self.slack - x0) * inv).ceil();
+                let last = ((hi + self.slack - x0) * inv).floor() + 1.0;
+                if !(first < n as f64 && last > 0.0) {
+                    return (0, 0);
+                }
+                (first.max(0.0) as usize, last.min(n as f64) as usize)
+            }
+            None => (self.positions.partition_point(|&x| x < lo), self.positions.partition_point(|&x| x <= hi)),
+        }
+    }
+
+    /// The first time in `[t0, t1]` (a window in the slab) at which the parabola is inside the widened box
+    /// of the bar at `across`, or infinity; a lower bound if the passes stop before it settles.
+    fn bar_entry(
+        &self,
+        d: &Coordinate,
+        c: &Coordinate,
+        s: &Coordinate,
+        x: f64,
+        (r, h): (f64, f64),
+        (t0, t1): (f64, f64),
+    ) -> f64 {
+        let mut t = t0;
+        for _ in 0..4 {
+            let before = t;
+            t = c.next_inside(x - r, x + r, t);
+            t = s.next_inside(-h, h, t);
+            t = d.next_inside(-r, r, t);
+            if t > t1 {
+                return f64::INFINITY;
+            }
+            if t == before {
+                break;
+            }
+        }
+        t
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::broad_phase::Foresight;
+    use crate::material::MaterialPreset;
+    use crate::scene::{Pose, RebarGridSpec};
+    use crate::surface::{SpraySurface, SurfaceIndex};
+    use bevy::ecs::entity::Entity;
+    use bevy::transform::components::GlobalTransform;
+
+    /// The index of a rebar grid's bars, posed through `f32` transforms as a scene spawns them.
+    fn grid_index(pose: Pose, size_m: (f64, f64), spacing_m: (f64, f64), bar_diameter_m: f64) -> SurfaceIndex {
+        let grid = RebarGridSpec {
+            name: "mesh".into(),
+            pose,
+            size_m,
+            spacing_m,
+            bar_diameter_m,
+            material: "m".into(),
+            cell_size_m: 0.01,
+        };
+        let mut index = SurfaceIndex::default();
+        for (k, bar) in grid.bars().into_iter().enumerate() {
+            let surface = SpraySurface {
+                shape: bar.shape.clone(),
+                material: MaterialPreset::WetMix.material(),
+                cell_size_m: bar.cell_size_m,
+            };
+            let global = GlobalTransform::from(bar.pose.transform());
+            index.surfaces.push(SurfaceIndex::entry(Entity::from_raw_u32(k as u32 + 1).unwrap(), &surface, &global));
+        }
+        index.refresh_broad_phase();
+        index
+    }
+
+    fn paper_mesh() -> SurfaceIndex {
+        let pose = Pose { translation: (0.0, 1.0, 0.05), ..Default::default() };
+        grid_index(pose, (1.8, 1.8), (0.15, 0.15), 0.012)
+    }
+
+    #[test]
+    fn a_rebar_grid_is_two_evenly_spaced_layers_straying_only_by_rounding() {
+        let index = paper_mesh();
+        assert_eq!(index.bar_layers.len(), 2);
+        assert!(index.unlayered_tree.is_empty());
+        for layer in &index.bar_layers {
+            assert_eq!(layer.bar_count(), 13);
+            assert!(layer.inv_spacing.is_some_and(|inv| (inv * 0.15 - 1.0).abs() < 1e-6));
+            assert!(layer.slack < 1e-6, "slack {}", layer.slack);
+            // Snapped to the world axes: the normal is exactly along Z, so gravity has no part along it.
+            assert_eq!(layer.normal.abs(), DVec3::Z);
+        }
+        // Two bars, or bars in two planes, make no layer.
+        let two = grid_index(Pose::default(), (0.1, 0.1), (0.1, 1.0), 0.01);
+        assert!(two.bar_layers.iter().all(|l| l.bar_count() >= 3));
+    }
+
+    /// Flies parabolas in chords of `dt` and returns, per parabola, the end of the first step whose chord
+    /// strikes a bar (the segment test itself) and the bound at the start.
+    fn chords_against_bounds(
+        index: &SurfaceIndex,
+        g: DVec3,
+        dt: f64,
+        starts: &[(DVec3, DVec3)],
+    ) -> Vec<(Option<f64>, f64)> {
+        starts
+            .iter()
+            .map(|&(p, v)| {
+                let bound = index.time_to_reach(p, v, g, dt, None, Foresight::Parabola { dt_s: dt });
+                let at = |t: f64| p + v * t + g * (0.5 * t * t);
+                // Up to 0.3 s, or until the particle is well past the grid's box (then it cannot come back
+                // within the horizon faster than it left).
+                let past = |q: DVec3| {
+                    (0..3).any(|a| q[a] < index.all.unwrap().min[a] - 1.0 || q[a] > index.all.unwrap().max[a] + 1.0)
+                };
+                let hit = (0..(0.3 / dt) as usize).take_while(|&k| !past(at(k as f64 * dt))).find_map(|k| {
+                    let (t0, t1) = (k as f64 * dt, (k + 1) as f64 * dt);
+                    crate::collision::earliest_hit(index, at(t0), at(t1)).map(|_| t1)
+                });
+                (hit, bound)
+            })
+            .collect()
+    }
+
+    fn sprays(n: usize, from: DVec3, toward: DVec3, spread: f64, seed: u64) -> Vec<(DVec3, DVec3)> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        (0..n)
+            .map(|_| {
+                let jitter =
+                    DVec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+                let dir = ((toward - from).normalize() + jitter * spread).normalize();
+                (from + jitter * 0.02, dir * rng.random_range(5.0..40.0))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn no_chord_strikes_a_bar_before_the_layer_bound_and_threading_particles_sleep() {
+        let index = paper_mesh();
+        let g = DVec3::new(0.0, -9.81, 0.0);
+        for dt in [1e-4, 1e-3, 5e-3] {
+            let starts = sprays(4000, DVec3::new(0.0, 1.0, 0.6), DVec3::new(0.0, 1.0, 0.0), 0.25, 7);
+            let results = chords_against_bounds(&index, g, dt, &starts);
+            let (mut hits, mut tight, mut misses, mut asleep) = (0, 0, 0, 0);
+            for (&(p, v), &(hit, bound)) in starts.iter().zip(&results) {
+                match hit {
+                    Some(t1) => {
+                        hits += 1;
+                        assert!(
+                            bound <= t1,
+                            "dt {dt}: chord ending at {t1} strikes a bar before the bound {bound} (p {p}, v {v})"
+                        );
+                        // Entering a bar's box comes before striking the bar by at most the time to
+                        // cross the box (the layer's slab, twice the diameter deep with both layers).
+                        tight += usize::from(t1 - bound <= 2.0 * dt + 0.024 / v.z.abs());
+                    }
+                    None => {
+                        // The layers' own bound (the full one also wakes a particle leaving the box of
+                        // all surfaces, to retire it).
+                        misses += 1;
+                        let motion = FreeFlight::new(p, v, g, Foresight::Parabola { dt_s: dt });
+                        let layers = index.bar_layers.iter().map(|l| l.time_to_enter(&motion, f64::INFINITY));
+                        asleep += usize::from(layers.fold(f64::INFINITY, f64::min) == f64::INFINITY);
+                    }
+                }
+            }
+            // Bars cover about a sixth of the mesh: some hit, most thread through and are never woken.
+            assert!(hits > 300 && misses > 2000, "dt {dt}: {hits} hits, {misses} misses");
+            assert!(
+                tight * 100 >= hits * 95,
+                "dt {dt}: {tight} of {hits} hits within two steps and a box crossing of the bound"
+            );
+            assert!(asleep * 100 >= misses * 85, "dt {dt}: {asleep} of {misses} misses never woken");
+        }
+    }
+
+    #[test]
+    fn a_tilted_grid_is_layered_and_its_bound_holds_with_gravity_across_the_layers() {
+        // Rotated 30 degrees about X and 20 about Y: gravity has a part along every layer axis, so every
+        // coordinate is quadratic; particles also fly up and fall back through the mesh.
+        let pose = Pose { translation: (0.3, 1.0, 0.0), rotation_deg: (30.0, 20.0, 0.0), look_at: None };
+        let index = grid_index(pose, (1.2, 1.2), (0.1, 0.12), 0.016);
+        assert_eq!(index.bar_layers.len(), 2);
+        assert!(index.bar_layers.iter().all(|l| l.slack < 1e-6));
+        let g = DVec3::new(0.0, -9.81, 0.0);
+        for (seed, from) in [(1, DVec3::new(0.3, 1.2, 1.0)), (2, DVec3::new(0.2, 0.6, -0.6))] {
+            let starts = sprays(3000, from, DVec3::new(0.3, 1.6, 0.0), 0.6, seed);
+            let results = chords_against_bounds(&index, g, 1e-3, &starts);
+            let hits = results.iter().filter(|r| r.0.is_some()).count();
+            assert!(hits > 200, "{hits} hits");
+            for (&(p, v), &(hit, bound)) in starts.iter().zip(&results) {
+                if let Some(t1) = hit {
+                    assert!(bound <= t1, "chord ending at {t1} strikes a bar before the bound {bound} (p {p}, v {v})");
+                }
+            }
+        }
+    }
+}
