@@ -60,7 +60,8 @@ impl Coordinate {
         if self.b == 0.0 {
             return (lo <= 0.0 && hi >= 0.0).then_some((t, f64::INFINITY));
         }
-        let (t0, t1) = if self.b > 0.0 { (lo / self.b, hi / self.b) } else { (hi / self.b, lo / self.b) };
+        let inv = 1.0 / self.b;
+        let (t0, t1) = if self.b > 0.0 { (lo * inv, hi * inv) } else { (hi * inv, lo * inv) };
         (t <= t1).then_some((t.max(t0), t1))
     }
 
@@ -187,37 +188,64 @@ impl BarLayer {
         if !(motion.p.is_finite() && motion.v.is_finite() && motion.g.is_finite()) {
             return 0.0;
         }
+        if d.c == 0.0 {
+            // Gravity along the plane: a straight crossing of the slab, one window.
+            return match d.window(-r, r, 0.0) {
+                Some(window) => self.bound_in_window(&d, &c, &s, (r, h), window, best).unwrap_or_else(|b| b),
+                None => best,
+            };
+        }
         // At most two windows in the slab (up through it, back down): the third look finds none. Should the
         // passes run out, everything before `from` has been looked at, so `from` is a bound.
         let mut from = 0.0;
         for _ in 0..3 {
             let Some((t0, t1)) = d.window(-r, r, from) else { return best };
-            if t0.is_nan() {
-                return 0.0;
-            }
-            if t0 >= best {
-                return best;
-            }
-            if !t1.is_finite() {
-                // Moving in the plane of the layer for good: the window's start is the bound.
-                return t0;
-            }
-            let (s_lo, s_hi) = s.span(t0, t1);
-            if s_hi >= -h && s_lo <= h {
-                let (c_lo, c_hi) = c.span(t0, t1);
-                let (first, last) = self.bars_between(c_lo - r, c_hi + r);
-                if last.saturating_sub(first) > 4 {
-                    return best.min(t0);
-                }
-                for &x in &self.positions[first..last] {
-                    best = best.min(self.bar_entry(&d, &c, &s, x, (r, h), (t0, t1)));
-                }
+            match self.bound_in_window(&d, &c, &s, (r, h), (t0, t1), best) {
+                Ok(b) => best = b,
+                Err(done) => return done,
             }
             // Past this window (a window holding `from` would come back starting at `from`, so none is
             // skipped).
             from = t1 + f64::EPSILON * t1 + f64::MIN_POSITIVE;
         }
         best.min(from)
+    }
+
+    /// The bound given by one window `(t0, t1)` in the slab: `Ok` with the best so far if later windows
+    /// may still lower it, `Err` with the final answer if none can (the window starts at or after `best`,
+    /// or never ends, or holds too many bars to solve one by one).
+    #[inline]
+    fn bound_in_window(
+        &self,
+        d: &Coordinate,
+        c: &Coordinate,
+        s: &Coordinate,
+        (r, h): (f64, f64),
+        (t0, t1): (f64, f64),
+        mut best: f64,
+    ) -> Result<f64, f64> {
+        if t0.is_nan() {
+            return Err(0.0);
+        }
+        if t0 >= best {
+            return Err(best);
+        }
+        if !t1.is_finite() {
+            // Moving in the plane of the layer for good: the window's start is the bound.
+            return Err(t0);
+        }
+        let (s_lo, s_hi) = s.span(t0, t1);
+        if s_hi >= -h && s_lo <= h {
+            let (c_lo, c_hi) = c.span(t0, t1);
+            let (first, last) = self.bars_between(c_lo - r, c_hi + r);
+            if last.saturating_sub(first) > 4 {
+                return Err(best.min(t0));
+            }
+            for &x in &self.positions[first..last] {
+                best = best.min(self.bar_entry(d, c, s, x, (r, h), (t0, t1)));
+            }
+        }
+        Ok(best)
     }
 
     /// The bars (as a range of indices into `positions`) whose axes lie in `[lo, hi]`, or a few more.
@@ -229,12 +257,14 @@ impl BarLayer {
                 // Positions are x0 + k spacing to within the slack: widened by it, the ideal positions
                 // name every bar whose real one is in range (rounding of the index is far below it).
                 let x0 = self.positions[0];
-                let first = ((lo - self.slack - x0) * inv).ceil();
-                let last = ((hi + self.slack - x0) * inv).floor() + 1.0;
-                if !(first < n as f64 && last > 0.0) {
+                let (a, b) = ((lo - self.slack - x0) * inv, (hi + self.slack - x0) * inv);
+                if !(a < n as f64 && b >= 0.0) {
                     return (0, 0);
                 }
-                (first.max(0.0) as usize, last.min(n as f64) as usize)
+                // ceil(a) and floor(b) + 1, clamped to the bars (signed casts: no library call).
+                let first = if a <= 0.0 { 0 } else { (a as i64 + i64::from(a > (a as i64) as f64)) as usize };
+                let last = ((b as i64 + 1) as usize).min(n);
+                (first, last)
             }
             None => (self.positions.partition_point(|&x| x < lo), self.positions.partition_point(|&x| x <= hi)),
         }
@@ -306,6 +336,32 @@ mod tests {
     fn paper_mesh() -> SurfaceIndex {
         let pose = Pose { translation: (0.0, 1.0, 0.05), ..Default::default() };
         grid_index(pose, (1.8, 1.8), (0.15, 0.15), 0.012)
+    }
+
+    #[test]
+    #[ignore]
+    fn tmp_timing() {
+        let index = paper_mesh();
+        let g = DVec3::new(0.0, -9.81, 0.0);
+        let starts = sprays(100_000, DVec3::new(0.0, 1.0, 1.2), DVec3::new(0.0, 1.0, 0.0), 0.1, 7);
+        let motions: Vec<_> = starts.iter().map(|&(p, v)| FreeFlight::new(p, v, g, Foresight::Parabola { dt_s: 1e-3 })).collect();
+        for _ in 0..3 {
+            let t = std::time::Instant::now();
+            let mut acc = 0.0;
+            for m in &motions {
+                for l in &index.bar_layers {
+                    acc += l.time_to_enter(m, 0.05).min(1.0);
+                }
+            }
+            let per = t.elapsed().as_nanos() as f64 / (motions.len() * 2) as f64;
+            let t = std::time::Instant::now();
+            let mut acc2 = 0.0;
+            for &(p, v) in &starts {
+                acc2 += index.time_to_reach(p, v, g, 1e-3, None, Foresight::Parabola { dt_s: 1e-3 }).min(1.0);
+            }
+            let per2 = t.elapsed().as_nanos() as f64 / motions.len() as f64;
+            eprintln!("layer {per:.1} ns, time_to_reach {per2:.1} ns ({acc} {acc2})");
+        }
     }
 
     #[test]

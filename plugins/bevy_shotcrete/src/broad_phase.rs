@@ -175,6 +175,8 @@ impl CylinderTree {
         // entries are opened unless within a step (a mesh a few centimetres before a wall is one or two
         // steps before it, and waking there costs a test).
         let slack = if motion.chord_margin.is_some() { 0.0 } else { 0.125 };
+        // `|v|` and `|g|`, for the distance bounds to the bars' walls.
+        let (speed, accel) = (motion.v.length(), motion.g.length());
         let mut stack = [0u32; 64];
         let mut top = 1;
         while top > 0 {
@@ -206,10 +208,10 @@ impl CylinderTree {
                         let a = r.dot(e.axis);
                         let w = (r - e.axis * a).length();
                         let t_wall = if w < e.radius && a.abs() < e.half_length {
-                            reach(e.radius - w, motion.speed, motion.accel)
+                            reach(e.radius - w, speed, accel)
                         } else {
                             let gap = e.aabb.gap(motion.p).length();
-                            reach(gap.max((w - e.radius).abs()), motion.speed, motion.accel) - dt
+                            reach(gap.max((w - e.radius).abs()), speed, accel) - dt
                         };
                         best = best.min(t_box.max(t_wall));
                     }
@@ -271,17 +273,13 @@ pub struct FreeFlight {
     pub g: DVec3,
     /// Per-axis magnitude of gravity.
     pub g_abs: DVec3,
-    /// `|v|` and `|g|`, for distance bounds.
-    pub speed: f64,
-    pub accel: f64,
     /// No drag: the velocity is exactly `v + g t`, so a component moving away counts as negative closing
     /// speed.
     pub drag_free: bool,
     /// With [`Foresight::Parabola`]: how far a chord may stray from the parabola on each axis (the sag
     /// `|g_a| dt^2 / 8` and a margin for rounding), by which boxes are widened before the exact entry.
     pub chord_margin: Option<DVec3>,
-    /// `1 / v` per axis, and the one axis gravity acts along (if it acts along one), for the exact entry.
-    pub inv_v: DVec3,
+    /// The one axis gravity acts along (if it acts along one), for the exact entry.
     pub gravity_axis: Option<usize>,
     /// The step, with [`Foresight::Parabola`] (zero otherwise).
     pub dt_s: f64,
@@ -305,17 +303,13 @@ impl FreeFlight {
             (false, false, true) => Some(2),
             _ => None,
         };
-        let inv_v = if chord_margin.is_some() { v.recip() } else { DVec3::ZERO };
         Self {
             p,
             v,
             g,
             g_abs,
-            speed: v.length(),
-            accel: g.length(),
             drag_free,
             chord_margin,
-            inv_v,
             gravity_axis,
             dt_s,
         }
@@ -438,7 +432,7 @@ impl FreeFlight {
                 }
                 continue;
             }
-            let (t0, t1) = (lo[a] * self.inv_v[a], hi[a] * self.inv_v[a]);
+            let (t0, t1) = (lo[a] / self.v[a], hi[a] / self.v[a]);
             t = t.max(t0.min(t1));
             t_max = t_max.min(t0.max(t1));
         }
