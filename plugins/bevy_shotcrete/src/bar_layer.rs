@@ -339,32 +339,6 @@ mod tests {
     }
 
     #[test]
-    #[ignore]
-    fn tmp_timing() {
-        let index = paper_mesh();
-        let g = DVec3::new(0.0, -9.81, 0.0);
-        let starts = sprays(100_000, DVec3::new(0.0, 1.0, 1.2), DVec3::new(0.0, 1.0, 0.0), 0.1, 7);
-        let motions: Vec<_> = starts.iter().map(|&(p, v)| FreeFlight::new(p, v, g, Foresight::Parabola { dt_s: 1e-3 })).collect();
-        for _ in 0..3 {
-            let t = std::time::Instant::now();
-            let mut acc = 0.0;
-            for m in &motions {
-                for l in &index.bar_layers {
-                    acc += l.time_to_enter(m, 0.05).min(1.0);
-                }
-            }
-            let per = t.elapsed().as_nanos() as f64 / (motions.len() * 2) as f64;
-            let t = std::time::Instant::now();
-            let mut acc2 = 0.0;
-            for &(p, v) in &starts {
-                acc2 += index.time_to_reach(p, v, g, 1e-3, None, Foresight::Parabola { dt_s: 1e-3 }).min(1.0);
-            }
-            let per2 = t.elapsed().as_nanos() as f64 / motions.len() as f64;
-            eprintln!("layer {per:.1} ns, time_to_reach {per2:.1} ns ({acc} {acc2})");
-        }
-    }
-
-    #[test]
     fn a_rebar_grid_is_two_evenly_spaced_layers_straying_only_by_rounding() {
         let index = paper_mesh();
         assert_eq!(index.bar_layers.len(), 2);

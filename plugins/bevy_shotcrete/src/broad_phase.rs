@@ -303,16 +303,7 @@ impl FreeFlight {
             (false, false, true) => Some(2),
             _ => None,
         };
-        Self {
-            p,
-            v,
-            g,
-            g_abs,
-            drag_free,
-            chord_margin,
-            gravity_axis,
-            dt_s,
-        }
+        Self { p, v, g, g_abs, drag_free, chord_margin, gravity_axis, dt_s }
     }
 
     /// How soon a gap `d` closes at closing velocity `toward` with acceleration at most `a`.

@@ -205,6 +205,22 @@ pub fn detach_layers(
                 })
                 .collect(),
         };
+        // No cell seeds a failure unless it stands more than h_max above its lowest neighbour, so not
+        // unless the window's highest cell stands that far above the lowest cell of the window grown by
+        // one (which holds every neighbour); h_max only grows with hardening. Then the seed fill is not
+        // needed: two vectorised passes instead.
+        let lowest_limit = h_max_col.iter().copied().fold(f64::INFINITY, f64::min);
+        let (mut peak, mut floor) = (f64::NEG_INFINITY, f64::INFINITY);
+        for j in window.1..=window.3 {
+            peak = hf.thickness[j * nu + window.0..=j * nu + window.2].iter().copied().fold(peak, f64::max);
+        }
+        let (gi0, gi1) = (window.0.saturating_sub(1), (window.2 + 1).min(nu - 1));
+        for j in window.1.saturating_sub(1)..=(window.3 + 1).min(nv - 1) {
+            floor = hf.thickness[j * nu + gi0..=j * nu + gi1].iter().copied().fold(floor, f64::min);
+        }
+        if cohesion.hardening_per_s >= 0.0 && peak - floor <= lowest_limit {
+            continue;
+        }
         let hf_ref = &*hf;
         let failures = fill.find(&hf_ref.thickness, nu, nv, window, |c| {
             let base = h_max_col[c % nu];

@@ -22,7 +22,7 @@
 //! it is counted as held back (`NozzleEmitter::held_back`), and its mass never enters the ledger.
 
 use bevy::ecs::prelude::*;
-use bevy::math::{DQuat, DVec3};
+use bevy::math::{DMat3, DQuat, DVec3};
 use bevy::transform::components::{GlobalTransform, Transform};
 use rand::{Rng, RngCore};
 use rand_chacha::ChaCha8Rng;
@@ -252,11 +252,43 @@ impl NozzleMotion {
         }
     }
 
+    /// Which straight piece of its path the motion is on at time `t`, for motions that are affine in
+    /// time piece by piece and do not turn the spray (`None` for a sweep). Two times on the same piece
+    /// have every time between them on it too (each piece is one pass or one step up of a raster, in one
+    /// direction of travel), so the offset between them is the straight line between theirs.
+    pub fn piece(&self, t: f64) -> Option<(i64, i64)> {
+        match *self {
+            NozzleMotion::Fixed | NozzleMotion::Linear { .. } => Some((0, 0)),
+            NozzleMotion::Raster { width_m, height_m, pass_spacing_m, speed_m_s, .. } => {
+                let passes = (height_m / pass_spacing_m + 1e-9).floor() + 1.0;
+                let one_way = passes * width_m + (passes - 1.0) * pass_spacing_m;
+                if !(one_way > 0.0) {
+                    return Some((0, 0));
+                }
+                let travelled = speed_m_s * t;
+                let half = (travelled / one_way).floor();
+                let s = ping_pong(travelled, one_way);
+                let leg = width_m + pass_spacing_m;
+                let k = (s / leg).floor().min(passes - 1.0);
+                let on_pass = s - k * leg <= width_m;
+                Some((half as i64, 2 * k as i64 + i64::from(!on_pass)))
+            }
+            NozzleMotion::Sweep { .. } => None,
+        }
+    }
+
     /// The pose of the spray at time `t` given the entity's pose.
     pub fn pose_at(&self, base_position: DVec3, base_rotation: DQuat, t: f64) -> (DVec3, DQuat) {
         let (dp, dq) = self.offset(t);
         (base_position + dp, dq * base_rotation)
     }
+}
+
+/// The matrix that rotates a vector exactly as `q * v` does: its columns are `q` applied to the axes.
+/// (`DMat3::from_quat` assumes a unit quaternion; one that came through `f32` is unit only to about
+/// 1e-7, and the two would disagree by that much.)
+fn rotation_matrix(q: DQuat) -> DMat3 {
+    DMat3::from_cols(q * DVec3::X, q * DVec3::Y, q * DVec3::Z)
 }
 
 /// A point drawn uniformly in the unit disc, by rejection from the square (no trigonometry).
@@ -332,8 +364,15 @@ impl<'a> EmissionSampler<'a> {
     /// Draws one particle leaving the nozzle at `pose`: its world position and velocity, and its own
     /// random seed.
     pub fn particle(&self, position: DVec3, rotation: DQuat, rng: &mut impl RngCore) -> (DVec3, DVec3, u64) {
-        let origin = position + rotation * self.origin(rng);
-        let direction = rotation * self.direction(rng);
+        self.particle_in(position, &rotation_matrix(rotation), rng)
+    }
+
+    /// [`EmissionSampler::particle`] with the nozzle's orientation as a rotation matrix (worked out once
+    /// per step where the spray does not turn).
+    #[inline]
+    pub fn particle_in(&self, position: DVec3, rotation: &DMat3, rng: &mut impl RngCore) -> (DVec3, DVec3, u64) {
+        let origin = position + *rotation * self.origin(rng);
+        let direction = *rotation * self.direction(rng);
         let speed = self.nozzle.speed_m_s;
         (origin, direction * (speed.min + rng.random::<f64>() * (speed.max - speed.min)), rng.next_u64())
     }
@@ -405,6 +444,20 @@ pub fn emit_particles(
         let mass = nozzle.particle_mass_kg();
         let interval = 1.0 / nozzle.rate_per_s;
         let sampler = EmissionSampler::new(nozzle);
+        // Where the motion stays on one straight piece of its path over the step and does not turn the
+        // spray (always, but for a sweep or a raster's corner), the pose is the straight line between the
+        // step's ends: two path evaluations a step instead of one a particle.
+        let t_start = clock.time_s;
+        let straight = match motion {
+            None => Some((base_position, DVec3::ZERO)),
+            Some(m) if m.piece(t_start).is_some() && m.piece(t_start) == m.piece(t_end) => {
+                let (p0, _) = m.pose_at(base_position, base_rotation, t_start);
+                let (p1, _) = m.pose_at(base_position, base_rotation, t_end);
+                Some((p0, (p1 - p0) / dt))
+            }
+            Some(_) => None,
+        };
+        let fixed_rotation = rotation_matrix(base_rotation);
         for j in 0..count {
             if pool.free() == 0 {
                 let skipped = count - j;
@@ -415,13 +468,20 @@ pub fn emit_particles(
                 break;
             }
             let remaining = (first_remaining - j as f64 * interval).max(0.0);
-            let (position, rotation) = match motion {
-                Some(m) => m.pose_at(base_position, base_rotation, t_end - remaining),
-                None => (base_position, base_rotation),
-            };
             // One draw of the nozzle's portable stream seeds the particle's own fast stream, which draws
             // its emission and then its impacts.
-            let (position, velocity, seed) = sampler.particle(position, rotation, &mut ParticleRng(rng.next_u64()));
+            let mut particle_rng = ParticleRng(rng.next_u64());
+            let (position, velocity, seed) = match straight {
+                Some((p0, rate)) => {
+                    let at = p0 + rate * (t_end - remaining - t_start);
+                    sampler.particle_in(at, &fixed_rotation, &mut particle_rng)
+                }
+                None => {
+                    let pose = motion.map(|m| m.pose_at(base_position, base_rotation, t_end - remaining));
+                    let (at, rotation) = pose.unwrap_or((base_position, base_rotation));
+                    sampler.particle(at, rotation, &mut particle_rng)
+                }
+            };
             if !(position.is_finite() && velocity.is_finite()) {
                 ledger.faults.particles_rejected_at_emission += 1;
                 continue;
@@ -565,6 +625,50 @@ mod tests {
             let p = at(k as f64 * 0.0137);
             assert!(p.x.abs() <= 1.0 + 1e-12 && p.y.abs() <= 0.5 + 1e-12);
         }
+    }
+
+    #[test]
+    fn a_raster_is_straight_between_two_times_on_one_piece_and_every_corner_changes_the_piece() {
+        let m = NozzleMotion::Raster {
+            width_m: 2.0,
+            height_m: 1.0,
+            pass_spacing_m: 0.5,
+            speed_m_s: 1.0,
+            u_axis: (1.0, 0.0, 0.0),
+            v_axis: (0.0, 1.0, 0.0),
+        };
+        let at = |t: f64| m.offset(t).0;
+        let dt = 0.0137;
+        let (mut straight, mut bent) = (0, 0);
+        for k in 0..3000 {
+            let (t0, t1) = (k as f64 * dt, (k + 1) as f64 * dt);
+            let (a, b) = (at(t0), at(t1));
+            // The largest distance of the path between the ends from the straight line between them.
+            let off = (1..10)
+                .map(|j| {
+                    let f = j as f64 / 10.0;
+                    (at(t0 + f * dt) - (a + (b - a) * f)).length()
+                })
+                .fold(0.0, f64::max);
+            if m.piece(t0) == m.piece(t1) {
+                straight += 1;
+                assert!(off < 1e-12, "steps {t0}..{t1} on one piece but {off} m off the line");
+            } else {
+                bent += 1;
+            }
+            // A corner inside the step (the path bends by more than rounding) always changes the piece.
+            assert!(off < 1e-12 || m.piece(t0) != m.piece(t1));
+        }
+        // Corners: 4 per one-way run of 7 m plus the turn at each end, about 6 per 7 s of 41 s.
+        assert!(straight > 2900 && (25..=45).contains(&bent), "{straight} straight, {bent} bent");
+        let sweep = NozzleMotion::Sweep {
+            axis: (0.0, 1.0, 0.0),
+            from_deg: 0.0,
+            to_deg: 10.0,
+            rate_deg_s: 5.0,
+            advance_m_s: (0.0, 0.0, 0.0),
+        };
+        assert_eq!(sweep.piece(1.0), None);
     }
 
     #[test]
