@@ -262,7 +262,7 @@ impl NozzleMotion {
             NozzleMotion::Raster { width_m, height_m, pass_spacing_m, speed_m_s, .. } => {
                 let passes = (height_m / pass_spacing_m + 1e-9).floor() + 1.0;
                 let one_way = passes * width_m + (passes - 1.0) * pass_spacing_m;
-                if !(one_way > 0.0) {
+                if one_way.is_nan() || one_way <= 0.0 {
                     return Some((0, 0));
                 }
                 let travelled = speed_m_s * t;
@@ -364,15 +364,25 @@ impl<'a> EmissionSampler<'a> {
     /// Draws one particle leaving the nozzle at `pose`: its world position and velocity, and its own
     /// random seed.
     pub fn particle(&self, position: DVec3, rotation: DQuat, rng: &mut impl RngCore) -> (DVec3, DVec3, u64) {
-        self.particle_in(position, &rotation_matrix(rotation), rng)
+        self.particle_rotated(position, |v| rotation * v, rng)
     }
 
     /// [`EmissionSampler::particle`] with the nozzle's orientation as a rotation matrix (worked out once
     /// per step where the spray does not turn).
     #[inline]
     pub fn particle_in(&self, position: DVec3, rotation: &DMat3, rng: &mut impl RngCore) -> (DVec3, DVec3, u64) {
-        let origin = position + *rotation * self.origin(rng);
-        let direction = *rotation * self.direction(rng);
+        self.particle_rotated(position, |v| *rotation * v, rng)
+    }
+
+    #[inline(always)]
+    fn particle_rotated(
+        &self,
+        position: DVec3,
+        rotate: impl Fn(DVec3) -> DVec3,
+        rng: &mut impl RngCore,
+    ) -> (DVec3, DVec3, u64) {
+        let origin = position + rotate(self.origin(rng));
+        let direction = rotate(self.direction(rng));
         let speed = self.nozzle.speed_m_s;
         (origin, direction * (speed.min + rng.random::<f64>() * (speed.max - speed.min)), rng.next_u64())
     }
