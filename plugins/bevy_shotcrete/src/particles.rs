@@ -56,7 +56,8 @@ pub struct ParticlePool {
     /// the exact parabola from there ([`ParticlePool::position_at`]); other integrators advance it every
     /// step and this is the end of the last step.
     pub anchor_time_s: Vec<f64>,
-    /// Integration result for this step: where the particle would be with no collision.
+    /// Integration result for this step: where the particle would be with no collision. Scratch: written
+    /// for the particles tested in a step, meaningless for the others (retirement does not move it).
     pub end_position: Vec<DVec3>,
     pub end_velocity: Vec<DVec3>,
     /// Particles from this index on were emitted during the current step.
@@ -180,9 +181,11 @@ impl ParticlePool {
             self.fate.swap_remove(i);
             self.safe_until_s.swap_remove(i);
             self.anchor_time_s.swap_remove(i);
-            self.end_position.swap_remove(i);
-            self.end_velocity.swap_remove(i);
         }
+        // The end states are scratch of one step (written for every particle tested before they are read):
+        // only their length follows the pool.
+        self.end_position.truncate(self.position.len());
+        self.end_velocity.truncate(self.position.len());
         self.retiring = retiring;
         self.retiring.clear();
         self.first_new = self.len();
