@@ -60,8 +60,7 @@ impl Coordinate {
         if self.b == 0.0 {
             return (lo <= 0.0 && hi >= 0.0).then_some((t, f64::INFINITY));
         }
-        let inv = 1.0 / self.b;
-        let (t0, t1) = if self.b > 0.0 { (lo * inv, hi * inv) } else { (hi * inv, lo * inv) };
+        let (t0, t1) = if self.b > 0.0 { (lo / self.b, hi / self.b) } else { (hi / self.b, lo / self.b) };
         (t <= t1).then_some((t.max(t0), t1))
     }
 
@@ -141,17 +140,21 @@ impl BarLayer {
         let normal = along.cross(across).normalize();
         let (plane, centre) = (base.dot(normal), bars[0].origin.dot(along));
         let (radius, half_length) = (bars[0].radius, bars[0].half_length);
-        let slack = bars
-            .iter()
-            .map(|e| {
-                let tilt = (canonical(e.axis.normalize()) - along).length() * (e.half_length + e.radius);
-                let off_plane = (e.origin.dot(normal) - plane).abs();
-                let off_centre = (e.origin.dot(along) - centre).abs();
-                let size = (e.radius - radius).abs().max((e.half_length - half_length).abs());
-                tilt.max(off_plane).max(off_centre).max(size)
-            })
-            .fold(0.0, f64::max);
-        if slack.is_nan() || slack > 0.01 * radius {
+        // How far a bar can stick out of the ideal box on any of its axes: the strays add up (a bar off the
+        // plane, tilted and thicker sticks out by all three), so their sum, the largest over the bars.
+        let mut slack: f64 = 0.0;
+        for e in bars {
+            let tilt = (canonical(e.axis.normalize()) - along).length() * (e.half_length + e.radius);
+            let off_plane = (e.origin.dot(normal) - plane).abs();
+            let off_centre = (e.origin.dot(along) - centre).abs();
+            let size = (e.radius - radius).abs() + (e.half_length - half_length).abs();
+            let stray = tilt + off_plane + off_centre + size;
+            if !stray.is_finite() {
+                return None;
+            }
+            slack = slack.max(stray);
+        }
+        if slack > 0.01 * radius {
             return None;
         }
         let mut positions: Vec<f64> = bars.iter().map(|e| e.origin.dot(across)).collect();
@@ -162,9 +165,9 @@ impl BarLayer {
         // joins the slack.
         let uneven = positions.iter().enumerate().map(|(k, &x)| (x - (positions[0] + k as f64 * spacing)).abs());
         let uneven = uneven.fold(0.0, f64::max);
-        let even = spacing > 0.0 && uneven <= 0.01 * radius;
+        let even = spacing > 0.0 && uneven.is_finite() && uneven <= 0.01 * radius;
         let inv_spacing = even.then(|| 1.0 / spacing);
-        let slack = if even { slack.max(uneven) } else { slack };
+        let slack = if even { slack + uneven } else { slack };
         Some(BarLayer { along, across, normal, plane, centre, radius, half_length, slack, positions, inv_spacing })
     }
 
@@ -179,8 +182,12 @@ impl BarLayer {
     /// before the bound. At most one step early where the look-up finds at most four bars over a window
     /// of the slab (each is then solved exactly); otherwise the window's start.
     pub fn time_to_enter(&self, motion: &FreeFlight, mut best: f64) -> f64 {
-        let Some(margin) = motion.chord_margin else { return 0.0 };
-        let m = margin.max_element() + self.slack;
+        if motion.chord_margin.is_none() {
+            return 0.0;
+        }
+        // The chord strays from the parabola along gravity, which need not lie along a world axis or a
+        // layer axis: its whole sag, not the largest per-axis part of it.
+        let m = motion.chord_sag_m + self.slack;
         let (r, h) = (self.radius + m, self.half_length + m);
         let d = Coordinate::along(motion, self.normal, self.plane);
         let c = Coordinate::along(motion, self.across, 0.0);
@@ -235,8 +242,12 @@ impl BarLayer {
             return Err(t0);
         }
         let (s_lo, s_hi) = s.span(t0, t1);
+        let (c_lo, c_hi) = c.span(t0, t1);
+        if !(s_lo.is_finite() && s_hi.is_finite() && c_lo.is_finite() && c_hi.is_finite()) {
+            // Overflow over an enormous window: no answer but the window's start.
+            return Err(best.min(t0));
+        }
         if s_hi >= -h && s_lo <= h {
-            let (c_lo, c_hi) = c.span(t0, t1);
             let (first, last) = self.bars_between(c_lo - r, c_hi + r);
             if last.saturating_sub(first) > 4 {
                 return Err(best.min(t0));
@@ -263,7 +274,7 @@ impl BarLayer {
                 }
                 // ceil(a) and floor(b) + 1, clamped to the bars (signed casts: no library call).
                 let first = if a <= 0.0 { 0 } else { (a as i64 + i64::from(a > (a as i64) as f64)) as usize };
-                let last = ((b as i64 + 1) as usize).min(n);
+                let last = if b >= (n - 1) as f64 { n } else { b as usize + 1 };
                 (first, last)
             }
             None => (self.positions.partition_point(|&x| x < lo), self.positions.partition_point(|&x| x <= hi)),
@@ -455,5 +466,78 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_chord_sagging_onto_a_bar_along_oblique_gravity_is_not_skipped() {
+        // Gravity tilted 30 degrees off -Y and a grid turned so that its normal lies along gravity: the
+        // chord's sag (|g| dt^2 / 8 = 31 um at 5 ms) is all along the layer's normal, more than the
+        // largest per-world-axis part of it (27 um). A parabola crossing a bar with its apex 30.2 um outside
+        // the bar's wall has the chord of the step centred on the apex cut the bar.
+        let g = DVec3::new(0.0, -9.81 * 30f64.to_radians().cos(), -9.81 * 30f64.to_radians().sin());
+        let pose = Pose { translation: (0.0, 1.0, 0.0), rotation_deg: (-60.0, 0.0, 0.0), look_at: None };
+        let index = grid_index(pose, (0.6, 0.6), (0.3, 0.3), 0.012);
+        assert_eq!(index.bar_layers.len(), 2);
+        // Rounding of the poses leaves the layers far less slack than the 3.5 um that would hide the sag.
+        assert!(
+            index.bar_layers.iter().all(|l| l.slack < 1e-6),
+            "{:?}",
+            index.bar_layers.iter().map(|l| l.slack).collect::<Vec<_>>()
+        );
+        let dt = 5e-3;
+        let normal = -g.normalize();
+        let mut checked = 0;
+        for s in &index.surfaces {
+            let crate::geometry::PlacedShape::Cylinder { frame, radius, .. } = &s.shape else { continue };
+            if frame.y.dot(g).abs() > 1e-6 {
+                continue;
+            }
+            // Apex above the bar's axis on the side away from gravity, crossing the bar.
+            let t_apex = 7.5 * dt;
+            let apex = frame.origin + normal * (radius + 3.02e-5);
+            // Fast (20 m/s), so that it is over the bar's box for a fraction of a millisecond; the grid has
+            // three bars a layer, so that each is solved exactly over the long stay in the layer's slab.
+            let w = normal.cross(frame.y).normalize() * 20.0;
+            let p = apex - w * t_apex + g * (0.5 * t_apex * t_apex);
+            let v = w - g * t_apex;
+            let at = |t: f64| p + v * t + g * (0.5 * t * t);
+            let (t0, t1) = (7.0 * dt, 8.0 * dt);
+            assert!((at(t_apex) - apex).length() < 1e-12);
+            assert!(crate::collision::earliest_hit(&index, at(t0), at(t1)).is_some(), "the chord should cut the bar");
+            let bound = index.time_to_reach(p, v, g, dt, None, Foresight::Parabola { dt_s: dt });
+            assert!(bound <= t1, "the step ending at {t1} strikes the bar but the bound is {bound}");
+            checked += 1;
+        }
+        assert!(checked >= 3, "{checked} bars checked");
+    }
+
+    #[test]
+    fn strays_of_several_kinds_in_one_bar_add_up_in_the_slack() {
+        // Three bars along X in the plane y = 0, 0.15 m apart along Z; the middle one 0.8 um longer and its
+        // centre 50 um along its axis: its end sticks out of the ideal box by both together.
+        let bar = |z: f64, half_length: f64, x: f64| {
+            let r = 0.006;
+            CylinderEntry {
+                surface: 0,
+                aabb: crate::geometry::Aabb {
+                    min: DVec3::new(x - half_length, -r, z - r),
+                    max: DVec3::new(x + half_length, r, z + r),
+                },
+                origin: DVec3::new(x, 0.0, z),
+                axis: DVec3::X,
+                radius: r,
+                half_length,
+            }
+        };
+        let bars = vec![bar(0.0, 0.8999996, 0.0), bar(0.15, 0.9000004, 5e-5), bar(0.3, 0.8999996, 0.0)];
+        let (layers, rest) = BarLayer::group(bars);
+        assert_eq!((layers.len(), rest.len()), (1, 0));
+        // Straight down onto the middle bar's far end, 0.5 um inside it.
+        let end = 5e-5 + 0.9000004;
+        let (p, v, g) = (DVec3::new(end - 5e-7, 0.1, 0.15), DVec3::new(0.0, -5.0, 0.0), DVec3::new(0.0, -9.81, 0.0));
+        let hit = (0.1f64 - 0.006) / 5.0;
+        let motion = FreeFlight::new(p, v, g, Foresight::Parabola { dt_s: 1e-4 });
+        let bound = layers[0].time_to_enter(&motion, f64::INFINITY);
+        assert!(bound <= hit, "the bar is struck at about {hit} s but the bound is {bound}");
     }
 }

@@ -283,6 +283,9 @@ pub struct FreeFlight {
     pub gravity_axis: Option<usize>,
     /// The step, with [`Foresight::Parabola`] (zero otherwise).
     pub dt_s: f64,
+    /// With [`Foresight::Parabola`]: the chord's whole sag `|g| dt^2 / 8` and the rounding margin, for
+    /// boxes not aligned with the world axes.
+    pub chord_sag_m: f64,
 }
 
 /// Widening of boxes for the exact entry beyond the chord sag: covers the rounding of positions and roots
@@ -297,13 +300,14 @@ impl FreeFlight {
             _ => (None, 0.0),
         };
         let drag_free = foresight != Foresight::Dragged;
+        let chord_sag_m = if chord_margin.is_some() { g.length() * dt_s * dt_s / 8.0 + ENTRY_MARGIN_M } else { 0.0 };
         let gravity_axis = match (g.x != 0.0, g.y != 0.0, g.z != 0.0) {
             (true, false, false) => Some(0),
             (false, true, false) => Some(1),
             (false, false, true) => Some(2),
             _ => None,
         };
-        Self { p, v, g, g_abs, drag_free, chord_margin, gravity_axis, dt_s }
+        Self { p, v, g, g_abs, drag_free, chord_margin, gravity_axis, dt_s, chord_sag_m }
     }
 
     /// How soon a gap `d` closes at closing velocity `toward` with acceleration at most `a`.

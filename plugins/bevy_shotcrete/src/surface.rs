@@ -180,6 +180,10 @@ impl SurfaceIndex {
         bounds: Option<(DVec3, DVec3)>,
         foresight: crate::broad_phase::Foresight,
     ) -> f64 {
+        if !(p.is_finite() && v.is_finite() && g.is_finite() && dt.is_finite()) {
+            // No bound for a broken state: tested every step (and retired as non-finite).
+            return 0.0;
+        }
         let motion = crate::broad_phase::FreeFlight::new(p, v, g, foresight);
         let mut t = f64::INFINITY;
         // Planes first: usually the nearest, so that the tests after them mostly end without a root.
