@@ -613,16 +613,21 @@ mod tests {
         assert!((3249..=3250).contains(&total), "{total}");
     }
 
-    #[test]
-    fn raster_motion_covers_its_rectangle_and_returns() {
-        let m = NozzleMotion::Raster {
+    /// Three passes of 2 m, 0.5 m apart, at 1 m/s: one way is 3 * 2 + 2 * 0.5 = 7 m.
+    fn three_pass_raster() -> NozzleMotion {
+        NozzleMotion::Raster {
             width_m: 2.0,
             height_m: 1.0,
             pass_spacing_m: 0.5,
             speed_m_s: 1.0,
             u_axis: (1.0, 0.0, 0.0),
             v_axis: (0.0, 1.0, 0.0),
-        };
+        }
+    }
+
+    #[test]
+    fn raster_motion_covers_its_rectangle_and_returns() {
+        let m = three_pass_raster();
         // Three passes: one way is 3 * 2 + 2 * 0.5 = 7 m.
         let at = |t: f64| m.offset(t).0;
         assert!((at(0.0) - DVec3::new(-1.0, -0.5, 0.0)).length() < 1e-12);
@@ -639,14 +644,7 @@ mod tests {
 
     #[test]
     fn a_raster_is_straight_between_two_times_on_one_piece_and_every_corner_changes_the_piece() {
-        let m = NozzleMotion::Raster {
-            width_m: 2.0,
-            height_m: 1.0,
-            pass_spacing_m: 0.5,
-            speed_m_s: 1.0,
-            u_axis: (1.0, 0.0, 0.0),
-            v_axis: (0.0, 1.0, 0.0),
-        };
+        let m = three_pass_raster();
         let at = |t: f64| m.offset(t).0;
         let dt = 0.0137;
         let (mut straight, mut bent) = (0, 0);
