@@ -49,7 +49,7 @@ pub struct CylinderTree {
     nodes: Vec<Node>,
 }
 
-const LEAF_SIZE: usize = 8;
+const LEAF_SIZE: usize = 2;
 
 fn union(boxes: impl Iterator<Item = Aabb>) -> Aabb {
     boxes.fold(Aabb { min: DVec3::INFINITY, max: DVec3::NEG_INFINITY }, |a, b| Aabb {

@@ -219,6 +219,27 @@ fn ping_pong(s: f64, length: f64) -> f64 {
     if m <= length { m } else { 2.0 * length - m }
 }
 
+/// Where a raster is at a time: in which one-way run (even forward, odd back), on which leg `k` (a pass
+/// and the step up after it), and how far along that leg.
+struct RasterPlace {
+    run: f64,
+    k: f64,
+    within: f64,
+}
+
+impl RasterPlace {
+    fn at(width_m: f64, height_m: f64, pass_spacing_m: f64, speed_m_s: f64, t: f64) -> Self {
+        let passes = (height_m / pass_spacing_m + 1e-9).floor() + 1.0;
+        let one_way = passes * width_m + (passes - 1.0) * pass_spacing_m;
+        let travelled = speed_m_s * t;
+        let run = if one_way > 0.0 { (travelled / one_way).floor() } else { 0.0 };
+        let s = ping_pong(travelled, one_way);
+        let leg = width_m + pass_spacing_m;
+        let k = (s / leg).floor().min(passes - 1.0);
+        Self { run, k, within: s - k * leg }
+    }
+}
+
 impl NozzleMotion {
     /// The offset at time `t`: a world translation of the tip and a world rotation about the tip.
     pub fn offset(&self, t: f64) -> (DVec3, DQuat) {
@@ -226,12 +247,7 @@ impl NozzleMotion {
             NozzleMotion::Fixed => (DVec3::ZERO, DQuat::IDENTITY),
             NozzleMotion::Linear { velocity_m_s } => (v3(velocity_m_s) * t, DQuat::IDENTITY),
             NozzleMotion::Raster { width_m, height_m, pass_spacing_m, speed_m_s, u_axis, v_axis } => {
-                let passes = (height_m / pass_spacing_m + 1e-9).floor() + 1.0;
-                let one_way = passes * width_m + (passes - 1.0) * pass_spacing_m;
-                let s = ping_pong(speed_m_s * t, one_way);
-                let leg = width_m + pass_spacing_m;
-                let k = (s / leg).floor().min(passes - 1.0);
-                let within = s - k * leg;
+                let RasterPlace { k, within, .. } = RasterPlace::at(width_m, height_m, pass_spacing_m, speed_m_s, t);
                 let forward = (k as i64) % 2 == 0;
                 let (u, v) = if within <= width_m {
                     let u = if forward { within } else { width_m - within };
@@ -260,18 +276,8 @@ impl NozzleMotion {
         match *self {
             NozzleMotion::Fixed | NozzleMotion::Linear { .. } => Some((0, 0)),
             NozzleMotion::Raster { width_m, height_m, pass_spacing_m, speed_m_s, .. } => {
-                let passes = (height_m / pass_spacing_m + 1e-9).floor() + 1.0;
-                let one_way = passes * width_m + (passes - 1.0) * pass_spacing_m;
-                if one_way.is_nan() || one_way <= 0.0 {
-                    return Some((0, 0));
-                }
-                let travelled = speed_m_s * t;
-                let half = (travelled / one_way).floor();
-                let s = ping_pong(travelled, one_way);
-                let leg = width_m + pass_spacing_m;
-                let k = (s / leg).floor().min(passes - 1.0);
-                let on_pass = s - k * leg <= width_m;
-                Some((half as i64, 2 * k as i64 + i64::from(!on_pass)))
+                let RasterPlace { run, k, within } = RasterPlace::at(width_m, height_m, pass_spacing_m, speed_m_s, t);
+                Some((run as i64, 2 * k as i64 + i64::from(within > width_m)))
             }
             NozzleMotion::Sweep { .. } => None,
         }
