@@ -121,6 +121,11 @@ impl CylinderTree {
         self.entries.is_empty()
     }
 
+    /// The box around every cylinder.
+    pub fn bounds(&self) -> Option<Aabb> {
+        self.nodes.first().map(|n| *n.aabb())
+    }
+
     /// Calls `f` with every cylinder whose box overlaps `seg`.
     #[inline]
     pub fn for_each_overlap(&self, seg: &Aabb, mut f: impl FnMut(&CylinderEntry)) {

@@ -40,6 +40,7 @@ pub mod collision;
 pub mod detachment;
 pub mod emission;
 pub mod export;
+pub mod forecast;
 pub mod geometry;
 pub mod heightfield;
 pub mod integrator;
@@ -100,6 +101,7 @@ impl PluginGroup for ShotcretePlugins {
             .add(EmissionPlugin)
             .add(FlightPlugin)
             .add(CollisionPlugin)
+            .add(ForecastPlugin)
             .add(DetachmentPlugin)
             .add(LedgerPlugin)
     }
@@ -122,7 +124,10 @@ impl Plugin for FlightPlugin {
         app.init_resource::<ParticlePool>()
             .init_resource::<Gravity>()
             .add_systems(ShotcreteSchedule, particles::prepare_pool.in_set(ShotcreteSystems::Prepare))
-            .add_systems(ShotcreteSchedule, integrator::integrate_particles.in_set(ShotcreteSystems::Integrate));
+            .add_systems(
+                ShotcreteSchedule,
+                integrator::integrate_particles.in_set(ShotcreteSystems::Integrate).run_if(forecast::step_by_step),
+            );
     }
 }
 
@@ -140,9 +145,35 @@ impl Plugin for CollisionPlugin {
                 ShotcreteSchedule,
                 collision::collide_particles
                     .in_set(ShotcreteSystems::Collide)
-                    .run_if(not(resource_exists::<obstacle::ObstacleBackend>)),
+                    .run_if(not(resource_exists::<obstacle::ObstacleBackend>))
+                    .run_if(forecast::step_by_step),
             )
             .add_systems(ShotcreteSchedule, collision::deposit_particles.in_set(ShotcreteSystems::Deposit));
+    }
+}
+
+/// Flight forecasts: each particle's flight worked out ahead, in parallel batches, where the scene
+/// allows ([`forecast`]). Without this plugin every scene runs step by step.
+pub struct ForecastPlugin;
+
+impl Plugin for ForecastPlugin {
+    fn build(&self, app: &mut App) {
+        app.init_resource::<forecast::Forecast>()
+            .add_systems(
+                ShotcreteSchedule,
+                forecast::decide_forecast
+                    .in_set(ShotcreteSystems::Prepare)
+                    .after(surface::sync_surfaces)
+                    .after(particles::prepare_pool),
+            )
+            .add_systems(
+                ShotcreteSchedule,
+                forecast::plan_flights.in_set(ShotcreteSystems::Integrate).run_if(forecast::forecasting),
+            )
+            .add_systems(
+                ShotcreteSchedule,
+                forecast::apply_forecast.in_set(ShotcreteSystems::Collide).run_if(forecast::forecasting),
+            );
     }
 }
 

@@ -6,7 +6,9 @@
 //! caster that ray-casts through Rapier's query pipeline. Whoever supplies one:
 //! - inserts [`ObstacleBackend`], which stands the core's own collision system down, and runs
 //!   [`collision::collide_particles_with`](crate::collision::collide_particles_with) with its caster in
-//!   [`ShotcreteSystems::Collide`](crate::ShotcreteSystems::Collide);
+//!   [`ShotcreteSystems::Collide`](crate::ShotcreteSystems::Collide), under the run condition
+//!   [`forecast::step_by_step`](crate::forecast::step_by_step) (while no obstacle is listed, the forecast
+//!   may fly the particles instead);
 //! - lists its obstacles in [`ObstacleSet`], with their materials (rebound curve and restitution; density is
 //!   not used) and the boxes they stay inside ([`ObstacleSet::reach`], renewed as they move, and
 //!   [`ObstacleSet::lifetime_reach`] for the whole run). Segments outside every box are never cast, and the

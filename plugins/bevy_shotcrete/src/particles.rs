@@ -68,6 +68,16 @@ pub struct ParticlePool {
     pub retiring: Vec<u32>,
     /// Indices of the particles the collision system must test this step, in increasing order.
     pub candidates: Vec<u32>,
+    /// Each particle's identity: unlike its index it stays the same for the particle's whole flight
+    /// (identities of retired particles are given out again).
+    pub id: Vec<u32>,
+    /// The index of the particle with each identity (meaningless for identities not in use).
+    slot_of: Vec<u32>,
+    free_ids: Vec<u32>,
+    /// When set, the identity of every particle pushed is appended to `arrivals` (for
+    /// [`crate::forecast`], which drains it).
+    pub record_arrivals: bool,
+    pub arrivals: Vec<u32>,
 }
 
 impl ParticlePool {
@@ -88,7 +98,18 @@ impl ParticlePool {
             new_step_time: Vec::new(),
             retiring: Vec::new(),
             candidates: Vec::new(),
+            id: Vec::with_capacity(capacity),
+            slot_of: Vec::new(),
+            free_ids: Vec::new(),
+            record_arrivals: false,
+            arrivals: Vec::new(),
         }
+    }
+
+    /// The index of the particle with identity `id` (which must be in use).
+    #[inline]
+    pub fn slot(&self, id: u32) -> usize {
+        self.slot_of[id as usize] as usize
     }
 
     pub fn capacity(&self) -> usize {
@@ -107,6 +128,7 @@ impl ParticlePool {
         }
         self.rng.reserve_exact(extra);
         self.fate.reserve_exact(extra);
+        self.id.reserve_exact(extra);
     }
 
     pub fn len(&self) -> usize {
@@ -143,6 +165,15 @@ impl ParticlePool {
         self.end_position.push(p.position);
         self.end_velocity.push(p.velocity);
         self.new_step_time.push(p.step_time_s);
+        let id = self.free_ids.pop().unwrap_or_else(|| {
+            self.slot_of.push(0);
+            (self.slot_of.len() - 1) as u32
+        });
+        self.slot_of[id as usize] = (self.position.len() - 1) as u32;
+        self.id.push(id);
+        if self.record_arrivals {
+            self.arrivals.push(id);
+        }
         true
     }
 
@@ -181,6 +212,10 @@ impl ParticlePool {
             self.fate.swap_remove(i);
             self.safe_until_s.swap_remove(i);
             self.anchor_time_s.swap_remove(i);
+            self.free_ids.push(self.id.swap_remove(i));
+            if let Some(&moved) = self.id.get(i) {
+                self.slot_of[moved as usize] = i as u32;
+            }
         }
         // The end states are scratch of one step (written for every particle tested before they are read):
         // only their length follows the pool.
@@ -241,5 +276,18 @@ mod tests {
         }
         assert_eq!(pool.free(), 3);
         assert!(pool.retiring.is_empty());
+        for (k, &id) in pool.id.iter().enumerate() {
+            assert_eq!(pool.slot(id), k, "identities follow the particles");
+        }
+        // Identities of retired particles are given out again, and never two at once.
+        for i in 0..3 {
+            assert!(pool.push(particle(10.0 + i as f64)));
+        }
+        let mut ids = pool.id.clone();
+        ids.sort();
+        assert_eq!(ids, vec![0, 1, 2, 3, 4]);
+        for (k, &id) in pool.id.iter().enumerate() {
+            assert_eq!(pool.slot(id), k);
+        }
     }
 }

@@ -786,6 +786,7 @@ pub fn clear_scene(world: &mut World) {
     world.insert_resource(crate::surface::SurfaceIndex::default());
     world.insert_resource(crate::collision::PendingDeposits::default());
     world.insert_resource(crate::obstacle::ObstacleSet::default());
+    world.insert_resource(crate::forecast::Forecast::default());
 }
 
 /// A headless app (`MinimalPlugins`, `TransformPlugin`, [`ShotcretePlugins`](crate::ShotcretePlugins))

@@ -90,6 +90,9 @@ pub struct SimulationSettings {
     pub detach_speed_m_s: f64,
     /// Spread the per-particle work over the compute task pool. Results are the same bits either way.
     pub parallel: bool,
+    /// Work out each particle's flight ahead, in batches, where the scene allows ([`crate::forecast`]):
+    /// the same physics as step by step, faster.
+    pub forecast: bool,
 }
 
 impl Default for SimulationSettings {
@@ -111,6 +114,7 @@ impl Default for SimulationSettings {
             detachment_interval_s: 0.01,
             detach_speed_m_s: 0.05,
             parallel: true,
+            forecast: true,
         }
     }
 }

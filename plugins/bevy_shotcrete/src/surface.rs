@@ -120,6 +120,19 @@ pub struct SurfaceIndex {
     /// Whether the surfaces have changed since they were first indexed (moved, edited, added or removed).
     /// Early retirement of unreachable particles assumes surfaces at rest and is off once this is set.
     pub changed_since_start: bool,
+    /// What [`SurfaceIndex::clearance_time`] measures the distance to: the rectangles' boxes and, for more
+    /// than a few cylinders, the box around them all; for a few, each one's box and wall.
+    pub clearance_boxes: Vec<Aabb>,
+    pub clearance_shells: Vec<(Aabb, DVec3, DVec3, f64)>,
+    /// Changes with every rebuild of the index, and is never the same for two rebuilds (of any index) in
+    /// one process: what the forecast's plans were made against.
+    pub revision: u64,
+}
+
+/// A fresh [`SurfaceIndex::revision`].
+fn next_revision() -> u64 {
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+    NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
 }
 
 impl SurfaceIndex {
@@ -239,6 +252,56 @@ impl SurfaceIndex {
         (t * (1.0 - 1e-6)).max(0.0)
     }
 
+    /// A lower bound on the time before any particle starting in the box `at` with velocity in the box
+    /// `velocity` can touch a surface or leave `bounds` under gravity `g`. A box of surfaces (each
+    /// rectangle's; each cylinder's, or for more than eight the one around them all) is entered only once
+    /// every axis on which the two boxes are apart has closed, each at most at the fastest velocity
+    /// component toward it plus its component of gravity; a few cylinders also count the distance to
+    /// their wall, at the top speed plus `|g|`; a face of the bounds likewise by its own axis. Far cruder
+    /// than [`SurfaceIndex::time_to_reach`] (boxes, not shapes; one bound for many particles), and far
+    /// cheaper.
+    pub fn clearance_time(&self, at: Aabb, velocity: Aabb, g: DVec3, bounds: Option<(DVec3, DVec3)>) -> f64 {
+        // Covering `gap` from speed `toward` (moving away counts as at rest) with acceleration `a`.
+        let cover = |gap: f64, toward: f64, a: f64| {
+            let s = toward.max(0.0);
+            2.0 * gap / (s + (s * s + 2.0 * a * gap).sqrt())
+        };
+        let entry = |c: &Aabb| {
+            let mut t: f64 = 0.0;
+            for k in 0..3 {
+                let ga = g[k].abs();
+                if c.min[k] > at.max[k] {
+                    t = t.max(cover(c.min[k] - at.max[k], velocity.max[k], ga));
+                } else if at.min[k] > c.max[k] {
+                    t = t.max(cover(at.min[k] - c.max[k], -velocity.min[k], ga));
+                }
+            }
+            t
+        };
+        let mut soonest = f64::INFINITY;
+        for c in &self.clearance_boxes {
+            soonest = soonest.min(entry(c));
+        }
+        let speed = velocity.min.abs().max(velocity.max.abs()).length();
+        let centre = (at.min + at.max) * 0.5;
+        let half_diagonal = ((at.max - at.min) * 0.5).length();
+        for &(c, origin, axis, radius) in &self.clearance_shells {
+            let r = centre - origin;
+            let off_axis = (r - axis * r.dot(axis)).length();
+            let wall = ((off_axis - radius).abs() - half_diagonal).max(0.0);
+            soonest = soonest.min(entry(&c).max(cover(wall, speed, g.length())));
+        }
+        if let Some((lo, hi)) = bounds {
+            for k in 0..3 {
+                let ga = g[k].abs();
+                soonest = soonest.min(cover((at.min[k] - lo[k]).max(0.0), -velocity.min[k], ga));
+                soonest = soonest.min(cover((hi[k] - at.max[k]).max(0.0), velocity.max[k], ga));
+            }
+        }
+        // A NaN anywhere gives no bound.
+        if soonest >= 0.0 { soonest } else { 0.0 }
+    }
+
     /// Whether a particle at `p` with velocity `v` can never reach any surface again: on some axis it is
     /// outside the box of all surfaces and moving away (or still), with gravity along that axis zero or
     /// pulling it farther away. Gravity and drag act on each axis separately and drag never reverses a
@@ -277,10 +340,24 @@ impl SurfaceIndex {
                 }),
             }
         }
+        const FEW_CYLINDERS: usize = 8;
+        self.clearance_boxes = self
+            .surfaces
+            .iter()
+            .filter(|s| matches!(s.shape, PlacedShape::Rectangle { .. }))
+            .map(|s| s.aabb)
+            .collect();
+        self.clearance_shells.clear();
+        if cylinders.len() <= FEW_CYLINDERS {
+            self.clearance_shells.extend(cylinders.iter().map(|c| (c.aabb, c.origin, c.axis, c.radius)));
+        }
         let (layers, rest) = BarLayer::group(cylinders.clone());
         self.bar_layers = layers;
         self.unlayered_tree = CylinderTree::new(rest);
         self.cylinder_tree = CylinderTree::new(cylinders);
+        if let Some(all) = self.cylinder_tree.bounds().filter(|_| self.clearance_shells.is_empty()) {
+            self.clearance_boxes.push(all);
+        }
         self.all = self
             .surfaces
             .iter()
@@ -367,5 +444,6 @@ pub fn sync_surfaces(
     index.obstacle_all =
         index.obstacle_reach.iter().copied().reduce(|a, b| Aabb { min: a.min.min(b.min), max: a.max.max(b.max) });
     index.refresh_broad_phase();
+    index.revision = next_revision();
     ledger.faults.surfaces_rejected = rejected;
 }

@@ -1,0 +1,716 @@
+//! Flight forecasts: each particle's flight worked out ahead, many particles at a time on every core.
+//!
+//! In most scenes particles do not act on one another's flight: the surfaces stand still, there are no
+//! obstacles, and no material's rebound depends on the layer already there (no cushion). A particle's
+//! flight from the nozzle to its adhesion or retirement is then settled when it leaves the nozzle. The
+//! forecast works that flight out with the step-by-step systems' own parts and arithmetic (the free-flight
+//! bound of [`SurfaceIndex::time_to_reach`], the segment test and rebound of
+//! [`crate::collision::resolve_step`], the same random draws, the same step times) and writes what
+//! happens into a calendar of steps. Each step then applies what the calendar holds for it: rebounds
+//! counted, the state of a particle that rebounded updated, adhered particles handed to deposition,
+//! particles retired. Deposition, cohesion failure and retirement run as before, so after every step the
+//! heightfields, tallies, ledger and pool are what the step-by-step systems
+//! ([`crate::integrator::integrate_particles`], [`crate::collision::collide_particles`]) leave, up to the
+//! order in which one step's deposits are summed (tested). The one difference: a particle that can never
+//! reach a surface again can be retired some steps earlier or later, its tests before it meets anything
+//! falling in other steps (its first is in the step it is forecast from).
+//!
+//! Why: a particle is then worked on once, in one piece of code with its state in registers, instead of
+//! being visited step after step, and the particles of many steps make parallel jobs large enough to pay
+//! for handing them to other threads. Jobs have a fixed size and their results are merged in queue order,
+//! so the results are the same bits on any number of threads.
+//!
+//! # Batches
+//! A new particle is not forecast at once: it waits in a queue until the last step before which it cannot
+//! reach any surface's box or leave the bounds at its speed plus gravity's pull
+//! ([`SurfaceIndex::clearance_time`]), and the whole queue is forecast when the first of them is due (at a
+//! metre's stand-off, some 25 steps of emission in one batch). Particles shed by cohesion failure, and
+//! flights that run past the calendar's end ([`MAX_HORIZON_STEPS`]), are forecast at the next step.
+//!
+//! # When it runs
+//! When [`SimulationSettings::forecast`] is set, the integrator is analytic without drag, free-flight
+//! skipping is on, no obstacle is listed (nor any obstacle box) and no surface material has a cushion. An
+//! obstacle backend's collision system stands down meanwhile (it runs under [`step_by_step`]): with no
+//! obstacle box nothing is cast, so the forecast's surfaces-only flight is what it would compute.
+//! Whenever the surfaces, the settings, gravity or the pool are replaced or changed, the plans are dropped
+//! and every particle is forecast again from its state in the pool (which always holds the state the
+//! step-by-step systems would hold, so nothing is lost); when the scene stops qualifying the step-by-step
+//! systems go on from that state.
+
+use bevy::ecs::prelude::*;
+use bevy::math::{DVec2, DVec3};
+
+use crate::broad_phase::Foresight;
+use crate::geometry::Aabb;
+use crate::collision::{Contact, ContactLimits, Deposit, PendingDeposits, StepOutcome, resolve_step};
+use crate::integrator::{Drag, Flight, Gravity, Integrator, ballistic};
+use crate::ledger::MassLedger;
+use crate::obstacle::{NoObstacles, ObstacleSet};
+use crate::particles::{Fate, ParticlePool};
+use crate::rng::ParticleRng;
+use crate::schedule::{SimulationClock, SimulationSettings};
+use crate::surface::SurfaceIndex;
+
+/// The farthest ahead a forecast reaches, in steps (and at most the lifetime): a flight that goes on past
+/// it is forecast again from there.
+pub const MAX_HORIZON_STEPS: usize = 16_384;
+
+/// Particles forecast per parallel job.
+const FORECAST_CHUNK: usize = 256;
+
+/// Something the forecast says happens to a particle in a step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Happening {
+    /// It rebounds off this surface (one event per rebound; several in a step are possible).
+    Rebound { surface: u32 },
+    /// After rebounding it ends the step in this state (anchored at the end of the step).
+    Moved { position: DVec3, velocity: DVec3, rng: u64 },
+    /// It adheres to the surface here.
+    Adhered { surface: u32, uv: DVec2, front: bool },
+    /// It leaves the air otherwise (out of bounds, expired, unreachable); `non_finite` when its state
+    /// stopped being finite.
+    Retired { fate: Fate, non_finite: bool },
+    /// Its forecast ends here, at the calendar's end: forecast it again from the next step on, with this
+    /// free-flight bound.
+    Continue { safe_until_s: f64 },
+}
+
+/// A happening, and to whom.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Planned {
+    id: u32,
+    happening: Happening,
+}
+
+/// A particle waiting to be forecast, with its state from the pool (which does not change while it
+/// waits: nothing happens to it before its forecast).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Queued {
+    id: u32,
+    flyer: Flyer,
+    /// The step it was emitted in: its first, partial step (`flyer.first_step_time_s`) is flown only if
+    /// the forecast starts in that step.
+    emitted_in: Option<u64>,
+}
+
+/// The start times of a window of steps, built by the clock's own sums (each the one before plus `dt`),
+/// so that they are the clock's times to the bit.
+#[derive(Clone, Debug, Default)]
+struct StepTimes {
+    values: Vec<f64>,
+    start: usize,
+}
+
+impl StepTimes {
+    fn new(t0: f64, dt: f64, steps: usize) -> Self {
+        let mut values = Vec::with_capacity(2 * steps + 2);
+        values.push(t0);
+        for k in 0..steps {
+            values.push(values[k] + dt);
+        }
+        Self { values, start: 0 }
+    }
+
+    /// `[t_start(now), t_start(now + 1), ...]`: one more than the steps in the window.
+    fn window(&self) -> &[f64] {
+        &self.values[self.start..]
+    }
+
+    fn advance(&mut self, dt: f64) {
+        let last = *self.values.last().expect("a window is never empty");
+        self.values.push(last + dt);
+        self.start += 1;
+        if self.start * 2 > self.values.len() {
+            self.values.drain(..self.start);
+            self.start = 0;
+        }
+    }
+}
+
+/// One batch's happenings, sorted by step (in queue order within a step), and how far they have been
+/// applied.
+#[derive(Debug, Default)]
+struct Scheduled {
+    happenings: Vec<(u64, Planned)>,
+    next: usize,
+}
+
+/// The forecast's state: the happenings of the coming steps, batch by batch, and the particles not yet
+/// forecast.
+#[derive(Resource, Debug, Default)]
+pub struct Forecast {
+    /// Whether plans hold this step (the scene qualified, see the module docs).
+    pub active: bool,
+    /// Particles forecast, and in how many batches (a particle forecast again counts again).
+    pub forecasts: u64,
+    pub batches: u64,
+    /// The batches' happenings, in the order they were forecast (which is the order they are applied in
+    /// within a step).
+    calendar: Vec<Scheduled>,
+    /// Start times of the steps from the current one on, one more than the forecast reaches.
+    times: StepTimes,
+    /// The step the clock is at (that `times` starts with).
+    base_step: u64,
+    /// New particles waiting, the earliest step by which one must be forecast, and the step the queue
+    /// began.
+    queue: Vec<Queued>,
+    queue_due: u64,
+    queue_since: u64,
+    /// Particles to forecast at the next step, on their own.
+    urgent: Vec<Queued>,
+    /// The batch being forecast.
+    pending: Option<Pending>,
+    /// What the forecasts read (made when forecasting starts).
+    scene: Option<ForecastScene>,
+    /// The surface index the plans were made against ([`SurfaceIndex::revision`]).
+    revision: u64,
+}
+
+impl Forecast {
+    /// Steps ahead a forecast made now reaches.
+    pub fn horizon(&self) -> usize {
+        self.times.window().len().saturating_sub(1)
+    }
+
+    /// Drops every plan; the pool's state stands, with no free-flight bound.
+    fn drop_plans(&mut self, pool: &mut ParticlePool) {
+        self.active = false;
+        self.calendar.clear();
+        self.queue.clear();
+        self.urgent.clear();
+        self.queue_due = u64::MAX;
+        self.pending = None;
+        self.scene = None;
+        pool.safe_until_s.fill(f64::NEG_INFINITY);
+        pool.record_arrivals = false;
+        pool.arrivals.clear();
+    }
+
+    /// Starts forecasting at the clock's step: every particle in the pool is forecast at once.
+    fn start(&mut self, clock: &SimulationClock, settings: &SimulationSettings, scene: ForecastScene, pool: &mut ParticlePool) {
+        let lifetime_steps = (settings.max_lifetime_s / settings.dt_s).ceil();
+        let horizon = if lifetime_steps.is_finite() && lifetime_steps >= 0.0 {
+            (lifetime_steps as usize).saturating_add(2).clamp(64, MAX_HORIZON_STEPS)
+        } else {
+            MAX_HORIZON_STEPS
+        };
+        self.times = StepTimes::new(clock.time_s, settings.dt_s, horizon);
+        self.base_step = clock.steps;
+        self.revision = scene.index.revision;
+        self.scene = Some(scene);
+        self.calendar.clear();
+        self.pending = None;
+        self.queue.clear();
+        self.queue_due = u64::MAX;
+        self.queue_since = clock.steps;
+        self.urgent = (0..pool.len()).map(|i| queued(pool, i, None)).collect();
+        pool.record_arrivals = true;
+        pool.arrivals.clear();
+        self.active = true;
+    }
+
+    /// Forecasts `queue` from step `now` at once, spread over the task pool, and schedules it.
+    fn forecast_now(&mut self, queue: &mut Vec<Queued>, now: u64, parallel: bool) {
+        let scene = self.scene.clone().expect("a scene while forecasting");
+        let times = self.times.window();
+        let jobs: Vec<_> =
+            queue.chunks(FORECAST_CHUNK).map(|chunk| || scene.forecast(times, now, chunk)).collect();
+        let mut happenings = Vec::new();
+        for part in crate::parallel::run_in_order(jobs, parallel) {
+            happenings.extend(part);
+        }
+        self.count(queue.len());
+        queue.clear();
+        self.schedule(sorted_by_step(happenings));
+    }
+
+    fn count(&mut self, particles: usize) {
+        self.forecasts += particles as u64;
+        self.batches += 1;
+    }
+
+    fn schedule(&mut self, happenings: Vec<(u64, Planned)>) {
+        if !happenings.is_empty() {
+            self.calendar.push(Scheduled { happenings, next: 0 });
+        }
+    }
+}
+
+/// A queue entry for pool particle `i`.
+fn queued(pool: &ParticlePool, i: usize, emitted: Option<(u64, f64)>) -> Queued {
+    Queued {
+        id: pool.id[i],
+        flyer: Flyer {
+            position: pool.position[i],
+            velocity: pool.velocity[i],
+            anchor_s: pool.anchor_time_s[i],
+            rng: pool.rng[i],
+            birth_s: pool.birth_s[i],
+            safe_until_s: pool.safe_until_s[i],
+            first_step_time_s: emitted.map(|(_, tau)| tau),
+            fresh: emitted.is_some(),
+        },
+        emitted_in: emitted.map(|(step, _)| step),
+    }
+}
+
+/// Happenings by step, each step's in the order given (a stable sort).
+fn sorted_by_step(mut happenings: Vec<(u64, Planned)>) -> Vec<(u64, Planned)> {
+    happenings.sort_by_key(|&(step, _)| step);
+    happenings
+}
+
+/// Run condition: the step-by-step integration and collision systems run (no forecast holds).
+pub fn step_by_step(forecast: Option<Res<Forecast>>) -> bool {
+    forecast.is_none_or(|f| !f.active)
+}
+
+/// Run condition: the forecast holds this step.
+pub fn forecasting(forecast: Option<Res<Forecast>>) -> bool {
+    forecast.is_some_and(|f| f.active)
+}
+
+/// Whether a scene can be forecast (see the module docs).
+pub fn scene_qualifies(settings: &SimulationSettings, index: &SurfaceIndex, obstacles: &ObstacleSet) -> bool {
+    settings.forecast
+        && settings.skip_free_flight
+        && settings.integrator == Integrator::Analytic
+        && settings.drag == Drag::None
+        && settings.dt_s.is_finite()
+        && settings.dt_s > 0.0
+        && obstacles.obstacles.is_empty()
+        && index.obstacle_reach.is_empty()
+        && index.obstacle_lifetime.is_none()
+        && index.surfaces.iter().all(|s| s.material.cushion.is_none())
+}
+
+/// Decides, each step before emission, whether the forecast holds: starts it, or drops its plans when
+/// what they were made against changed.
+#[allow(clippy::too_many_arguments)]
+pub fn decide_forecast(
+    settings: Res<SimulationSettings>,
+    gravity: Res<Gravity>,
+    clock: Res<SimulationClock>,
+    index: Res<SurfaceIndex>,
+    obstacles: Res<ObstacleSet>,
+    mut forecast: ResMut<Forecast>,
+    mut pool: ResMut<ParticlePool>,
+) {
+    let qualifies = scene_qualifies(&settings, &index, &obstacles);
+    let forecast = &mut *forecast;
+    if forecast.active {
+        let stale = settings.is_changed()
+            || gravity.is_changed()
+            || pool.is_added()
+            || index.revision != forecast.revision
+            || forecast.base_step != clock.steps;
+        if stale || !qualifies {
+            forecast.drop_plans(&mut pool);
+        }
+    }
+    if qualifies && !forecast.active {
+        let scene = ForecastScene::new(&settings, gravity.0, &index);
+        forecast.start(&clock, &settings, scene, &mut pool);
+    }
+}
+
+/// What a forecast reads: the scene, the settings and the step times ahead.
+#[derive(Clone, Copy)]
+pub struct ForecastContext<'a> {
+    pub flight: Flight,
+    pub index: &'a SurfaceIndex,
+    pub obstacles: &'a ObstacleSet,
+    pub limits: ContactLimits,
+    pub bounds: Option<(DVec3, DVec3)>,
+    pub max_age_s: f64,
+    pub dt_s: f64,
+    /// Start times of the steps from the one the forecast starts in: `times[k]` starts step `k` of the
+    /// forecast; the forecast covers `times.len() - 1` steps.
+    pub times: &'a [f64],
+}
+
+/// A particle's state where its forecast starts (as the pool holds it).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Flyer {
+    pub position: DVec3,
+    pub velocity: DVec3,
+    pub anchor_s: f64,
+    pub rng: u64,
+    pub birth_s: f64,
+    pub safe_until_s: f64,
+    /// Emitted in the forecast's first step with this much of it left: the first step flies only that.
+    pub first_step_time_s: Option<f64>,
+    /// Not yet bounded since emission: the bound is taken from its emission state first.
+    pub fresh: bool,
+}
+
+/// The first step from `from + 1` on (offsets into `times`) in which a particle safe until `safe` is
+/// tested: the first whose end is not before `safe` (as `!(safe > t_end)`, so a NaN wakes at once).
+/// `times.len() - 1` (the window's end) if none.
+fn wake_step(times: &[f64], from: usize, safe: f64, dt: f64) -> usize {
+    let horizon = times.len() - 1;
+    let estimate = (safe - times[from + 1]) / dt;
+    let mut k = if estimate.is_finite() && estimate < horizon as f64 {
+        (from + 1 + estimate.max(0.0) as usize).min(horizon)
+    } else {
+        horizon
+    };
+    // Down while the step before is awake; up while this one sleeps.
+    while k > from + 1 && !(safe > times[k]) {
+        k -= 1;
+    }
+    while k < horizon && safe > times[k + 1] {
+        k += 1;
+    }
+    k
+}
+
+/// Works out one particle's flight, step by step as the step-by-step systems fly it, from step 0 of
+/// `ctx.times` until it adheres or retires or the window ends; `record(step, happening)` is told what
+/// happens, in order.
+pub fn forecast_flight(ctx: &ForecastContext, flyer: Flyer, mut record: impl FnMut(usize, Happening)) {
+    let ForecastContext { flight, index, obstacles, limits, bounds, max_age_s, dt_s: dt, times } = *ctx;
+    let g = flight.gravity;
+    let foresight = Foresight::Parabola { dt_s: dt };
+    let (lo, hi) = bounds.unwrap_or((DVec3::NEG_INFINITY, DVec3::INFINITY));
+    let Flyer { mut position, mut velocity, mut anchor_s, rng, birth_s, mut safe_until_s, .. } = flyer;
+    let mut rng = ParticleRng(rng);
+    let mut first_step_time = flyer.first_step_time_s;
+    if flyer.fresh {
+        // As integration bounds a new particle: from where it leaves the nozzle.
+        let reach = index.time_to_reach(position, velocity, g, dt, bounds, foresight);
+        safe_until_s = birth_s + reach.min(max_age_s);
+    }
+    let horizon = times.len() - 1;
+    let mut k = 0;
+    while k < horizon {
+        let (t_start, t_end) = (times[k], times[k + 1]);
+        if safe_until_s > t_end {
+            first_step_time = None;
+            k = wake_step(times, k, safe_until_s, dt);
+            continue;
+        }
+        let since = (t_start - anchor_s).max(0.0);
+        let (p0, v0) = if since > 0.0 { ballistic(g, position, velocity, since) } else { (position, velocity) };
+        let (tau, (p1, v1)) = match first_step_time.take() {
+            Some(tau) => (tau, flight.advance(position, velocity, tau)),
+            None => (dt, ballistic(g, position, velocity, t_end - anchor_s)),
+        };
+        let mut rebounded = false;
+        let step = if index.cannot_hit(p0, p1) {
+            StepOutcome { position: p1, velocity: v1, adhered: None }
+        } else {
+            let on_rebound = |contact: Contact, _speed: f64| {
+                if let Contact::Surface { surface, .. } = contact {
+                    record(k, Happening::Rebound { surface });
+                }
+                rebounded = true;
+            };
+            let no_layer = |_: u32, _: DVec2| 0.0;
+            resolve_step(&flight, index, (&NoObstacles, obstacles), p0, v0, p1, v1, tau, &mut rng, limits, no_layer, on_rebound)
+        };
+        if step.adhered.is_some() || rebounded {
+            (position, velocity, anchor_s) = (step.position, step.velocity, t_end);
+        }
+        let age = t_end - birth_s;
+        if step.adhered.is_none() {
+            let reach = index.time_to_reach(step.position, step.velocity, g, dt, bounds, foresight);
+            safe_until_s = t_end + reach.min(max_age_s - age);
+        }
+        let retired = |fate, non_finite| Happening::Retired { fate, non_finite };
+        let end = match step.adhered {
+            Some(Contact::Surface { surface, uv, front }) => Some(Happening::Adhered { surface, uv, front }),
+            // No obstacles are forecast.
+            Some(Contact::Obstacle { .. }) => Some(retired(Fate::OutOfBounds, false)),
+            None if !(step.position.is_finite() && step.velocity.is_finite()) => Some(retired(Fate::OutOfBounds, true)),
+            None if !(step.position.cmpge(lo).all() && step.position.cmple(hi).all()) => {
+                Some(retired(Fate::OutOfBounds, false))
+            }
+            None if age > max_age_s => Some(retired(Fate::Expired, false)),
+            None if index.unreachable(step.position, step.velocity, g) => Some(retired(Fate::Unreachable, false)),
+            None => None,
+        };
+        if let Some(end) = end {
+            record(k, end);
+            return;
+        }
+        if rebounded {
+            record(k, Happening::Moved { position, velocity, rng: rng.0 });
+        }
+        k += 1;
+    }
+    record(horizon - 1, Happening::Continue { safe_until_s });
+}
+
+/// What a batch's forecast reads, owned, so that it can run on another thread while the steps go on.
+#[derive(Clone, Debug)]
+struct ForecastScene {
+    flight: Flight,
+    index: std::sync::Arc<SurfaceIndex>,
+    limits: ContactLimits,
+    bounds: Option<(DVec3, DVec3)>,
+    max_age_s: f64,
+    dt_s: f64,
+}
+
+impl ForecastScene {
+    fn new(settings: &SimulationSettings, gravity: DVec3, index: &SurfaceIndex) -> Self {
+        Self {
+            flight: Flight { integrator: settings.integrator, gravity, drag: settings.drag },
+            index: std::sync::Arc::new(index.clone()),
+            limits: ContactLimits {
+                max_impacts: settings.max_impacts_per_step.max(1),
+                rest_speed_m_s: settings.rest_speed_m_s,
+                test: settings.collision_test,
+            },
+            bounds: settings.bounds.map(|b| (DVec3::from(b.min), DVec3::from(b.max))),
+            max_age_s: settings.max_lifetime_s,
+            dt_s: settings.dt_s,
+        }
+    }
+
+    /// Forecasts `queue` over the steps `times` starts, the first being step `from`: the happenings, by
+    /// step, in queue order.
+    fn forecast(&self, times: &[f64], from: u64, queue: &[Queued]) -> Vec<(u64, Planned)> {
+        static NO_OBSTACLES: ObstacleSet = ObstacleSet { obstacles: Vec::new(), reach: Vec::new(), lifetime_reach: None };
+        let ctx = ForecastContext {
+            flight: self.flight,
+            index: &self.index,
+            obstacles: &NO_OBSTACLES,
+            limits: self.limits,
+            bounds: self.bounds,
+            max_age_s: self.max_age_s,
+            dt_s: self.dt_s,
+            times,
+        };
+        let mut out = Vec::with_capacity(queue.len() * 2);
+        for q in queue {
+            let mut flyer = q.flyer;
+            if q.emitted_in != Some(from) {
+                flyer.first_step_time_s = None;
+            }
+            let id = q.id;
+            forecast_flight(&ctx, flyer, |k, happening| out.push((from + k as u64, Planned { id, happening })));
+        }
+        out
+    }
+}
+
+/// A batch being forecast: on another thread, or (without parallel work) already done. Either way it is
+/// scheduled in the step its forecast starts in, so the calendar does not depend on threads.
+enum PendingBatch {
+    Running(bevy::tasks::Task<Vec<(u64, Planned)>>),
+    Done(Vec<(u64, Planned)>),
+}
+
+impl std::fmt::Debug for PendingBatch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            PendingBatch::Running(_) => "PendingBatch::Running",
+            PendingBatch::Done(_) => "PendingBatch::Done",
+        })
+    }
+}
+
+/// When the pending batch must be scheduled: the step its forecast starts in.
+#[derive(Debug)]
+struct Pending {
+    due: u64,
+    batch: PendingBatch,
+}
+
+/// Queues the particles that arrived in the pool since the last step and forecasts them in batches. New
+/// particles wait until half the time the first of them can wait has passed; then the queue is forecast
+/// on another thread while the steps go on, from the step the first may meet something, and scheduled in
+/// that step. Particles shed by cohesion failure or at the end of a forecast, and a queue that is due,
+/// are forecast at once, in parallel jobs. Runs in [`crate::ShotcreteSystems::Integrate`] instead of
+/// integration.
+pub fn plan_flights(
+    settings: Res<SimulationSettings>,
+    clock: Res<SimulationClock>,
+    gravity: Res<Gravity>,
+    index: Res<SurfaceIndex>,
+    mut forecast: ResMut<Forecast>,
+    mut pool: ResMut<ParticlePool>,
+) {
+    let forecast = &mut *forecast;
+    let now = clock.steps;
+    let dt = settings.dt_s;
+    let arrivals = std::mem::take(&mut pool.arrivals);
+    if forecast.queue.is_empty() {
+        forecast.queue_since = now;
+    }
+    // This step's new particles: due at the last step before which none can reach anything, from the
+    // boxes around their positions and velocities (with a step to spare on each side for rounding).
+    let mut at = Aabb { min: DVec3::INFINITY, max: DVec3::NEG_INFINITY };
+    let mut velocity = at;
+    let mut new_ones = 0;
+    for &id in &arrivals {
+        let i = pool.slot(id);
+        if i >= pool.first_new {
+            let tau = pool.new_step_time[i - pool.first_new];
+            forecast.queue.push(queued(&pool, i, Some((now, tau))));
+            (at.min, at.max) = (at.min.min(pool.position[i]), at.max.max(pool.position[i]));
+            (velocity.min, velocity.max) = (velocity.min.min(pool.velocity[i]), velocity.max.max(pool.velocity[i]));
+            new_ones += 1;
+        } else {
+            forecast.urgent.push(queued(&pool, i, None));
+        }
+    }
+    if new_ones > 0 {
+        let bounds = settings.bounds.map(|b| (DVec3::from(b.min), DVec3::from(b.max)));
+        let lead = index.clearance_time(at, velocity, gravity.0, bounds);
+        let lead_steps = (lead.min(settings.max_lifetime_s) / dt).floor();
+        let wait = if lead_steps >= 2.0 { (lead_steps as u64 - 2).min(forecast.horizon() as u64 - 1) } else { 0 };
+        forecast.queue_due = forecast.queue_due.min(now + wait);
+    }
+    pool.arrivals = arrivals;
+    pool.arrivals.clear();
+    let mut urgent = std::mem::take(&mut forecast.urgent);
+    if !urgent.is_empty() {
+        forecast.forecast_now(&mut urgent, now, settings.parallel);
+    }
+    forecast.urgent = urgent;
+    if forecast.pending.as_ref().is_some_and(|p| p.due <= now) {
+        forecast.join_pending_now();
+    }
+    if forecast.queue.is_empty() {
+        return;
+    }
+    let mut queue = std::mem::take(&mut forecast.queue);
+    if forecast.queue_due <= now {
+        // Due now: after the batch before it, so that the calendar keeps the order of the queue.
+        forecast.join_pending_now();
+        forecast.forecast_now(&mut queue, now, settings.parallel);
+        forecast.queue_due = u64::MAX;
+    } else if forecast.pending.is_none() && now >= forecast.queue_since + (forecast.queue_due - forecast.queue_since) / 2
+    {
+        let due = forecast.queue_due;
+        let scene = forecast.scene.clone().expect("a scene while forecasting");
+        let times = forecast.times.window()[(due - now) as usize..].to_vec();
+        let batch = std::mem::take(&mut queue);
+        forecast.count(batch.len());
+        let pending = if settings.parallel {
+            let pool = bevy::tasks::ComputeTaskPool::get_or_init(bevy::tasks::TaskPool::default);
+            PendingBatch::Running(pool.spawn(async move { sorted_by_step(scene.forecast(&times, due, &batch)) }))
+        } else {
+            PendingBatch::Done(sorted_by_step(scene.forecast(&times, due, &batch)))
+        };
+        forecast.pending = Some(Pending { due, batch: pending });
+        forecast.queue_due = u64::MAX;
+    }
+    forecast.queue = queue;
+}
+
+impl Forecast {
+    /// Waits for the pending batch, if any, and schedules it.
+    fn join_pending_now(&mut self) {
+        if let Some(Pending { batch, .. }) = self.pending.take() {
+            let happenings = match batch {
+                PendingBatch::Running(task) => bevy::tasks::block_on(task),
+                PendingBatch::Done(h) => h,
+            };
+            self.schedule(happenings);
+        }
+    }
+}
+
+/// Applies what the calendar holds for this step. Runs in [`crate::ShotcreteSystems::Collide`] instead of
+/// collision.
+pub fn apply_forecast(
+    settings: Res<SimulationSettings>,
+    clock: Res<SimulationClock>,
+    index: Res<SurfaceIndex>,
+    mut forecast: ResMut<Forecast>,
+    mut pool: ResMut<ParticlePool>,
+    mut pending: ResMut<PendingDeposits>,
+    mut ledger: ResMut<MassLedger>,
+) {
+    let (forecast, pool, pending) = (&mut *forecast, &mut *pool, &mut *pending);
+    pending.rebounds.clear();
+    pending.rebounds.resize(index.surfaces.len(), 0);
+    pool.retiring.clear();
+    let now = clock.steps;
+    let t_end = clock.time_s + settings.dt_s;
+    for scheduled in &mut forecast.calendar {
+        while let Some(&(step, planned)) = scheduled.happenings.get(scheduled.next) {
+            // None is ever late (tested); should one be, it is applied now rather than lost.
+            debug_assert!(step >= now, "a happening was left behind");
+            if step > now {
+                break;
+            }
+            scheduled.next += 1;
+            let i = pool.slot(planned.id);
+            match planned.happening {
+                Happening::Rebound { surface } => {
+                    pending.rebounds[surface as usize] += 1;
+                    ledger.rebound_events += 1;
+                }
+                Happening::Moved { position, velocity, rng } => {
+                    (pool.position[i], pool.velocity[i], pool.anchor_time_s[i], pool.rng[i]) =
+                        (position, velocity, t_end, rng);
+                }
+                Happening::Adhered { surface, uv, front } => {
+                    pending.deposits.push(Deposit { surface, uv, mass_kg: pool.mass[i], front });
+                    pool.fate[i] = Fate::Adhered;
+                    pool.retiring.push(i as u32);
+                }
+                Happening::Retired { fate, non_finite } => {
+                    ledger.faults.particles_non_finite += u64::from(non_finite);
+                    pool.fate[i] = fate;
+                    pool.retiring.push(i as u32);
+                }
+                Happening::Continue { safe_until_s } => {
+                    pool.safe_until_s[i] = safe_until_s;
+                    forecast.urgent.push(queued(pool, i, None));
+                }
+            }
+        }
+    }
+    forecast.calendar.retain(|s| s.next < s.happenings.len());
+    pool.retiring.sort_unstable();
+    forecast.times.advance(settings.dt_s);
+    forecast.base_step += 1;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn step_times_are_the_clocks_sums() {
+        let dt = 0.001;
+        let mut times = StepTimes::new(0.25, dt, 8);
+        let mut clock = 0.25;
+        for step in 0..100 {
+            let w = times.window();
+            assert_eq!(w.len(), 9);
+            assert_eq!(w[0], clock, "step {step}");
+            let mut t = clock;
+            for &x in &w[1..] {
+                t += dt;
+                assert_eq!(x, t);
+            }
+            times.advance(dt);
+            clock += dt;
+        }
+    }
+
+    #[test]
+    fn a_particle_wakes_in_the_first_step_that_ends_at_or_after_its_bound() {
+        let times: Vec<f64> = (0..=20).map(|k| k as f64 * 0.5).collect();
+        for &(from, safe, expected) in &[
+            (0, 0.7, 1),     // step 1 ends at 1.0
+            (0, 1.0, 1),     // ends exactly at the bound: tested
+            (0, 1.01, 2),
+            (3, 0.2, 4),     // already due: the next step
+            (0, 9.9, 19),
+            (0, 10.0, 19),
+            (0, 10.5, 20),   // past the window
+            (0, f64::INFINITY, 20),
+            (0, f64::NAN, 1),
+        ] {
+            assert_eq!(wake_step(&times, from, safe, 0.5), expected, "from {from}, safe {safe}");
+        }
+    }
+}
