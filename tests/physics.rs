@@ -291,6 +291,9 @@ fn skipping_provably_free_flight_changes_no_result() {
         let run = |skip: bool| {
             let mut scene = base.clone();
             scene.simulation.skip_free_flight = skip;
+            // Stepping with and without skipping; the forecast (which needs skipping) is compared with
+            // stepping in tests/forecast.rs.
+            scene.simulation.forecast = false;
             let mut app = simulated(&scene);
             let world = app.world_mut();
             let fields = heightfield_bits(world);
