@@ -272,15 +272,8 @@ pub fn collide_particles_with<O: ObstacleCaster + ?Sized>(world: CollisionWorld,
     pending.rebounds.clear();
     pending.rebounds.resize(index.surfaces.len(), 0);
     let dt = settings.dt_s;
-    let limits = ContactLimits {
-        max_impacts: settings.max_impacts_per_step.max(1),
-        rest_speed_m_s: settings.rest_speed_m_s,
-        test: settings.collision_test,
-    };
-    let (lo, hi) = match settings.bounds {
-        Some(b) => (DVec3::from(b.min), DVec3::from(b.max)),
-        None => (DVec3::NEG_INFINITY, DVec3::INFINITY),
-    };
+    let limits = settings.contact_limits();
+    let (lo, hi) = settings.bounds_box().unwrap_or((DVec3::NEG_INFINITY, DVec3::INFINITY));
     let max_age = settings.max_lifetime_s;
     let t_end = clock.time_s + settings.dt_s;
     let can_skip = settings.skip_free_flight && flight.velocity_change_is_bounded_by_gravity();

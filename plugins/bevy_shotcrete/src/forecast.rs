@@ -22,9 +22,10 @@
 //!
 //! # Batches
 //! A new particle is not forecast at once: it waits in a queue until the last step before which it cannot
-//! reach any surface's box or leave the bounds at its speed plus gravity's pull
-//! ([`SurfaceIndex::clearance_time`]), and the whole queue is forecast when the first of them is due (at a
-//! metre's stand-off, some 25 steps of emission in one batch). Particles shed by cohesion failure, and
+//! reach any surface's box or leave the bounds (per axis, at the fastest velocity component toward it plus
+//! gravity: [`SurfaceIndex::clearance_time`], one bound for a step's new particles). Once half that wait
+//! has passed for the first of them, the queue is forecast on another thread while the steps go on, and
+//! scheduled in the step its first particle may meet something. Particles shed by cohesion failure, and
 //! flights that run past the calendar's end ([`MAX_HORIZON_STEPS`]), are forecast at the next step.
 //!
 //! # When it runs
@@ -41,8 +42,8 @@ use bevy::ecs::prelude::*;
 use bevy::math::{DVec2, DVec3};
 
 use crate::broad_phase::Foresight;
-use crate::geometry::Aabb;
 use crate::collision::{Contact, ContactLimits, Deposit, PendingDeposits, StepOutcome, resolve_step};
+use crate::geometry::Aabb;
 use crate::integrator::{Drag, Flight, Gravity, Integrator, ballistic};
 use crate::ledger::MassLedger;
 use crate::obstacle::{NoObstacles, ObstacleSet};
@@ -187,7 +188,13 @@ impl Forecast {
     }
 
     /// Starts forecasting at the clock's step: every particle in the pool is forecast at once.
-    fn start(&mut self, clock: &SimulationClock, settings: &SimulationSettings, scene: ForecastScene, pool: &mut ParticlePool) {
+    fn start(
+        &mut self,
+        clock: &SimulationClock,
+        settings: &SimulationSettings,
+        scene: ForecastScene,
+        pool: &mut ParticlePool,
+    ) {
         let lifetime_steps = (settings.max_lifetime_s / settings.dt_s).ceil();
         let horizon = if lifetime_steps.is_finite() && lifetime_steps >= 0.0 {
             (lifetime_steps as usize).saturating_add(2).clamp(64, MAX_HORIZON_STEPS)
@@ -213,8 +220,7 @@ impl Forecast {
     fn forecast_now(&mut self, queue: &mut Vec<Queued>, now: u64, parallel: bool) {
         let scene = self.scene.clone().expect("a scene while forecasting");
         let times = self.times.window();
-        let jobs: Vec<_> =
-            queue.chunks(FORECAST_CHUNK).map(|chunk| || scene.forecast(times, now, chunk)).collect();
+        let jobs: Vec<_> = queue.chunks(FORECAST_CHUNK).map(|chunk| || scene.forecast(times, now, chunk)).collect();
         let mut happenings = Vec::new();
         for part in crate::parallel::run_in_order(jobs, parallel) {
             happenings.extend(part);
@@ -232,6 +238,17 @@ impl Forecast {
     fn schedule(&mut self, happenings: Vec<(u64, Planned)>) {
         if !happenings.is_empty() {
             self.calendar.push(Scheduled { happenings, next: 0 });
+        }
+    }
+
+    /// Waits for the pending batch, if any, and schedules it.
+    fn join_pending(&mut self) {
+        if let Some(Pending { batch, .. }) = self.pending.take() {
+            let happenings = match batch {
+                PendingBatch::Running(task) => bevy::tasks::block_on(task),
+                PendingBatch::Done(h) => h,
+            };
+            self.schedule(happenings);
         }
     }
 }
@@ -319,7 +336,6 @@ pub fn decide_forecast(
 pub struct ForecastContext<'a> {
     pub flight: Flight,
     pub index: &'a SurfaceIndex,
-    pub obstacles: &'a ObstacleSet,
     pub limits: ContactLimits,
     pub bounds: Option<(DVec3, DVec3)>,
     pub max_age_s: f64,
@@ -347,6 +363,7 @@ pub struct Flyer {
 /// The first step from `from + 1` on (offsets into `times`) in which a particle safe until `safe` is
 /// tested: the first whose end is not before `safe` (as `!(safe > t_end)`, so a NaN wakes at once).
 /// `times.len() - 1` (the window's end) if none.
+#[allow(clippy::neg_cmp_op_on_partial_ord)]
 fn wake_step(times: &[f64], from: usize, safe: f64, dt: f64) -> usize {
     let horizon = times.len() - 1;
     let estimate = (safe - times[from + 1]) / dt;
@@ -369,7 +386,9 @@ fn wake_step(times: &[f64], from: usize, safe: f64, dt: f64) -> usize {
 /// `ctx.times` until it adheres or retires or the window ends; `record(step, happening)` is told what
 /// happens, in order.
 pub fn forecast_flight(ctx: &ForecastContext, flyer: Flyer, mut record: impl FnMut(usize, Happening)) {
-    let ForecastContext { flight, index, obstacles, limits, bounds, max_age_s, dt_s: dt, times } = *ctx;
+    let ForecastContext { flight, index, limits, bounds, max_age_s, dt_s: dt, times } = *ctx;
+    // Scenes with obstacles are not forecast.
+    static NO_OBSTACLES: ObstacleSet = ObstacleSet { obstacles: Vec::new(), reach: Vec::new(), lifetime_reach: None };
     let g = flight.gravity;
     let foresight = Foresight::Parabola { dt_s: dt };
     let (lo, hi) = bounds.unwrap_or((DVec3::NEG_INFINITY, DVec3::INFINITY));
@@ -407,7 +426,20 @@ pub fn forecast_flight(ctx: &ForecastContext, flyer: Flyer, mut record: impl FnM
                 rebounded = true;
             };
             let no_layer = |_: u32, _: DVec2| 0.0;
-            resolve_step(&flight, index, (&NoObstacles, obstacles), p0, v0, p1, v1, tau, &mut rng, limits, no_layer, on_rebound)
+            resolve_step(
+                &flight,
+                index,
+                (&NoObstacles, &NO_OBSTACLES),
+                p0,
+                v0,
+                p1,
+                v1,
+                tau,
+                &mut rng,
+                limits,
+                no_layer,
+                on_rebound,
+            )
         };
         if step.adhered.is_some() || rebounded {
             (position, velocity, anchor_s) = (step.position, step.velocity, t_end);
@@ -458,12 +490,8 @@ impl ForecastScene {
         Self {
             flight: Flight { integrator: settings.integrator, gravity, drag: settings.drag },
             index: std::sync::Arc::new(index.clone()),
-            limits: ContactLimits {
-                max_impacts: settings.max_impacts_per_step.max(1),
-                rest_speed_m_s: settings.rest_speed_m_s,
-                test: settings.collision_test,
-            },
-            bounds: settings.bounds.map(|b| (DVec3::from(b.min), DVec3::from(b.max))),
+            limits: settings.contact_limits(),
+            bounds: settings.bounds_box(),
             max_age_s: settings.max_lifetime_s,
             dt_s: settings.dt_s,
         }
@@ -472,11 +500,9 @@ impl ForecastScene {
     /// Forecasts `queue` over the steps `times` starts, the first being step `from`: the happenings, by
     /// step, in queue order.
     fn forecast(&self, times: &[f64], from: u64, queue: &[Queued]) -> Vec<(u64, Planned)> {
-        static NO_OBSTACLES: ObstacleSet = ObstacleSet { obstacles: Vec::new(), reach: Vec::new(), lifetime_reach: None };
         let ctx = ForecastContext {
             flight: self.flight,
             index: &self.index,
-            obstacles: &NO_OBSTACLES,
             limits: self.limits,
             bounds: self.bounds,
             max_age_s: self.max_age_s,
@@ -558,7 +584,7 @@ pub fn plan_flights(
         }
     }
     if new_ones > 0 {
-        let bounds = settings.bounds.map(|b| (DVec3::from(b.min), DVec3::from(b.max)));
+        let bounds = settings.bounds_box();
         let lead = index.clearance_time(at, velocity, gravity.0, bounds);
         let lead_steps = (lead.min(settings.max_lifetime_s) / dt).floor();
         let wait = if lead_steps >= 2.0 { (lead_steps as u64 - 2).min(forecast.horizon() as u64 - 1) } else { 0 };
@@ -572,7 +598,7 @@ pub fn plan_flights(
     }
     forecast.urgent = urgent;
     if forecast.pending.as_ref().is_some_and(|p| p.due <= now) {
-        forecast.join_pending_now();
+        forecast.join_pending();
     }
     if forecast.queue.is_empty() {
         return;
@@ -580,10 +606,11 @@ pub fn plan_flights(
     let mut queue = std::mem::take(&mut forecast.queue);
     if forecast.queue_due <= now {
         // Due now: after the batch before it, so that the calendar keeps the order of the queue.
-        forecast.join_pending_now();
+        forecast.join_pending();
         forecast.forecast_now(&mut queue, now, settings.parallel);
         forecast.queue_due = u64::MAX;
-    } else if forecast.pending.is_none() && now >= forecast.queue_since + (forecast.queue_due - forecast.queue_since) / 2
+    } else if forecast.pending.is_none()
+        && now >= forecast.queue_since + (forecast.queue_due - forecast.queue_since) / 2
     {
         let due = forecast.queue_due;
         let scene = forecast.scene.clone().expect("a scene while forecasting");
@@ -600,19 +627,6 @@ pub fn plan_flights(
         forecast.queue_due = u64::MAX;
     }
     forecast.queue = queue;
-}
-
-impl Forecast {
-    /// Waits for the pending batch, if any, and schedules it.
-    fn join_pending_now(&mut self) {
-        if let Some(Pending { batch, .. }) = self.pending.take() {
-            let happenings = match batch {
-                PendingBatch::Running(task) => bevy::tasks::block_on(task),
-                PendingBatch::Done(h) => h,
-            };
-            self.schedule(happenings);
-        }
-    }
 }
 
 /// Applies what the calendar holds for this step. Runs in [`crate::ShotcreteSystems::Collide`] instead of
@@ -700,13 +714,13 @@ mod tests {
     fn a_particle_wakes_in_the_first_step_that_ends_at_or_after_its_bound() {
         let times: Vec<f64> = (0..=20).map(|k| k as f64 * 0.5).collect();
         for &(from, safe, expected) in &[
-            (0, 0.7, 1),     // step 1 ends at 1.0
-            (0, 1.0, 1),     // ends exactly at the bound: tested
+            (0, 0.7, 1), // step 1 ends at 1.0
+            (0, 1.0, 1), // ends exactly at the bound: tested
             (0, 1.01, 2),
-            (3, 0.2, 4),     // already due: the next step
+            (3, 0.2, 4), // already due: the next step
             (0, 9.9, 19),
             (0, 10.0, 19),
-            (0, 10.5, 20),   // past the window
+            (0, 10.5, 20), // past the window
             (0, f64::INFINITY, 20),
             (0, f64::NAN, 1),
         ] {

@@ -166,7 +166,7 @@ pub fn integrate_particles(
     }
     let first_new = pool.first_new.min(pool.len());
     let anchored = (flight.integrator, flight.drag) == (Integrator::Analytic, Drag::None);
-    let bounds = settings.bounds.map(|b| (DVec3::from(b.min), DVec3::from(b.max)));
+    let bounds = settings.bounds_box();
     for i in first_new..pool.len() {
         if can_skip && anchored {
             // A new particle's flight is bounded from where it leaves the nozzle: one that provably

@@ -120,6 +120,20 @@ impl Default for SimulationSettings {
 }
 
 impl SimulationSettings {
+    /// The bounds' corners, if there are bounds.
+    pub fn bounds_box(&self) -> Option<(bevy::math::DVec3, bevy::math::DVec3)> {
+        self.bounds.map(|b| (b.min.into(), b.max.into()))
+    }
+
+    /// What ends an impact in adhesion whatever the rebound draw.
+    pub fn contact_limits(&self) -> crate::collision::ContactLimits {
+        crate::collision::ContactLimits {
+            max_impacts: self.max_impacts_per_step.max(1),
+            rest_speed_m_s: self.rest_speed_m_s,
+            test: self.collision_test,
+        }
+    }
+
     /// Whole steps in the duration.
     pub fn step_count(&self) -> u64 {
         (self.duration_s / self.dt_s).round().max(0.0) as u64

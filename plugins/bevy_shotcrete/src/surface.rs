@@ -341,12 +341,8 @@ impl SurfaceIndex {
             }
         }
         const FEW_CYLINDERS: usize = 8;
-        self.clearance_boxes = self
-            .surfaces
-            .iter()
-            .filter(|s| matches!(s.shape, PlacedShape::Rectangle { .. }))
-            .map(|s| s.aabb)
-            .collect();
+        self.clearance_boxes =
+            self.surfaces.iter().filter(|s| matches!(s.shape, PlacedShape::Rectangle { .. })).map(|s| s.aabb).collect();
         self.clearance_shells.clear();
         if cylinders.len() <= FEW_CYLINDERS {
             self.clearance_shells.extend(cylinders.iter().map(|c| (c.aabb, c.origin, c.axis, c.radius)));

@@ -58,8 +58,7 @@ pub struct RapierCollisionPlugin;
 
 impl bevy::app::Plugin for RapierCollisionPlugin {
     fn build(&self, app: &mut bevy::app::App) {
-        app.insert_resource(ObstacleBackend)
-            .add_systems(
+        app.insert_resource(ObstacleBackend).add_systems(
             ShotcreteSchedule,
             collide_with_rapier.in_set(ShotcreteSystems::Collide).run_if(bevy_shotcrete::forecast::step_by_step),
         );
