@@ -193,16 +193,31 @@ pub fn resolve_step<O: ObstacleCaster + ?Sized>(
         impacts += 1;
         let t_hit = t * tau;
         let (_, v_hit) = flight.advance(p, v, t_hit);
-        let angle = impact_angle_deg(v_hit, normal);
-        let p_rebound = match (material.cushion, contact) {
-            (Some(_), Contact::Surface { surface, uv, .. }) => {
-                material.rebound_probability_on(angle, thickness_at(surface, uv))
-            }
-            _ => material.rebound_probability(angle),
-        };
         let draw = rng.next_f64();
         let resting = v_hit.dot(normal).abs() < limits.rest_speed_m_s;
-        if impacts >= limits.max_impacts || resting || draw >= p_rebound {
+        let rebounds = || {
+            let angle = impact_angle_deg(v_hit, normal);
+            let p_rebound = match (material.cushion, contact) {
+                (Some(_), Contact::Surface { surface, uv, .. }) => {
+                    material.rebound_probability_on(angle, thickness_at(surface, uv))
+                }
+                _ => material.rebound_probability(angle),
+            };
+            // Written as the complement of adhering (`draw >= p`), as the test has always been.
+            #[allow(clippy::neg_cmp_op_on_partial_ord)]
+            let rebounds = !(draw >= p_rebound);
+            rebounds
+        };
+        // On a surface the cosine of the angle mostly settles it (the same answer, without the angle).
+        let settled = match contact {
+            Contact::Surface { surface, .. } => {
+                let speed = v_hit.length();
+                let cos_angle = if speed == 0.0 { 1.0 } else { (v_hit.dot(normal).abs() / speed).clamp(0.0, 1.0) };
+                material.rebound_settled(&index.surfaces[surface as usize].rebound_cosines, cos_angle, draw)
+            }
+            Contact::Obstacle { .. } => None,
+        };
+        if impacts >= limits.max_impacts || resting || !settled.unwrap_or_else(rebounds) {
             return StepOutcome { position: point, velocity: v_hit, adhered: Some(contact) };
         }
         on_rebound(contact, v_hit.length());

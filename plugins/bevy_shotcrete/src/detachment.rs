@@ -24,14 +24,16 @@
 //! failure the paper describes.
 //!
 //! # Cost
-//! Deposition records the box of cells changed since the last scan ([`Heightfield::dirty`]); a scan looks
-//! for seeds only in that box grown by one cell, every `detachment_interval_s` of simulated time.
+//! Deposition records which tiles of 16 x 16 cells changed since the last scan
+//! ([`Heightfield::dirty_tiles`]); a scan, every `detachment_interval_s` of simulated time, looks for seeds
+//! only within one cell of those tiles, and not at all in a tile whose highest cell stands no more than
+//! h_max above the lowest of its neighbours (two vectorised passes instead of the per-cell test).
 
 use bevy::ecs::prelude::*;
 use bevy::math::{DVec2, DVec3};
 
 use crate::geometry::{CONTACT_OFFSET, PlacedShape};
-use crate::heightfield::Heightfield;
+use crate::heightfield::{DIRTY_TILE, Heightfield};
 use crate::integrator::Gravity;
 use crate::ledger::MassLedger;
 use crate::particles::{NewParticle, ParticlePool};
@@ -66,9 +68,90 @@ pub struct SeedFill {
     marks: Vec<u32>,
     generation: u32,
     stack: Vec<usize>,
+    /// Tiles of the dirty box to look in (scratch of [`SeedFill::rows_to_scan`]).
+    tiles: Vec<bool>,
+    rows: Vec<(usize, usize, usize)>,
 }
 
 impl SeedFill {
+    /// The row pieces (`(j, i0, i1)`, row-major, for [`SeedFill::find_in_rows`]) a scan of `hf` must look
+    /// for seeds in: the cells within one cell of a tile changed since the last scan (a cell can only have
+    /// started to seed if it or a neighbour changed), less the tiles where no cell can seed because the
+    /// highest of those cells stands no more than the lowest criterion of their columns (`h_max_col`)
+    /// above the lowest of their neighbours. That test holds only while h_max cannot shrink
+    /// (`h_max_only_grows`, no negative hardening). Empty when nothing need be scanned.
+    pub fn rows_to_scan(
+        &mut self,
+        hf: &Heightfield,
+        h_max_col: &[f64],
+        h_max_only_grows: bool,
+    ) -> Vec<(usize, usize, usize)> {
+        let mut rows = std::mem::take(&mut self.rows);
+        rows.clear();
+        let Some((i0, j0, i1, j1)) = hf.dirty else { return rows };
+        let (nu, nv, h, t) = (hf.nu, hf.nv, &hf.thickness, DIRTY_TILE);
+        let (ti0, tj0, ti1, tj1) = (i0 / t, j0 / t, i1.min(nu - 1) / t, j1.min(nv - 1) / t);
+        let width = ti1 - ti0 + 1;
+        self.tiles.clear();
+        self.tiles.resize(width * (tj1 - tj0 + 1), false);
+        // A tile grown by `g` cells, clamped to the grid: `(i0, i1, j0, j1)`.
+        let grown = |ti: usize, tj: usize, g: usize| {
+            (
+                (ti * t).saturating_sub(g),
+                ((ti + 1) * t - 1 + g).min(nu - 1),
+                (tj * t).saturating_sub(g),
+                ((tj + 1) * t - 1 + g).min(nv - 1),
+            )
+        };
+        let fold = |(a0, a1, b0, b1): (usize, usize, usize, usize), init: f64, f: fn(f64, f64) -> f64| {
+            (b0..=b1).fold(init, |acc, j| h[j * nu + a0..=j * nu + a1].iter().copied().fold(acc, f))
+        };
+        let mut any = false;
+        for tj in tj0..=tj1 {
+            for ti in ti0..=ti1 {
+                if !hf.tile_is_dirty(ti, tj) {
+                    continue;
+                }
+                let look = grown(ti, tj, 1);
+                if h_max_only_grows {
+                    let limit = h_max_col[look.0..=look.1].iter().copied().fold(f64::INFINITY, f64::min);
+                    let peak = fold(look, f64::NEG_INFINITY, f64::max);
+                    let floor = fold(grown(ti, tj, 2), f64::INFINITY, f64::min);
+                    if peak - floor <= limit {
+                        continue;
+                    }
+                }
+                self.tiles[(tj - tj0) * width + ti - ti0] = true;
+                any = true;
+            }
+        }
+        if !any {
+            return rows;
+        }
+        for j in (tj0 * t).saturating_sub(1)..=((tj1 + 1) * t).min(nv - 1) {
+            // The tile rows whose tiles, grown by one, hold row j.
+            let (r0, r1) = ((j.saturating_sub(1) / t).max(tj0), ((j + 1) / t).min(tj1));
+            if r0 > r1 {
+                continue;
+            }
+            let active = |ti: usize| (r0..=r1).any(|r| self.tiles[(r - tj0) * width + ti - ti0]);
+            let mut ti = ti0;
+            while ti <= ti1 {
+                if !active(ti) {
+                    ti += 1;
+                    continue;
+                }
+                let first = ti;
+                while ti < ti1 && active(ti + 1) {
+                    ti += 1;
+                }
+                rows.push((j, grown(first, 0, 1).0, grown(ti, 0, 1).1));
+                ti += 1;
+            }
+        }
+        rows
+    }
+
     /// Finds the failing regions whose seeds lie in `window` = `(i0, j0, i1, j1)` (inclusive) of the
     /// `nu x nv` grid `h`. `h_max(c)` gives the criterion at cell `c`. `h` is not changed.
     pub fn find(
@@ -77,6 +160,22 @@ impl SeedFill {
         nu: usize,
         nv: usize,
         window: (usize, usize, usize, usize),
+        h_max: impl Fn(usize) -> f64,
+    ) -> Vec<Failure> {
+        let (i0, j0, i1, j1) = window;
+        let rows = (j0..=j1.min(nv.saturating_sub(1))).map(|j| (j, i0, i1));
+        self.find_in_rows(h, nu, nv, rows, h_max)
+    }
+
+    /// As [`SeedFill::find`], with the seeds looked for in row pieces `(j, i0, i1)` (cells `i0..=i1` of
+    /// row `j`), given in row-major order without overlap: the same regions, in the same order, as one
+    /// window over them all where no seed lies outside the pieces.
+    pub fn find_in_rows(
+        &mut self,
+        h: &[f64],
+        nu: usize,
+        nv: usize,
+        rows: impl IntoIterator<Item = (usize, usize, usize)>,
         h_max: impl Fn(usize) -> f64,
     ) -> Vec<Failure> {
         assert_eq!(h.len(), nu * nv, "grid size");
@@ -93,9 +192,8 @@ impl SeedFill {
                 .into_iter()
                 .flatten()
         };
-        let (i0, j0, i1, j1) = window;
         let mut failures = Vec::new();
-        for j in j0..=j1.min(nv - 1) {
+        for (j, i0, i1) in rows {
             for i in i0..=i1.min(nu - 1) {
                 let c = j * nu + i;
                 if in_region_this_scan(self.marks[c]) {
@@ -185,13 +283,14 @@ pub fn detach_layers(
     for (k, indexed) in index.surfaces.iter().enumerate() {
         let Ok((surface, mut hf, mut tally, mut fill)) = surfaces.get_mut(indexed.entity) else { continue };
         let Some(cohesion) = surface.material.cohesion else {
-            hf.dirty = None;
+            hf.clear_dirty();
             continue;
         };
         hf.track_deposit_time = cohesion.hardening_per_s > 0.0;
-        let Some((i0, j0, i1, j1)) = hf.dirty.take() else { continue };
+        if hf.dirty.is_none() {
+            continue;
+        }
         let (nu, nv) = (hf.nu, hf.nv);
-        let window = (i0.saturating_sub(1), j0.saturating_sub(1), (i1 + 1).min(nu - 1), (j1 + 1).min(nv - 1));
         let side = if tally.layer_on_front() { 1.0 } else { -1.0 };
         // h_max per column: constant on a plane, by angle on a cylinder.
         let h_max_col: Vec<f64> = match &indexed.shape {
@@ -205,24 +304,13 @@ pub fn detach_layers(
                 })
                 .collect(),
         };
-        // No cell seeds a failure unless it stands more than h_max above its lowest neighbour, so not
-        // unless the window's highest cell stands that far above the lowest cell of the window grown by
-        // one (which holds every neighbour); h_max only grows with hardening. Then the seed fill is not
-        // needed: two vectorised passes instead.
-        let lowest_limit = h_max_col.iter().copied().fold(f64::INFINITY, f64::min);
-        let (mut peak, mut floor) = (f64::NEG_INFINITY, f64::INFINITY);
-        for j in window.1..=window.3 {
-            peak = hf.thickness[j * nu + window.0..=j * nu + window.2].iter().copied().fold(peak, f64::max);
-        }
-        let (gi0, gi1) = (window.0.saturating_sub(1), (window.2 + 1).min(nu - 1));
-        for j in window.1.saturating_sub(1)..=(window.3 + 1).min(nv - 1) {
-            floor = hf.thickness[j * nu + gi0..=j * nu + gi1].iter().copied().fold(floor, f64::min);
-        }
-        if cohesion.hardening_per_s >= 0.0 && peak - floor <= lowest_limit {
+        let rows = fill.rows_to_scan(&hf, &h_max_col, cohesion.hardening_per_s >= 0.0);
+        hf.clear_dirty();
+        if rows.is_empty() {
             continue;
         }
         let hf_ref = &*hf;
-        let failures = fill.find(&hf_ref.thickness, nu, nv, window, |c| {
+        let failures = fill.find_in_rows(&hf_ref.thickness, nu, nv, rows.iter().copied(), |c| {
             let base = h_max_col[c % nu];
             if hf_ref.track_deposit_time && !hf_ref.deposit_time.is_empty() {
                 base * (1.0 + cohesion.hardening_per_s * (now - hf_ref.deposit_time[c] as f64).max(0.0))
@@ -230,6 +318,7 @@ pub fn detach_layers(
                 base
             }
         });
+        fill.rows = rows;
         let area = hf.cell_area();
         let density = surface.material.density_kg_m3;
         for failure in failures {
@@ -388,6 +477,46 @@ mod tests {
             }
             for (&c, &cut) in r.cells.iter().zip(&r.removed) {
                 assert!(cut <= h[c] + 1e-15 && cut >= 0.0);
+            }
+        }
+    }
+
+    #[test]
+    fn a_scan_of_the_changed_tiles_finds_what_a_scan_of_the_whole_changed_box_finds() {
+        use crate::heightfield::Splat;
+        let mut state = 11u64;
+        let mut next = || {
+            state = mix64(state);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for round in 0..40 {
+            // A 100 x 70 layer with gentle waves (no seeds), then lumps deposited here and there.
+            let mut hf = Heightfield::new(DVec2::new(1.0, 0.7), 0.01);
+            for (c, h) in hf.thickness.iter_mut().enumerate() {
+                *h = 0.02 + 0.002 * ((c % 100) as f64 / 7.0).sin() * ((c / 100) as f64 / 5.0).cos();
+            }
+            let lumps = 1 + round % 6;
+            for _ in 0..lumps {
+                let uv = DVec2::new(next(), next() * 0.7);
+                let size = 1e-6 * (0.5 + 2.0 * next());
+                for _ in 0..20 {
+                    let jitter = DVec2::new(next() - 0.5, next() - 0.5) * 0.03;
+                    hf.deposit(uv + jitter, size, Splat::Bilinear, 0.0);
+                }
+            }
+            let h_max_col = vec![0.004 + 0.004 * next(); hf.nu];
+            let (i0, j0, i1, j1) = hf.dirty.expect("deposits mark cells");
+            let whole = (i0.saturating_sub(1), j0.saturating_sub(1), (i1 + 1).min(hf.nu - 1), (j1 + 1).min(hf.nv - 1));
+            let limit = |c: usize| h_max_col[c % hf.nu];
+            let expected = SeedFill::default().find(&hf.thickness, hf.nu, hf.nv, whole, limit);
+            let mut fill = SeedFill::default();
+            let rows = fill.rows_to_scan(&hf, &h_max_col, true);
+            let found = fill.find_in_rows(&hf.thickness, hf.nu, hf.nv, rows.iter().copied(), limit);
+            assert_eq!(found, expected, "round {round}");
+            let cells: usize = rows.iter().map(|&(_, a, b)| b - a + 1).sum();
+            assert!(cells < hf.nu * hf.nv, "round {round}: the scan is narrower than the grid");
+            if round == 0 {
+                assert!(!expected.is_empty(), "the test has failures to find");
             }
         }
     }

@@ -271,10 +271,32 @@ fn queued(pool: &ParticlePool, i: usize, emitted: Option<(u64, f64)>) -> Queued 
     }
 }
 
-/// Happenings by step, each step's in the order given (a stable sort).
-fn sorted_by_step(mut happenings: Vec<(u64, Planned)>) -> Vec<(u64, Planned)> {
-    happenings.sort_by_key(|&(step, _)| step);
-    happenings
+/// Happenings by step, each step's in the order given: a counting sort over the steps the batch spans
+/// (at most the calendar's reach), stable like a merge sort but in two passes.
+fn sorted_by_step(happenings: Vec<(u64, Planned)>) -> Vec<(u64, Planned)> {
+    let Some(first) = happenings.iter().map(|&(step, _)| step).min() else { return happenings };
+    let last = happenings.iter().map(|&(step, _)| step).max().unwrap_or(first);
+    let span = (last - first) as usize + 1;
+    if span > 4 * happenings.len() + 64 {
+        // Sparse (a batch of a few far-flung flights): a comparison sort does less.
+        let mut happenings = happenings;
+        happenings.sort_by_key(|&(step, _)| step);
+        return happenings;
+    }
+    let mut start = vec![0usize; span + 1];
+    for &(step, _) in &happenings {
+        start[(step - first) as usize + 1] += 1;
+    }
+    for k in 1..=span {
+        start[k] += start[k - 1];
+    }
+    let mut sorted = happenings.clone();
+    for &entry in &happenings {
+        let slot = &mut start[(entry.0 - first) as usize];
+        sorted[*slot] = entry;
+        *slot += 1;
+    }
+    sorted
 }
 
 /// Run condition: the step-by-step integration and collision systems run (no forecast holds).
@@ -707,6 +729,23 @@ mod tests {
             }
             times.advance(dt);
             clock += dt;
+        }
+    }
+
+    #[test]
+    fn happenings_are_sorted_by_step_keeping_each_steps_order() {
+        let mut state = 7u64;
+        for (n, spread) in [(0usize, 1u64), (1, 1), (500, 40), (500, 100_000), (3000, 16_384)] {
+            let happenings: Vec<(u64, Planned)> = (0..n)
+                .map(|k| {
+                    state = crate::rng::mix64(state);
+                    let step = 1000 + state % spread;
+                    (step, Planned { id: k as u32, happening: Happening::Rebound { surface: 0 } })
+                })
+                .collect();
+            let mut expected = happenings.clone();
+            expected.sort_by_key(|&(step, _)| step);
+            assert_eq!(sorted_by_step(happenings), expected, "{n} happenings over {spread} steps");
         }
     }
 

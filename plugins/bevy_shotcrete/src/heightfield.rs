@@ -19,6 +19,9 @@ use bevy::ecs::prelude::*;
 use bevy::math::DVec2;
 use serde::{Deserialize, Serialize};
 
+/// Cells a side of the tiles in which changes since the last cohesion scan are tracked.
+pub const DIRTY_TILE: usize = 16;
+
 /// How an adhered particle's volume is spread over heightfield cells.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum Splat {
@@ -39,8 +42,13 @@ pub struct Heightfield {
     pub thickness: Vec<f64>,
     /// Adhered particles per cell.
     pub hits: Vec<u32>,
-    /// Cells changed since the last cohesion scan: `(i0, j0, i1, j1)` inclusive, `None` when none.
+    /// The box of the cells changed since the last cohesion scan: `(i0, j0, i1, j1)` inclusive, `None`
+    /// when none.
     pub dirty: Option<(usize, usize, usize, usize)>,
+    /// Which tiles of [`DIRTY_TILE`] x [`DIRTY_TILE`] cells hold a cell changed since the last cohesion
+    /// scan (one bit per tile, row-major; sized on first use). Rebound scatters deposits over the whole
+    /// surface, so the box soon covers most of it while the tiles stay few.
+    pub dirty_tiles: Vec<u64>,
     /// Simulation time of each cell's last deposit, kept only when `track_deposit_time` is set (for
     /// the setting accelerator); otherwise empty.
     pub deposit_time: Vec<f32>,
@@ -65,18 +73,49 @@ impl Heightfield {
             thickness: vec![0.0; nu * nv],
             hits: vec![0; nu * nv],
             dirty: None,
+            dirty_tiles: Vec::new(),
             deposit_time: Vec::new(),
             track_deposit_time: false,
         }
     }
 
-    /// Adds the cells `i0..=i1` x `j0..=j1` to the dirty box.
+    /// Marks the cells `i0..=i1` x `j0..=j1` (within the grid) as changed since the last cohesion scan.
     #[inline]
     pub fn mark_dirty(&mut self, i0: usize, j0: usize, i1: usize, j1: usize) {
         self.dirty = Some(match self.dirty {
             None => (i0, j0, i1, j1),
             Some((a, b, c, d)) => (a.min(i0), b.min(j0), c.max(i1), d.max(j1)),
         });
+        let (tiles_u, tiles_v) = self.dirty_tile_grid();
+        let words = (tiles_u * tiles_v).div_ceil(64);
+        if self.dirty_tiles.len() != words {
+            self.dirty_tiles = vec![0; words];
+        }
+        let clamp = |k: usize, n: usize| k.min(n - 1) / DIRTY_TILE;
+        for tj in clamp(j0, self.nv)..=clamp(j1, self.nv) {
+            for ti in clamp(i0, self.nu)..=clamp(i1, self.nu) {
+                let t = tj * tiles_u + ti;
+                self.dirty_tiles[t / 64] |= 1 << (t % 64);
+            }
+        }
+    }
+
+    /// Tiles along u and v ([`DIRTY_TILE`] cells a side; the last of a row or column may be short).
+    pub fn dirty_tile_grid(&self) -> (usize, usize) {
+        (self.nu.div_ceil(DIRTY_TILE), self.nv.div_ceil(DIRTY_TILE))
+    }
+
+    /// Whether tile `(ti, tj)` holds a cell changed since the last cohesion scan.
+    #[inline]
+    pub fn tile_is_dirty(&self, ti: usize, tj: usize) -> bool {
+        let t = tj * self.dirty_tile_grid().0 + ti;
+        self.dirty_tiles.get(t / 64).is_some_and(|w| w & (1 << (t % 64)) != 0)
+    }
+
+    /// Forgets the changes (a cohesion scan has looked at them).
+    pub fn clear_dirty(&mut self) {
+        self.dirty = None;
+        self.dirty_tiles.fill(0);
     }
 
     pub fn cell_area(&self) -> f64 {
@@ -176,6 +215,24 @@ mod tests {
             assert!((hf.volume() - 5e-4).abs() < 1e-18, "{splat:?}: {}", hf.volume());
             assert_eq!(hf.hits.iter().sum::<u32>(), 5);
         }
+    }
+
+    #[test]
+    fn deposits_mark_the_tiles_they_change_and_only_those() {
+        // 50 x 40 cells: 4 x 3 tiles, the last column and row short.
+        let mut hf = Heightfield::new(DVec2::new(5.0, 4.0), 0.1);
+        assert_eq!(hf.dirty_tile_grid(), (4, 3));
+        hf.deposit(DVec2::new(0.05, 0.05), 1e-4, Splat::Nearest, 0.0);
+        // A bilinear splat across the corner of four tiles (cells 15/16 along u and v).
+        hf.deposit(DVec2::new(1.6, 1.6), 1e-4, Splat::Bilinear, 0.0);
+        // The far corner, clamped to the grid.
+        hf.deposit(DVec2::new(4.99, 3.99), 1e-4, Splat::Bilinear, 0.0);
+        let dirty: Vec<(usize, usize)> =
+            (0..3).flat_map(|tj| (0..4).map(move |ti| (ti, tj))).filter(|&(ti, tj)| hf.tile_is_dirty(ti, tj)).collect();
+        assert_eq!(dirty, vec![(0, 0), (1, 0), (0, 1), (1, 1), (3, 2)]);
+        assert_eq!(hf.dirty, Some((0, 0, 49, 39)));
+        hf.clear_dirty();
+        assert!(hf.dirty.is_none() && (0..4).all(|ti| (0..3).all(|tj| !hf.tile_is_dirty(ti, tj))));
     }
 
     #[test]

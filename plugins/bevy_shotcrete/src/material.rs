@@ -38,6 +38,41 @@ impl ReboundCurve {
         pts[pts.len() - 1].1
     }
 
+    /// The cosines of the curve's angles, for [`ReboundCurve::settles`].
+    pub fn cosines(&self) -> Vec<f64> {
+        self.0.iter().map(|&(a, _)| a.to_radians().cos()).collect()
+    }
+
+    /// Whether a particle rebounds for a uniform draw `draw` (it does when the draw is below the
+    /// probability), where the draw settles that for an impact whose angle has cosine `cos_angle`
+    /// without working out the angle: the cosine places the angle between two of the curve's points
+    /// (compared with `cosines`, from [`ReboundCurve::cosines`], with a margin of 1e-9, far beyond the
+    /// rounding of either side), and the probability between them lies within the points' values; a draw
+    /// clear of those (by 1e-12, beyond the rounding of the interpolation) gives the answer the
+    /// probability would. `None` when the angle is needed. The arc cosine is the costliest part of an
+    /// impact, and the curves are flat enough that most draws do not need it.
+    pub fn settles(&self, cosines: &[f64], cos_angle: f64, draw: f64) -> Option<bool> {
+        const MARGIN: f64 = 1e-9;
+        let pts = &self.0;
+        if pts.is_empty() || cosines.len() != pts.len() {
+            return None;
+        }
+        // Points the angle surely lies above, then the first it surely lies below (a NaN: neither).
+        let above = cosines.iter().take_while(|&&c| cos_angle < c - MARGIN).count();
+        let below = above + cosines[above..].iter().take_while(|&&c| !(cos_angle > c + MARGIN)).count();
+        let (first, last) = (above.saturating_sub(1), below.min(pts.len() - 1));
+        let (lo, hi) = pts[first..=last]
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &(_, p)| (lo.min(p), hi.max(p)));
+        if draw >= hi + 1e-12 {
+            Some(false)
+        } else if draw < lo - 1e-12 {
+            Some(true)
+        } else {
+            None
+        }
+    }
+
     /// Why this table is not usable, if it is not.
     pub fn check(&self) -> Result<(), String> {
         if self.0.is_empty() {
@@ -154,6 +189,19 @@ impl SurfaceMaterial {
         }
     }
 
+    /// [`ReboundCurve::settles`] for this material on bare substrate: whether a uniform draw in [0, 1)
+    /// settles the rebound of an impact whose angle has cosine `cos_angle`, `cosines` being the curve's
+    /// ([`ReboundCurve::cosines`]). `None` when the angle is needed (and always with a cushion).
+    #[inline]
+    pub fn rebound_settled(&self, cosines: &[f64], cos_angle: f64, draw: f64) -> Option<bool> {
+        match (&self.rebound, &self.cushion) {
+            (_, Some(_)) => None,
+            (Rebound::Curve(curve), None) => curve.settles(cosines, cos_angle, draw),
+            // The probability is 0: every draw adheres.
+            (Rebound::AlwaysAdhere, None) => Some(false),
+        }
+    }
+
     /// The rebound probability at `angle_deg` where the layer is `thickness_m` thick.
     #[inline]
     pub fn rebound_probability_on(&self, angle_deg: f64, thickness_m: f64) -> f64 {
@@ -202,6 +250,51 @@ impl MaterialPreset {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_draw_settled_by_the_cosine_gives_what_the_probability_at_the_angle_gives() {
+        let mut state = 5u64;
+        let mut next = || {
+            state = crate::rng::mix64(state);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let odd = ReboundCurve(vec![(10.0, 0.5), (30.0, 0.1), (30.5, 0.9), (89.0, 0.2)]);
+        let preset_curve = |preset: MaterialPreset| match preset.material().rebound {
+            Rebound::Curve(curve) => curve,
+            Rebound::AlwaysAdhere => unreachable!("shotcrete rebounds"),
+        };
+        for (curve, preset) in
+            [(preset_curve(MaterialPreset::WetMix), true), (preset_curve(MaterialPreset::DryMix), true), (odd, false)]
+        {
+            let cosines = curve.cosines();
+            let (mut settled, mut cases) = (0, 0);
+            for k in 0..200_000 {
+                // Angles anywhere, and right at the curve's points (where the cosine comparison is closest).
+                let angle = if k % 4 == 0 {
+                    let (a, _) = curve.0[(k / 4) % curve.0.len()];
+                    (a + (next() - 0.5) * 1e-6).clamp(0.0, 90.0)
+                } else {
+                    90.0 * next()
+                };
+                let velocity = bevy::math::DVec3::new(angle.to_radians().sin(), 0.0, -angle.to_radians().cos()) * 30.0;
+                let normal = bevy::math::DVec3::Z;
+                let cos_angle = (velocity.dot(normal).abs() / velocity.length()).clamp(0.0, 1.0);
+                let exact_angle = crate::geometry::impact_angle_deg(velocity, normal);
+                let draw = next();
+                cases += 1;
+                if let Some(rebounds) = curve.settles(&cosines, cos_angle, draw) {
+                    settled += 1;
+                    assert_eq!(rebounds, draw < curve.probability(exact_angle), "{draw} at {exact_angle} deg");
+                }
+            }
+            if preset {
+                assert!(settled * 10 > cases * 7, "most draws are settled: {settled} of {cases}");
+            }
+            // A cosine that is not a number places the angle nowhere: only draws clear of the whole curve.
+            assert_eq!(curve.settles(&cosines, f64::NAN, 0.999), Some(false));
+            assert_eq!(curve.settles(&cosines, f64::NAN, 0.5), None);
+        }
+    }
 
     #[test]
     fn presets_parse_and_are_valid() {

@@ -78,6 +78,8 @@ pub struct ParticlePool {
     /// [`crate::forecast`], which drains it).
     pub record_arrivals: bool,
     pub arrivals: Vec<u32>,
+    /// Scratch of [`ParticlePool::remove_retiring`].
+    moves: Vec<(u32, u32)>,
 }
 
 impl ParticlePool {
@@ -103,6 +105,7 @@ impl ParticlePool {
             free_ids: Vec::new(),
             record_arrivals: false,
             arrivals: Vec::new(),
+            moves: Vec::new(),
         }
     }
 
@@ -202,21 +205,41 @@ impl ParticlePool {
     /// depends only on which particles went, so it is deterministic.
     pub fn remove_retiring(&mut self) {
         let retiring = std::mem::take(&mut self.retiring);
+        // The moves one swap-remove after another would make, highest index first (the particle moved in
+        // is never one that retires: every retiring index above has gone already), then applied array by
+        // array.
+        let mut moves = std::mem::take(&mut self.moves);
+        moves.clear();
+        let mut len = self.len();
         for &i in retiring.iter().rev() {
-            let i = i as usize;
-            self.position.swap_remove(i);
-            self.velocity.swap_remove(i);
-            self.mass.swap_remove(i);
-            self.birth_s.swap_remove(i);
-            self.rng.swap_remove(i);
-            self.fate.swap_remove(i);
-            self.safe_until_s.swap_remove(i);
-            self.anchor_time_s.swap_remove(i);
-            self.free_ids.push(self.id.swap_remove(i));
-            if let Some(&moved) = self.id.get(i) {
-                self.slot_of[moved as usize] = i as u32;
+            len -= 1;
+            self.free_ids.push(self.id[i as usize]);
+            if (i as usize) < len {
+                moves.push((i, len as u32));
             }
         }
+        fn apply<T: Copy>(v: &mut Vec<T>, moves: &[(u32, u32)], len: usize) {
+            for &(to, from) in moves {
+                v[to as usize] = v[from as usize];
+            }
+            v.truncate(len);
+        }
+        apply(&mut self.position, &moves, len);
+        apply(&mut self.velocity, &moves, len);
+        apply(&mut self.mass, &moves, len);
+        apply(&mut self.birth_s, &moves, len);
+        apply(&mut self.rng, &moves, len);
+        apply(&mut self.fate, &moves, len);
+        apply(&mut self.safe_until_s, &moves, len);
+        apply(&mut self.anchor_time_s, &moves, len);
+        apply(&mut self.id, &moves, len);
+        // A slot filled and emptied again (beyond the new length) has no particle to point to.
+        for &(to, _) in &moves {
+            if let Some(&id) = self.id.get(to as usize) {
+                self.slot_of[id as usize] = to;
+            }
+        }
+        self.moves = moves;
         // The end states are scratch of one step (written for every particle tested before they are read):
         // only their length follows the pool.
         self.end_position.truncate(self.position.len());
@@ -256,6 +279,36 @@ mod tests {
             rng: 0,
             step_time_s: 0.0,
             birth_s: 0.0,
+        }
+    }
+
+    #[test]
+    fn removal_matches_one_swap_remove_after_another() {
+        let mut state = 3u64;
+        for round in 0..200 {
+            let n = 1 + round % 37;
+            let mut pool = ParticlePool::with_capacity(64);
+            for i in 0..n {
+                pool.push(particle(i as f64));
+            }
+            let mut reference: Vec<f64> = pool.mass.clone();
+            let mut retiring = Vec::new();
+            for i in 0..n {
+                state = crate::rng::mix64(state);
+                if state % 3 == 0 || (round % 5 == 0 && i + 3 > n) {
+                    retiring.push(i as u32);
+                }
+            }
+            for &i in retiring.iter().rev() {
+                reference.swap_remove(i as usize);
+            }
+            pool.retiring = retiring;
+            pool.remove_retiring();
+            assert_eq!(pool.mass, reference, "round {round}");
+            for (k, &m) in pool.mass.iter().enumerate() {
+                assert_eq!(pool.position[k], DVec3::splat(m));
+                assert_eq!(pool.slot(pool.id[k]), k, "round {round}: identities follow the particles");
+            }
         }
     }
 
