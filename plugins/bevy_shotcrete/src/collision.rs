@@ -46,6 +46,10 @@ pub struct PendingDeposits {
     pub deposits: Vec<Deposit>,
     /// Rebounds per indexed surface this step.
     pub rebounds: Vec<u64>,
+    /// Scratch of deposition: the step's deposits surface by surface.
+    by_surface: Vec<Deposit>,
+    starts: Vec<usize>,
+    alive: Vec<bool>,
 }
 
 /// The earliest hit of segment `p0 -> p1` among the index's surfaces, with the surface's index. Ties go
@@ -478,14 +482,48 @@ pub fn deposit_particles(
             tally.impacts += rebounds;
         }
     }
-    for d in pending.deposits.drain(..) {
-        let s = &index.surfaces[d.surface as usize];
+    // The ledger first, in the order of the deposits; then each surface's deposits, in their order, in
+    // one go (one look-up of its components, and its cells fetched for many deposits at once).
+    let n = index.surfaces.len();
+    let mut starts = std::mem::take(&mut pending.starts);
+    starts.clear();
+    starts.resize(n + 1, 0);
+    pending.alive.clear();
+    pending.alive.extend(index.surfaces.iter().map(|s| surfaces.contains(s.entity)));
+    for d in &pending.deposits {
         if !(d.uv.is_finite() && d.mass_kg.is_finite() && d.mass_kg >= 0.0) {
             ledger.faults.deposits_rejected += 1;
+        } else if pending.alive[d.surface as usize] {
+            ledger.deposited_mass_kg += d.mass_kg;
+            starts[d.surface as usize + 1] += 1;
+        } else {
+            // The surface went away between collision and deposition: the mass is not lost, it is escaped.
+            ledger.escaped_mass_kg += d.mass_kg;
+            ledger.escaped_particles += 1;
+        }
+    }
+    for k in 0..n {
+        starts[k + 1] += starts[k];
+    }
+    let mut by_surface = std::mem::take(&mut pending.by_surface);
+    by_surface.clear();
+    by_surface.resize(starts[n], Deposit { surface: 0, uv: DVec2::ZERO, mass_kg: 0.0, front: true });
+    let mut next = starts.clone();
+    for d in pending.deposits.drain(..) {
+        let k = d.surface as usize;
+        if d.uv.is_finite() && d.mass_kg.is_finite() && d.mass_kg >= 0.0 && next[k] < starts[k + 1] {
+            by_surface[next[k]] = d;
+            next[k] += 1;
+        }
+    }
+    for (k, s) in index.surfaces.iter().enumerate() {
+        let mine = &by_surface[starts[k]..starts[k + 1]];
+        if mine.is_empty() {
             continue;
         }
-        if let Ok((mut heightfield, mut tally)) = surfaces.get_mut(s.entity) {
-            heightfield.deposit(d.uv, d.mass_kg * s.volume_per_kg, settings.splat, clock.time_s);
+        let Ok((mut heightfield, mut tally)) = surfaces.get_mut(s.entity) else { continue };
+        heightfield.deposit_all(mine.iter().map(|d| (d.uv, d.mass_kg * s.volume_per_kg)), settings.splat, clock.time_s);
+        for d in mine {
             if d.front {
                 tally.front_deposits += 1;
             } else {
@@ -494,11 +532,8 @@ pub fn deposit_particles(
             tally.impacts += 1;
             tally.deposited_particles += 1;
             tally.deposited_mass_kg += d.mass_kg;
-            ledger.deposited_mass_kg += d.mass_kg;
-        } else {
-            // The surface went away between collision and deposition: the mass is not lost, it is escaped.
-            ledger.escaped_mass_kg += d.mass_kg;
-            ledger.escaped_particles += 1;
         }
     }
+    pending.by_surface = by_surface;
+    pending.starts = starts;
 }

@@ -30,6 +30,31 @@ pub enum Splat {
     Bilinear,
 }
 
+/// Where one deposit goes ([`Heightfield::deposit_all`]).
+#[derive(Clone, Copy, Debug, Default)]
+struct Placement {
+    /// The cell its hit is counted in.
+    nearest: usize,
+    /// The cells its volume is shared between, `(i0, j0, i1, j1)`, and the bilinear weights along u and
+    /// v (of the `i1` and `j1` sides).
+    cells: (usize, usize, usize, usize),
+    fx: f64,
+    fy: f64,
+}
+
+/// `x.floor()` to the bit, without a call into the maths library where the target has no rounding
+/// instruction (x86-64 before SSE4.1): truncation toward zero is exact below 2^52 (every `f64` beyond is
+/// an integer), one less for a negative fraction, and the sign kept for a zero.
+#[inline]
+fn floor(x: f64) -> f64 {
+    if x.abs() < 4_503_599_627_370_496.0 {
+        let t = x as i64 as f64;
+        if t > x { t - 1.0 } else { t.copysign(x) }
+    } else {
+        x.floor()
+    }
+}
+
 /// The deposited layer on one surface.
 #[derive(Component, Clone, Debug, Default, PartialEq)]
 pub struct Heightfield {
@@ -138,37 +163,71 @@ impl Heightfield {
     /// The cell containing `uv`, clamped to the grid.
     #[inline]
     pub fn cell_of(&self, uv: DVec2) -> (usize, usize) {
-        let i = ((uv.x / self.du).floor().max(0.0) as usize).min(self.nu - 1);
-        let j = ((uv.y / self.dv).floor().max(0.0) as usize).min(self.nv - 1);
+        let i = ((floor(uv.x / self.du).max(0.0)) as usize).min(self.nu - 1);
+        let j = ((floor(uv.y / self.dv).max(0.0)) as usize).min(self.nv - 1);
         (i, j)
     }
 
-    /// Adds `volume` cubic metres at `uv`, at simulation time `time_s`.
-    pub fn deposit(&mut self, uv: DVec2, volume: f64, splat: Splat, time_s: f64) {
+    /// Where a deposit at `uv` goes: its nearest cell, and the cells `(i0, j0, i1, j1)` and weights of
+    /// its share.
+    #[inline]
+    fn splat_of(&self, uv: DVec2, splat: Splat) -> Placement {
         let (ci, cj) = self.cell_of(uv);
-        self.hits[cj * self.nu + ci] = self.hits[cj * self.nu + ci].saturating_add(1);
-        let h = volume / self.cell_area();
         match splat {
-            Splat::Nearest => {
-                self.thickness[cj * self.nu + ci] += h;
-                self.mark_dirty(ci, cj, ci, cj);
-                self.stamp(ci, cj, ci, cj, time_s);
-            }
+            Splat::Nearest => Placement { nearest: cj * self.nu + ci, cells: (ci, cj, ci, cj), fx: 0.0, fy: 0.0 },
             Splat::Bilinear => {
                 // Position in cell-centre coordinates.
                 let x = uv.x / self.du - 0.5;
                 let y = uv.y / self.dv - 0.5;
-                let (x0, y0) = (x.floor(), y.floor());
-                let (fx, fy) = (x - x0, y - y0);
+                let (x0, y0) = (floor(x), floor(y));
                 let clamp_i = |k: f64| (k.max(0.0) as usize).min(self.nu - 1);
                 let clamp_j = |k: f64| (k.max(0.0) as usize).min(self.nv - 1);
-                let (i0, i1) = (clamp_i(x0), clamp_i(x0 + 1.0));
-                let (j0, j1) = (clamp_j(y0), clamp_j(y0 + 1.0));
-                let nu = self.nu;
-                self.thickness[j0 * nu + i0] += h * (1.0 - fx) * (1.0 - fy);
-                self.thickness[j0 * nu + i1] += h * fx * (1.0 - fy);
-                self.thickness[j1 * nu + i0] += h * (1.0 - fx) * fy;
-                self.thickness[j1 * nu + i1] += h * fx * fy;
+                Placement {
+                    nearest: cj * self.nu + ci,
+                    cells: (clamp_i(x0), clamp_j(y0), clamp_i(x0 + 1.0), clamp_j(y0 + 1.0)),
+                    fx: x - x0,
+                    fy: y - y0,
+                }
+            }
+        }
+    }
+
+    /// Adds `volume` cubic metres at `uv`, at simulation time `time_s`.
+    pub fn deposit(&mut self, uv: DVec2, volume: f64, splat: Splat, time_s: f64) {
+        self.deposit_all([(uv, volume)], splat, time_s);
+    }
+
+    /// Adds each `(uv, volume)` in turn, as [`Heightfield::deposit`] one after another would (the same
+    /// sums in the same order), a few dozen at a time: where they go is worked out first, then the cells
+    /// are added to, so that the memory the deposits touch is fetched for many at once.
+    pub fn deposit_all(&mut self, deposits: impl IntoIterator<Item = (DVec2, f64)>, splat: Splat, time_s: f64) {
+        const BATCH: usize = 32;
+        let area = self.cell_area();
+        let mut deposits = deposits.into_iter().peekable();
+        let mut placed = [(Placement::default(), 0.0); BATCH];
+        while deposits.peek().is_some() {
+            let mut n = 0;
+            for (uv, volume) in deposits.by_ref().take(BATCH) {
+                placed[n] = (self.splat_of(uv, splat), volume / area);
+                n += 1;
+            }
+            let nu = self.nu;
+            for &(at, h) in &placed[..n] {
+                self.hits[at.nearest] = self.hits[at.nearest].saturating_add(1);
+                let (i0, j0, i1, j1) = at.cells;
+                match splat {
+                    Splat::Nearest => self.thickness[at.nearest] += h,
+                    Splat::Bilinear => {
+                        let (fx, fy) = (at.fx, at.fy);
+                        self.thickness[j0 * nu + i0] += h * (1.0 - fx) * (1.0 - fy);
+                        self.thickness[j0 * nu + i1] += h * fx * (1.0 - fy);
+                        self.thickness[j1 * nu + i0] += h * (1.0 - fx) * fy;
+                        self.thickness[j1 * nu + i1] += h * fx * fy;
+                    }
+                }
+            }
+            for &(at, _) in &placed[..n] {
+                let (i0, j0, i1, j1) = at.cells;
                 self.mark_dirty(i0, j0, i1, j1);
                 self.stamp(i0, j0, i1, j1, time_s);
             }
@@ -214,6 +273,68 @@ mod tests {
             }
             assert!((hf.volume() - 5e-4).abs() < 1e-18, "{splat:?}: {}", hf.volume());
             assert_eq!(hf.hits.iter().sum::<u32>(), 5);
+        }
+    }
+
+    #[test]
+    fn the_floor_without_the_maths_library_is_the_floor() {
+        let mut state = 9u64;
+        let special = [0.0, -0.0, 0.5, -0.5, -1.0, 1.0, f64::INFINITY, f64::NEG_INFINITY, 4.5e15, -4.5e15, 9e15, -9e15];
+        for k in 0..100_000 {
+            state = crate::rng::mix64(state);
+            let x = match k % 5 {
+                0 => (state as i64 as f64) * 1e-12,
+                1 => (state as i64 % 1000) as f64,
+                2 => f64::from_bits(state),
+                3 => ((state % 2001) as f64 - 1000.0) / 8.0,
+                _ => special[k / 5 % special.len()],
+            };
+            let (ours, std) = (floor(x), x.floor());
+            assert!(ours.to_bits() == std.to_bits() || (x.is_nan() && ours.is_nan()), "{x}: {ours} vs {std}");
+        }
+    }
+
+    /// The splats as the module docs state them, one deposit at a time.
+    fn reference_deposit(hf: &mut Heightfield, uv: DVec2, volume: f64, splat: Splat) {
+        let cell = |x: f64, n: usize| (x.max(0.0) as usize).min(n - 1);
+        let (ci, cj) = (cell((uv.x / hf.du).floor(), hf.nu), cell((uv.y / hf.dv).floor(), hf.nv));
+        let nu = hf.nu;
+        hf.hits[cj * nu + ci] += 1;
+        let h = volume / hf.cell_area();
+        match splat {
+            Splat::Nearest => hf.thickness[cj * nu + ci] += h,
+            Splat::Bilinear => {
+                let (x, y) = (uv.x / hf.du - 0.5, uv.y / hf.dv - 0.5);
+                let (x0, y0) = (x.floor(), y.floor());
+                let (fx, fy) = (x - x0, y - y0);
+                let (i0, i1, j0, j1) = (cell(x0, hf.nu), cell(x0 + 1.0, hf.nu), cell(y0, hf.nv), cell(y0 + 1.0, hf.nv));
+                hf.thickness[j0 * nu + i0] += h * (1.0 - fx) * (1.0 - fy);
+                hf.thickness[j0 * nu + i1] += h * fx * (1.0 - fy);
+                hf.thickness[j1 * nu + i0] += h * (1.0 - fx) * fy;
+                hf.thickness[j1 * nu + i1] += h * fx * fy;
+            }
+        }
+    }
+
+    #[test]
+    fn many_deposits_at_once_are_the_same_bits_as_one_after_another() {
+        for splat in [Splat::Nearest, Splat::Bilinear] {
+            let mut state = 1u64;
+            let mut next = || {
+                state = crate::rng::mix64(state);
+                (state >> 11) as f64 / (1u64 << 53) as f64
+            };
+            // Some off the grid (they go to its edge), many more than one batch, repeated cells.
+            let deposits: Vec<(DVec2, f64)> =
+                (0..1000).map(|_| (DVec2::new(1.2 * next() - 0.1, 0.9 * next() - 0.05), 1e-6 * next())).collect();
+            let mut reference = Heightfield::new(DVec2::new(1.0, 0.75), 0.05);
+            let mut at_once = reference.clone();
+            for &(uv, v) in &deposits {
+                reference_deposit(&mut reference, uv, v, splat);
+            }
+            at_once.deposit_all(deposits.iter().copied(), splat, 0.5);
+            assert_eq!(at_once.thickness, reference.thickness, "{splat:?}");
+            assert_eq!(at_once.hits, reference.hits, "{splat:?}");
         }
     }
 
