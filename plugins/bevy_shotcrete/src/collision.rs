@@ -232,8 +232,8 @@ pub fn resolve_step<O: ObstacleCaster + ?Sized>(
     }
 }
 
-/// Candidates resolved per parallel job.
-const COLLIDE_CHUNK: usize = 1024;
+/// Candidates resolved per parallel job (see [`crate::parallel::MIN_PARALLEL_JOBS`]).
+const COLLIDE_CHUNK: usize = 256;
 
 /// What one chunk of candidates produced, combined in chunk order.
 #[derive(Default)]

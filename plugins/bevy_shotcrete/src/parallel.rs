@@ -7,9 +7,12 @@
 
 use bevy::tasks::{ComputeTaskPool, TaskPool};
 
-/// Fewer jobs than this run on the calling thread: waking the pool costs more than it saves (measured:
-/// at 100 000 particles/s, about 10 000 airborne, two cores ran 25 % slower than one).
-pub const MIN_PARALLEL_JOBS: usize = 8;
+/// Fewer jobs than this run on the calling thread. The systems' chunk sizes set how much work a job must
+/// hold to be worth handing over (collision: 256 candidates, each a segment test and often ray casts;
+/// integration: 4096 particles). Measured (release, 2 cores, best of 3): with two jobs' worth enough,
+/// boom_tunnel.ron ran 1.2x -> 1.6x real time, tunnel.ron 7.0x -> 8.1x, robot_wall.ron 4.6x -> 4.9x; the
+/// other scenes no slower. (With chunks of 1024 and eight jobs needed, per-step hand-offs had not paid.)
+pub const MIN_PARALLEL_JOBS: usize = 2;
 
 /// Runs `jobs` (on the compute task pool when there are at least [`MIN_PARALLEL_JOBS`] and `parallel` is
 /// set) and returns their results in the order of `jobs`.
