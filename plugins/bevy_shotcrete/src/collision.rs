@@ -49,6 +49,7 @@ pub struct PendingDeposits {
     /// Scratch of deposition: the step's deposits surface by surface.
     by_surface: Vec<Deposit>,
     starts: Vec<usize>,
+    next: Vec<usize>,
     alive: Vec<bool>,
 }
 
@@ -508,7 +509,9 @@ pub fn deposit_particles(
     let mut by_surface = std::mem::take(&mut pending.by_surface);
     by_surface.clear();
     by_surface.resize(starts[n], Deposit { surface: 0, uv: DVec2::ZERO, mass_kg: 0.0, front: true });
-    let mut next = starts.clone();
+    let mut next = std::mem::take(&mut pending.next);
+    next.clear();
+    next.extend_from_slice(&starts);
     for d in pending.deposits.drain(..) {
         let k = d.surface as usize;
         if d.uv.is_finite() && d.mass_kg.is_finite() && d.mass_kg >= 0.0 && next[k] < starts[k + 1] {
@@ -536,4 +539,5 @@ pub fn deposit_particles(
     }
     pending.by_surface = by_surface;
     pending.starts = starts;
+    pending.next = next;
 }

@@ -239,7 +239,7 @@ pub fn register_obstacles(
 }
 
 /// Moves every robot to its trajectory's pose for this step (see the module docs).
-pub fn drive_robots(world: &mut World) {
+pub fn drive_robots(world: &mut World, robots: &mut QueryState<&mut Robot>) {
     let t = world.resource::<SimulationClock>().time_s;
     let dt = world.resource::<SimulationSettings>().dt_s;
     let mut writes: Vec<(Entity, Transform, Option<GlobalTransform>)> = Vec::new();
@@ -247,7 +247,7 @@ pub fn drive_robots(world: &mut World) {
     let mut synced = false;
     let mut reach_updates: Vec<(Entity, Vec<Aabb>)> = Vec::new();
     let mut q = Vec::new();
-    let mut robots = world.query::<&mut Robot>();
+    // The query's state is kept between steps (building it costs more than a step without robots).
     for mut robot in robots.iter_mut(world) {
         let robot = &mut *robot;
         if let Some((tool, nozzle)) = &robot.tool {
