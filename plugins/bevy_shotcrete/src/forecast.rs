@@ -25,7 +25,10 @@
 //! reach any surface's box or leave the bounds (per axis, at the fastest velocity component toward it plus
 //! gravity: [`SurfaceIndex::clearance_time`], one bound for a step's new particles). Once half that wait
 //! has passed for the first of them, the queue is forecast on another thread while the steps go on, and
-//! scheduled in the step its first particle may meet something. Particles shed by cohesion failure, and
+//! scheduled in the step its first particle may meet something. The stepping thread forecasts the last
+//! part of the queue itself meanwhile, a share that follows which thread is the busier (raised when a
+//! batch was not ready in its step, lowered when it was); its part is scheduled right after the other, so
+//! each step's happenings are applied in queue order whatever the share (tested). Particles shed by cohesion failure, and
 //! flights that run past the calendar's end ([`MAX_HORIZON_STEPS`]), are forecast at the next step.
 //!
 //! # When it runs
@@ -165,7 +168,19 @@ pub struct Forecast {
     scene: Option<ForecastScene>,
     /// The surface index the plans were made against ([`SurfaceIndex::revision`]).
     revision: u64,
+    /// The share of each batch (its last particles) this thread forecasts itself while the other
+    /// thread forecasts the rest: raised when a batch was not ready in its step (the other thread is the
+    /// busier), lowered when it was. Results do not depend on it (the two parts are scheduled one after
+    /// the other, which applies each step's happenings in queue order as one batch would).
+    share_here: f64,
+    /// A fixed share instead (for tests and benchmarks), within [0, 1].
+    pub share_here_override: Option<f64>,
 }
+
+/// Limits and steps of [`Forecast`]'s share of a batch kept on the stepping thread.
+const SHARE_HERE_MAX: f64 = 0.6;
+const SHARE_HERE_UP: f64 = 0.04;
+const SHARE_HERE_DOWN: f64 = 0.01;
 
 impl Forecast {
     /// Steps ahead a forecast made now reaches.
@@ -241,14 +256,26 @@ impl Forecast {
         }
     }
 
-    /// Waits for the pending batch, if any, and schedules it.
-    fn join_pending(&mut self) {
-        if let Some(Pending { batch, .. }) = self.pending.take() {
+    /// Waits for the pending batch, if any, and schedules it: the other thread's part, then this one's.
+    /// `on_time`: joined in the step it is due in, when whether it was ready tells which thread is the
+    /// busier.
+    fn join_pending(&mut self, on_time: bool) {
+        if let Some(Pending { batch, here, .. }) = self.pending.take() {
             let happenings = match batch {
-                PendingBatch::Running(task) => bevy::tasks::block_on(task),
+                PendingBatch::Running(task) => {
+                    if on_time {
+                        self.share_here = if task.is_finished() {
+                            (self.share_here - SHARE_HERE_DOWN).max(0.0)
+                        } else {
+                            (self.share_here + SHARE_HERE_UP).min(SHARE_HERE_MAX)
+                        };
+                    }
+                    bevy::tasks::block_on(task)
+                }
                 PendingBatch::Done(h) => h,
             };
             self.schedule(happenings);
+            self.schedule(here);
         }
     }
 }
@@ -560,11 +587,13 @@ impl std::fmt::Debug for PendingBatch {
     }
 }
 
-/// When the pending batch must be scheduled: the step its forecast starts in.
+/// When the pending batch must be scheduled: the step its forecast starts in; and the part of it this
+/// thread forecast (its last particles), scheduled after the rest.
 #[derive(Debug)]
 struct Pending {
     due: u64,
     batch: PendingBatch,
+    here: Vec<(u64, Planned)>,
 }
 
 /// Queues the particles that arrived in the pool since the last step and forecasts them in batches. New
@@ -620,7 +649,7 @@ pub fn plan_flights(
     }
     forecast.urgent = urgent;
     if forecast.pending.as_ref().is_some_and(|p| p.due <= now) {
-        forecast.join_pending();
+        forecast.join_pending(true);
     }
     if forecast.queue.is_empty() {
         return;
@@ -628,7 +657,7 @@ pub fn plan_flights(
     let mut queue = std::mem::take(&mut forecast.queue);
     if forecast.queue_due <= now {
         // Due now: after the batch before it, so that the calendar keeps the order of the queue.
-        forecast.join_pending();
+        forecast.join_pending(false);
         forecast.forecast_now(&mut queue, now, settings.parallel);
         forecast.queue_due = u64::MAX;
     } else if forecast.pending.is_none()
@@ -637,15 +666,21 @@ pub fn plan_flights(
         let due = forecast.queue_due;
         let scene = forecast.scene.clone().expect("a scene while forecasting");
         let times = forecast.times.window()[(due - now) as usize..].to_vec();
-        let batch = std::mem::take(&mut queue);
+        let mut batch = std::mem::take(&mut queue);
         forecast.count(batch.len());
-        let pending = if settings.parallel {
+        let (pending, here) = if settings.parallel {
+            // The other thread takes the first part; this one forecasts the last itself, now.
+            let share = forecast.share_here_override.unwrap_or(forecast.share_here).clamp(0.0, 1.0);
+            let mine = batch.split_off(batch.len() - (batch.len() as f64 * share).round() as usize);
             let pool = bevy::tasks::ComputeTaskPool::get_or_init(bevy::tasks::TaskPool::default);
-            PendingBatch::Running(pool.spawn(async move { sorted_by_step(scene.forecast(&times, due, &batch)) }))
+            let task = pool.spawn(async move { sorted_by_step(scene.forecast(&times, due, &batch)) });
+            let scene = forecast.scene.as_ref().expect("a scene while forecasting");
+            let here = sorted_by_step(scene.forecast(&forecast.times.window()[(due - now) as usize..], due, &mine));
+            (PendingBatch::Running(task), here)
         } else {
-            PendingBatch::Done(sorted_by_step(scene.forecast(&times, due, &batch)))
+            (PendingBatch::Done(sorted_by_step(scene.forecast(&times, due, &batch))), Vec::new())
         };
-        forecast.pending = Some(Pending { due, batch: pending });
+        forecast.pending = Some(Pending { due, batch: pending, here });
         forecast.queue_due = u64::MAX;
     }
     forecast.queue = queue;
