@@ -179,8 +179,8 @@ pub struct Forecast {
 
 /// Limits and steps of [`Forecast`]'s share of a batch kept on the stepping thread.
 const SHARE_HERE_MAX: f64 = 0.6;
-const SHARE_HERE_UP: f64 = 0.04;
-const SHARE_HERE_DOWN: f64 = 0.01;
+const SHARE_HERE_UP: f64 = 0.02;
+const SHARE_HERE_DOWN: f64 = 0.02;
 
 impl Forecast {
     /// Steps ahead a forecast made now reaches.

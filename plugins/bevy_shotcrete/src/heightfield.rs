@@ -104,25 +104,32 @@ impl Heightfield {
         }
     }
 
-    /// Marks the cells `i0..=i1` x `j0..=j1` (within the grid) as changed since the last cohesion scan.
+    /// Marks the cells `i0..=i1` x `j0..=j1` (clamped to the grid) as changed since the last cohesion scan.
     #[inline]
     pub fn mark_dirty(&mut self, i0: usize, j0: usize, i1: usize, j1: usize) {
-        self.dirty = Some(match self.dirty {
-            None => (i0, j0, i1, j1),
-            Some((a, b, c, d)) => (a.min(i0), b.min(j0), c.max(i1), d.max(j1)),
-        });
+        let (last_i, last_j) = (self.nu - 1, self.nv - 1);
+        self.mark_all_dirty(std::iter::once((i0.min(last_i), j0.min(last_j), i1.min(last_i), j1.min(last_j))));
+    }
+
+    /// [`Heightfield::mark_dirty`] for each of `cells` (`(i0, j0, i1, j1)`, within the grid).
+    fn mark_all_dirty(&mut self, cells: impl Iterator<Item = (usize, usize, usize, usize)> + Clone) {
+        let Some(first) = cells.clone().next() else { return };
         let (tiles_u, tiles_v) = self.dirty_tile_grid();
         let words = (tiles_u * tiles_v).div_ceil(64);
         if self.dirty_tiles.len() != words {
             self.dirty_tiles = vec![0; words];
         }
-        let clamp = |k: usize, n: usize| k.min(n - 1) / DIRTY_TILE;
-        for tj in clamp(j0, self.nv)..=clamp(j1, self.nv) {
-            for ti in clamp(i0, self.nu)..=clamp(i1, self.nu) {
-                let t = tj * tiles_u + ti;
-                self.dirty_tiles[t / 64] |= 1 << (t % 64);
+        let mut dirty = self.dirty.unwrap_or(first);
+        for (i0, j0, i1, j1) in cells {
+            dirty = (dirty.0.min(i0), dirty.1.min(j0), dirty.2.max(i1), dirty.3.max(j1));
+            for tj in j0 / DIRTY_TILE..=j1 / DIRTY_TILE {
+                for ti in i0 / DIRTY_TILE..=i1 / DIRTY_TILE {
+                    let t = tj * tiles_u + ti;
+                    self.dirty_tiles[t / 64] |= 1 << (t % 64);
+                }
             }
         }
+        self.dirty = Some(dirty);
     }
 
     /// Tiles along u and v ([`DIRTY_TILE`] cells a side; the last of a row or column may be short).
@@ -226,10 +233,12 @@ impl Heightfield {
                     }
                 }
             }
-            for &(at, _) in &placed[..n] {
-                let (i0, j0, i1, j1) = at.cells;
-                self.mark_dirty(i0, j0, i1, j1);
-                self.stamp(i0, j0, i1, j1, time_s);
+            self.mark_all_dirty(placed[..n].iter().map(|(at, _)| at.cells));
+            if self.track_deposit_time {
+                for &(at, _) in &placed[..n] {
+                    let (i0, j0, i1, j1) = at.cells;
+                    self.stamp(i0, j0, i1, j1, time_s);
+                }
             }
         }
     }

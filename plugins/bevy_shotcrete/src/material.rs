@@ -57,9 +57,10 @@ impl ReboundCurve {
         if pts.is_empty() || cosines.len() != pts.len() {
             return None;
         }
-        // Points the angle surely lies above, then the first it surely lies below (a NaN: neither).
-        let above = cosines.iter().take_while(|&&c| cos_angle < c - MARGIN).count();
-        let below = above + cosines[above..].iter().take_while(|&&c| !(cos_angle > c + MARGIN)).count();
+        // Points the angle surely lies above (a leading run: the cosines fall), and the first it surely lies
+        // below (a trailing run starts there); a NaN: neither. Counted without early exits (a few points).
+        let above = cosines.iter().filter(|&&c| cos_angle < c - MARGIN).count();
+        let below = cosines.len() - cosines.iter().filter(|&&c| cos_angle > c + MARGIN).count();
         let (first, last) = (above.saturating_sub(1), below.min(pts.len() - 1));
         let (lo, hi) = pts[first..=last]
             .iter()
