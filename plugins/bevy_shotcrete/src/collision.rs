@@ -233,8 +233,12 @@ pub fn resolve_step<O: ObstacleCaster + ?Sized>(
     }
 }
 
-/// Candidates resolved per parallel job (see [`crate::parallel::MIN_PARALLEL_JOBS`]).
-const COLLIDE_CHUNK: usize = 256;
+/// Candidates resolved per parallel job: against the analytic surfaces alone most cost tens of
+/// nanoseconds (rejected by the planes' signed distances), so chunks of 1024 and at least
+/// [`crate::parallel::MIN_PARALLEL_JOBS`] of them; where obstacles may be ray cast a candidate can cost
+/// microseconds, so chunks of 256 and [`crate::parallel::MIN_HEAVY_PARALLEL_JOBS`].
+const COLLIDE_CHUNK: usize = 1024;
+const COLLIDE_CHUNK_CAST: usize = 256;
 
 /// What one chunk of candidates produced, combined in chunk order.
 #[derive(Default)]
@@ -317,7 +321,13 @@ pub fn collide_particles_with<O: ObstacleCaster + ?Sized>(world: CollisionWorld,
     pool.retiring.clear();
     let candidates = std::mem::take(&mut pool.candidates);
     // Chunks of candidates and the ranges of pool indices they cover (candidates are in index order).
-    let chunks: Vec<&[u32]> = candidates.chunks(COLLIDE_CHUNK).collect();
+    let casts = index.obstacle_all.is_some();
+    let (chunk, min_jobs) = if casts {
+        (COLLIDE_CHUNK_CAST, crate::parallel::MIN_HEAVY_PARALLEL_JOBS)
+    } else {
+        (COLLIDE_CHUNK, crate::parallel::MIN_PARALLEL_JOBS)
+    };
+    let chunks: Vec<&[u32]> = candidates.chunks(chunk).collect();
     let mut starts: Vec<usize> = chunks.iter().map(|c| c[0] as usize).collect();
     if let Some(first) = starts.first_mut() {
         *first = 0;
@@ -436,7 +446,7 @@ pub fn collide_particles_with<O: ObstacleCaster + ?Sized>(world: CollisionWorld,
             }
         })
         .collect();
-    for out in run_in_order(jobs, settings.parallel) {
+    for out in run_in_order(jobs, settings.parallel, min_jobs) {
         pending.deposits.extend(out.deposits);
         for k in &out.rebounds {
             pending.rebounds[*k as usize] += 1;

@@ -237,7 +237,7 @@ impl Forecast {
         let times = self.times.window();
         let jobs: Vec<_> = queue.chunks(FORECAST_CHUNK).map(|chunk| || scene.forecast(times, now, chunk)).collect();
         let mut happenings = Vec::new();
-        for part in crate::parallel::run_in_order(jobs, parallel) {
+        for part in crate::parallel::run_in_order(jobs, parallel, crate::parallel::MIN_HEAVY_PARALLEL_JOBS) {
             happenings.extend(part);
         }
         self.count(queue.len());

@@ -240,7 +240,8 @@ fn awake(safe: f64, t_end: f64) -> bool {
     !(safe > t_end)
 }
 
-/// Particles integrated per parallel job.
+/// Particles integrated per parallel job (at least [`crate::parallel::MIN_PARALLEL_JOBS`] of them to
+/// run in parallel).
 const INTEGRATE_CHUNK: usize = 4096;
 
 /// Flies every particle from earlier steps one step, in chunks; collects the collision candidates in index
@@ -288,7 +289,7 @@ fn advance_old(
             }
         })
         .collect();
-    for chunk in run_in_order(jobs, parallel) {
+    for chunk in run_in_order(jobs, parallel, crate::parallel::MIN_PARALLEL_JOBS) {
         pool.candidates.extend(chunk);
     }
 }

@@ -7,21 +7,28 @@
 
 use bevy::tasks::{ComputeTaskPool, TaskPool};
 
-/// Fewer jobs than this run on the calling thread. The systems' chunk sizes set how much work a job must
-/// hold to be worth handing over (collision: 256 candidates, each a segment test and often ray casts;
-/// integration: 4096 particles). Measured (release, 2 cores, best of 3): with two jobs' worth enough,
-/// boom_tunnel.ron ran 1.2x -> 1.6x real time, tunnel.ron 7.0x -> 8.1x, robot_wall.ron 4.6x -> 4.9x; the
-/// other scenes no slower. (With chunks of 1024 and eight jobs needed, per-step hand-offs had not paid.)
-pub const MIN_PARALLEL_JOBS: usize = 2;
+/// Fewer jobs than this run on the calling thread where each is a step's share of cheap per-particle
+/// work (integration, segment tests against the analytic surfaces): handing a job over costs more than
+/// the job here, the pool's arrays then moving between the cores' caches every step (measured: at
+/// 100 000 particles/s, about 10 000 airborne, two cores ran 25 % slower than one; and `wall.ron` with
+/// the semi-implicit integrator at dt 0.1 ms ran 25 % slower with collision in two jobs of 4096).
+pub const MIN_PARALLEL_JOBS: usize = 8;
 
-/// Runs `jobs` (on the compute task pool when there are at least [`MIN_PARALLEL_JOBS`] and `parallel` is
-/// set) and returns their results in the order of `jobs`.
-pub fn run_in_order<'env, T, F>(jobs: Vec<F>, parallel: bool) -> Vec<T>
+/// Fewer jobs than this run on the calling thread where each is heavy (a forecast of 256 whole flights,
+/// 256 segment tests that may ray cast obstacles): two are worth handing over. Measured (release, 2
+/// cores, best of 3 against eight needed): `boom_tunnel.ron` 1.3x -> 1.7x real time, `robot_wall.ron`
+/// 5.2x -> 5.5x, `tunnel.ron` (forecast, with many particles shed by failures forecast at once)
+/// 8.9x -> 12.9x together with the shared batches.
+pub const MIN_HEAVY_PARALLEL_JOBS: usize = 2;
+
+/// Runs `jobs` (on the compute task pool when there are at least `min_jobs` and `parallel` is set) and
+/// returns their results in the order of `jobs`.
+pub fn run_in_order<'env, T, F>(jobs: Vec<F>, parallel: bool, min_jobs: usize) -> Vec<T>
 where
     T: Send + 'static,
     F: FnOnce() -> T + Send + 'env,
 {
-    if !parallel || jobs.len() < MIN_PARALLEL_JOBS {
+    if !parallel || jobs.len() < min_jobs.max(2) {
         return jobs.into_iter().map(|job| job()).collect();
     }
     let pool = ComputeTaskPool::get_or_init(TaskPool::default);
@@ -53,7 +60,7 @@ mod tests {
             (0..64u64).map(|k| move || (0..1000u64).fold(k, |a, b| a.wrapping_mul(31).wrapping_add(b))).collect();
         let expected: Vec<u64> =
             (0..64u64).map(|k| (0..1000u64).fold(k, |a, b| a.wrapping_mul(31).wrapping_add(b))).collect();
-        assert_eq!(run_in_order(jobs, true), expected);
+        assert_eq!(run_in_order(jobs, true, MIN_PARALLEL_JOBS), expected);
     }
 
     #[test]
