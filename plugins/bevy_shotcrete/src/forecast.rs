@@ -28,8 +28,9 @@
 //! scheduled in the step its first particle may meet something. The stepping thread forecasts the last
 //! part of the queue itself meanwhile, a share that follows which thread is the busier (raised when a
 //! batch was not ready in its step, lowered when it was); its part is scheduled right after the other, so
-//! each step's happenings are applied in queue order whatever the share (tested). Particles shed by cohesion failure, and
-//! flights that run past the calendar's end ([`MAX_HORIZON_STEPS`]), are forecast at the next step.
+//! each step's happenings are applied in queue order whatever the share (tested). Particles shed by
+//! cohesion failure, and flights that run past the calendar's end ([`MAX_HORIZON_STEPS`]), are forecast
+//! at the next step.
 //!
 //! # When it runs
 //! When [`SimulationSettings::forecast`] is set, the integrator is analytic without drag, free-flight

@@ -38,8 +38,13 @@ impl ReboundCurve {
         pts[pts.len() - 1].1
     }
 
-    /// The cosines of the curve's angles, for [`ReboundCurve::settles`].
+    /// The cosines of the curve's angles, for [`ReboundCurve::settles`]; none for a table that does not
+    /// pass [`ReboundCurve::check`] (settling needs angles that increase within [0, 90], so that the
+    /// cosines fall), whose every rebound is then worked out from the angle.
     pub fn cosines(&self) -> Vec<f64> {
+        if self.check().is_err() {
+            return Vec::new();
+        }
         self.0.iter().map(|&(a, _)| a.to_radians().cos()).collect()
     }
 
@@ -295,6 +300,10 @@ mod tests {
             assert_eq!(curve.settles(&cosines, f64::NAN, 0.999), Some(false));
             assert_eq!(curve.settles(&cosines, f64::NAN, 0.5), None);
         }
+        // A table built in code that would fail validation (angles not increasing) is never settled.
+        let unsorted = ReboundCurve(vec![(60.0, 0.3), (10.0, 0.05), (80.0, 0.6)]);
+        assert!(unsorted.cosines().is_empty());
+        assert_eq!(unsorted.settles(&unsorted.cosines(), 0.9, 0.99), None);
     }
 
     #[test]

@@ -16,9 +16,9 @@ pub const MIN_PARALLEL_JOBS: usize = 8;
 
 /// Fewer jobs than this run on the calling thread where each is heavy (a forecast of 256 whole flights,
 /// 256 segment tests that may ray cast obstacles): two are worth handing over. Measured (release, 2
-/// cores, best of 3 against eight needed): `boom_tunnel.ron` 1.3x -> 1.7x real time, `robot_wall.ron`
-/// 5.2x -> 5.5x, `tunnel.ron` (forecast, with many particles shed by failures forecast at once)
-/// 8.9x -> 12.9x together with the shared batches.
+/// cores, best of 3 against eight needed; README, "Measured speed"): `boom_tunnel.ron` 1.3x -> 1.7x real
+/// time, `robot_wall.ron` 5.4x -> 5.8x, `tunnel.ron` (forecast, with many particles shed by failures
+/// forecast at once) 9.1x -> 13.2x together with the shared batches.
 pub const MIN_HEAVY_PARALLEL_JOBS: usize = 2;
 
 /// Runs `jobs` (on the compute task pool when there are at least `min_jobs` and `parallel` is set) and
