@@ -307,6 +307,7 @@ pub fn detach_layers(
         let rows = fill.rows_to_scan(&hf, &h_max_col, cohesion.hardening_per_s >= 0.0);
         hf.clear_dirty();
         if rows.is_empty() {
+            fill.rows = rows;
             continue;
         }
         let hf_ref = &*hf;
