@@ -501,8 +501,10 @@ pub fn deposit_particles(
     starts.resize(n + 1, 0);
     pending.alive.clear();
     pending.alive.extend(index.surfaces.iter().map(|s| surfaces.contains(s.entity)));
+    // A deposit whose place or mass is not a usable number is counted as a fault and dropped.
+    let usable = |d: &Deposit| d.uv.is_finite() && d.mass_kg.is_finite() && d.mass_kg >= 0.0;
     for d in &pending.deposits {
-        if !(d.uv.is_finite() && d.mass_kg.is_finite() && d.mass_kg >= 0.0) {
+        if !usable(d) {
             ledger.faults.deposits_rejected += 1;
         } else if pending.alive[d.surface as usize] {
             ledger.deposited_mass_kg += d.mass_kg;
@@ -524,7 +526,8 @@ pub fn deposit_particles(
     next.extend_from_slice(&starts);
     for d in pending.deposits.drain(..) {
         let k = d.surface as usize;
-        if d.uv.is_finite() && d.mass_kg.is_finite() && d.mass_kg >= 0.0 && next[k] < starts[k + 1] {
+        // Usable deposits on surfaces still there (none are counted for the others).
+        if usable(&d) && next[k] < starts[k + 1] {
             by_surface[next[k]] = d;
             next[k] += 1;
         }
