@@ -437,7 +437,9 @@ pub fn emit_particles(
     mut pool: ResMut<ParticlePool>,
     mut ledger: ResMut<MassLedger>,
     mut nozzles: Query<(&Nozzle, &mut NozzleEmitter, &GlobalTransform, Option<&NozzleMotion>)>,
+    mut scratch: Local<Vec<NewParticle>>,
 ) {
+    let (pool, ledger) = (&mut *pool, &mut *ledger);
     let dt = settings.dt_s;
     let t_end = clock.time_s + dt;
     for (nozzle, mut emitter, global, motion) in &mut nozzles {
@@ -474,8 +476,15 @@ pub fn emit_particles(
             Some(_) => None,
         };
         let fixed_rotation = rotation_matrix(base_rotation);
+        // The step's particles are drawn first and put into the pool in one go; the counts and the mass
+        // are summed one particle after another, as the ledger always has.
+        let mut room = pool.free();
+        let mut batch = std::mem::take(&mut *scratch);
+        batch.clear();
+        let mut emitted_mass = ledger.emitted_mass_kg;
+        let mut rejected = 0;
         for j in 0..count {
-            if pool.free() == 0 {
+            if room == 0 {
                 let skipped = count - j;
                 emitter.held_back += skipped;
                 emitter.held_back_mass_kg += skipped as f64 * mass;
@@ -499,10 +508,10 @@ pub fn emit_particles(
                 }
             };
             if !(position.is_finite() && velocity.is_finite()) {
-                ledger.faults.particles_rejected_at_emission += 1;
+                rejected += 1;
                 continue;
             }
-            pool.push(NewParticle {
+            batch.push(NewParticle {
                 position,
                 velocity,
                 mass_kg: mass,
@@ -510,10 +519,16 @@ pub fn emit_particles(
                 step_time_s: remaining,
                 birth_s: t_end - remaining,
             });
-            emitter.emitted += 1;
-            ledger.emitted_particles += 1;
-            ledger.emitted_mass_kg += mass;
+            room -= 1;
+            emitted_mass += mass;
         }
+        let pushed = pool.push_all(&batch);
+        debug_assert_eq!(pushed, batch.len(), "room was counted");
+        emitter.emitted += batch.len() as u64;
+        ledger.emitted_particles += batch.len() as u64;
+        ledger.emitted_mass_kg = emitted_mass;
+        ledger.faults.particles_rejected_at_emission += rejected;
+        *scratch = batch;
     }
 }
 

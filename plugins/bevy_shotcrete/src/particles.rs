@@ -80,6 +80,8 @@ pub struct ParticlePool {
     pub arrivals: Vec<u32>,
     /// Scratch of [`ParticlePool::remove_retiring`].
     moves: Vec<(u32, u32)>,
+    /// Scratch of [`ParticlePool::sort_retiring`].
+    retiring_bits: Vec<u64>,
 }
 
 impl ParticlePool {
@@ -106,6 +108,7 @@ impl ParticlePool {
             record_arrivals: false,
             arrivals: Vec::new(),
             moves: Vec::new(),
+            retiring_bits: Vec::new(),
         }
     }
 
@@ -154,30 +157,37 @@ impl ParticlePool {
 
     /// Adds a particle; returns false (and adds nothing) when the pool is full.
     pub fn push(&mut self, p: NewParticle) -> bool {
-        if self.len() >= self.capacity {
-            return false;
+        self.push_all(std::slice::from_ref(&p)) == 1
+    }
+
+    /// Adds particles in order, as many as there is room for; returns how many. Each attribute's array
+    /// is filled in one pass.
+    pub fn push_all(&mut self, particles: &[NewParticle]) -> usize {
+        let particles = &particles[..particles.len().min(self.free())];
+        let first = self.len();
+        self.position.extend(particles.iter().map(|p| p.position));
+        self.velocity.extend(particles.iter().map(|p| p.velocity));
+        self.mass.extend(particles.iter().map(|p| p.mass_kg));
+        self.birth_s.extend(particles.iter().map(|p| p.birth_s));
+        self.rng.extend(particles.iter().map(|p| p.rng));
+        self.fate.extend(particles.iter().map(|_| Fate::Flying));
+        self.safe_until_s.extend(particles.iter().map(|_| f64::NEG_INFINITY));
+        self.anchor_time_s.extend(particles.iter().map(|p| p.birth_s));
+        self.end_position.extend(particles.iter().map(|p| p.position));
+        self.end_velocity.extend(particles.iter().map(|p| p.velocity));
+        self.new_step_time.extend(particles.iter().map(|p| p.step_time_s));
+        for slot in first..first + particles.len() {
+            let id = self.free_ids.pop().unwrap_or_else(|| {
+                self.slot_of.push(0);
+                (self.slot_of.len() - 1) as u32
+            });
+            self.slot_of[id as usize] = slot as u32;
+            self.id.push(id);
+            if self.record_arrivals {
+                self.arrivals.push(id);
+            }
         }
-        self.position.push(p.position);
-        self.velocity.push(p.velocity);
-        self.mass.push(p.mass_kg);
-        self.birth_s.push(p.birth_s);
-        self.rng.push(p.rng);
-        self.fate.push(Fate::Flying);
-        self.safe_until_s.push(f64::NEG_INFINITY);
-        self.anchor_time_s.push(p.birth_s);
-        self.end_position.push(p.position);
-        self.end_velocity.push(p.velocity);
-        self.new_step_time.push(p.step_time_s);
-        let id = self.free_ids.pop().unwrap_or_else(|| {
-            self.slot_of.push(0);
-            (self.slot_of.len() - 1) as u32
-        });
-        self.slot_of[id as usize] = (self.position.len() - 1) as u32;
-        self.id.push(id);
-        if self.record_arrivals {
-            self.arrivals.push(id);
-        }
-        true
+        particles.len()
     }
 
     /// Particle `i`'s position at simulation time `t` (not before its anchor time) under gravity `g`.
@@ -198,6 +208,36 @@ impl ParticlePool {
     /// Total mass of the airborne particles.
     pub fn total_mass(&self) -> f64 {
         self.mass.iter().sum()
+    }
+
+    /// Puts `retiring` (distinct indices into the pool, in any order) in increasing order: where they are
+    /// many, by setting one bit per index and reading the bits back (a pass over `len / 64` words instead
+    /// of a comparison sort).
+    pub fn sort_retiring(&mut self) {
+        let words = self.len().div_ceil(64);
+        if self.retiring.len() * 8 < words || self.retiring.len() < 64 {
+            self.retiring.sort_unstable();
+            return;
+        }
+        let bits = &mut self.retiring_bits;
+        bits.clear();
+        bits.resize(words, 0);
+        for &i in &self.retiring {
+            bits[i as usize / 64] |= 1 << (i % 64);
+        }
+        debug_assert_eq!(
+            bits.iter().map(|w| w.count_ones() as usize).sum::<usize>(),
+            self.retiring.len(),
+            "an index retires twice"
+        );
+        self.retiring.clear();
+        for (w, &word) in bits.iter().enumerate() {
+            let mut word = word;
+            while word != 0 {
+                self.retiring.push((w * 64) as u32 + word.trailing_zeros());
+                word &= word - 1;
+            }
+        }
     }
 
     /// Removes the particles listed in `retiring` (increasing indices), each by moving the last particle
@@ -308,6 +348,63 @@ mod tests {
             for (k, &m) in pool.mass.iter().enumerate() {
                 assert_eq!(pool.position[k], DVec3::splat(m));
                 assert_eq!(pool.slot(pool.id[k]), k, "round {round}: identities follow the particles");
+            }
+        }
+    }
+
+    #[test]
+    fn retiring_indices_come_out_in_increasing_order_whichever_way_they_are_sorted() {
+        let mut state = 11u64;
+        for (n, share) in [(10usize, 2u64), (500, 3), (5000, 2), (5000, 50), (130, 1), (64, 1)] {
+            let mut pool = ParticlePool::with_capacity(n);
+            for i in 0..n {
+                pool.push(particle(i as f64));
+            }
+            let mut expected = Vec::new();
+            for i in 0..n as u32 {
+                state = crate::rng::mix64(state);
+                if state % share == 0 {
+                    expected.push(i);
+                }
+            }
+            // Shuffled, as the forecast's calendar hands them over.
+            let mut shuffled = expected.clone();
+            for k in (1..shuffled.len()).rev() {
+                state = crate::rng::mix64(state);
+                shuffled.swap(k, (state % (k as u64 + 1)) as usize);
+            }
+            pool.retiring = shuffled;
+            pool.sort_retiring();
+            assert_eq!(pool.retiring, expected, "{n} particles, one in {share}");
+        }
+    }
+
+    #[test]
+    fn pushing_many_at_once_is_pushing_them_one_by_one() {
+        for (capacity, already, more) in [(10usize, 0usize, 4usize), (10, 7, 5), (6, 6, 3), (64, 20, 44)] {
+            let (mut one_by_one, mut at_once) =
+                (ParticlePool::with_capacity(capacity), ParticlePool::with_capacity(capacity));
+            for pool in [&mut one_by_one, &mut at_once] {
+                pool.record_arrivals = true;
+                for i in 0..already {
+                    pool.push(particle(i as f64));
+                }
+                // Identities given back are given out again, in the same order either way.
+                pool.retiring.extend((0..already as u32).step_by(3));
+                pool.remove_retiring();
+                pool.begin_step();
+            }
+            let new: Vec<NewParticle> =
+                (0..more).map(|i| NewParticle { step_time_s: i as f64 * 1e-4, ..particle(100.0 + i as f64) }).collect();
+            let pushed = new.iter().filter(|&&p| one_by_one.push(p)).count();
+            assert_eq!(at_once.push_all(&new), pushed, "as many as there is room for");
+            assert_eq!(one_by_one.position, at_once.position);
+            assert_eq!(one_by_one.mass, at_once.mass);
+            assert_eq!(one_by_one.new_step_time, at_once.new_step_time);
+            assert_eq!(one_by_one.id, at_once.id);
+            assert_eq!(one_by_one.arrivals, at_once.arrivals);
+            for (k, &id) in at_once.id.iter().enumerate() {
+                assert_eq!(at_once.slot(id), k);
             }
         }
     }
