@@ -493,6 +493,9 @@ pub fn deposit_particles(
             tally.impacts += rebounds;
         }
     }
+    if pending.deposits.is_empty() {
+        return;
+    }
     // The ledger first, in the order of the deposits; then each surface's deposits, in their order, in
     // one go (one look-up of its components, and its cells fetched for many deposits at once).
     let n = index.surfaces.len();

@@ -80,11 +80,80 @@ pub enum Happening {
     Continue { safe_until_s: f64 },
 }
 
-/// A happening, and to whom.
+/// A happening as the calendar keeps it (24 bytes, 32 with its step and particle): a rebounding particle's new state is kept aside, in
+/// [`Batch::moved`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Entry {
+    Rebound {
+        surface: u32,
+    },
+    /// The state at [`Batch::moved`]`[state]`.
+    Moved {
+        state: u32,
+    },
+    Adhered {
+        surface: u32,
+        uv: DVec2,
+        front: bool,
+    },
+    Retired {
+        fate: Fate,
+        non_finite: bool,
+    },
+    Continue {
+        safe_until_s: f64,
+    },
+}
+
+/// A happening, to whom, and in which step (counted from the batch's first).
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Planned {
+    step: u32,
     id: u32,
-    happening: Happening,
+    entry: Entry,
+}
+
+/// What a forecast produced: its happenings (sorted by step once the batch is complete) and the states
+/// particles rebound into.
+#[derive(Debug, Default, PartialEq)]
+struct Batch {
+    /// The step `Planned::step` counts from.
+    first_step: u64,
+    planned: Vec<Planned>,
+    moved: Vec<(DVec3, DVec3, u64)>,
+}
+
+impl Batch {
+    fn new(first_step: u64, capacity: usize) -> Self {
+        Self { first_step, planned: Vec::with_capacity(capacity), moved: Vec::new() }
+    }
+
+    fn record(&mut self, step: usize, id: u32, happening: Happening) {
+        let entry = match happening {
+            Happening::Rebound { surface } => Entry::Rebound { surface },
+            Happening::Moved { position, velocity, rng } => {
+                self.moved.push((position, velocity, rng));
+                Entry::Moved { state: (self.moved.len() - 1) as u32 }
+            }
+            Happening::Adhered { surface, uv, front } => Entry::Adhered { surface, uv, front },
+            Happening::Retired { fate, non_finite } => Entry::Retired { fate, non_finite },
+            Happening::Continue { safe_until_s } => Entry::Continue { safe_until_s },
+        };
+        self.planned.push(Planned { step: step as u32, id, entry });
+    }
+
+    /// Appends a batch forecast from the same step (the next part of the same queue).
+    fn append(&mut self, other: Batch) {
+        debug_assert!(other.planned.is_empty() || other.first_step == self.first_step);
+        let offset = self.moved.len() as u32;
+        self.planned.extend(other.planned.into_iter().map(|mut p| {
+            if let Entry::Moved { state } = &mut p.entry {
+                *state += offset;
+            }
+            p
+        }));
+        self.moved.extend(other.moved);
+    }
 }
 
 /// A particle waiting to be forecast, with its state from the pool (which does not change while it
@@ -136,7 +205,7 @@ impl StepTimes {
 /// applied.
 #[derive(Debug, Default)]
 struct Scheduled {
-    happenings: Vec<(u64, Planned)>,
+    batch: Batch,
     next: usize,
 }
 
@@ -164,7 +233,7 @@ pub struct Forecast {
     /// Particles to forecast at the next step, on their own.
     urgent: Vec<Queued>,
     /// The batch being forecast.
-    pending: Option<Pending>,
+    pending: std::collections::VecDeque<Pending>,
     /// What the forecasts read (made when forecasting starts).
     scene: Option<ForecastScene>,
     /// The surface index the plans were made against ([`SurfaceIndex::revision`]).
@@ -177,6 +246,10 @@ pub struct Forecast {
     /// A fixed share instead (for tests and benchmarks), within [0, 1].
     pub share_here_override: Option<f64>,
 }
+
+/// Batches being forecast at once: a second is started while the first waits to be due, so that the
+/// other thread goes on to it instead of waiting.
+const MAX_PENDING: usize = 2;
 
 /// Limits and steps of [`Forecast`]'s share of a batch kept on the stepping thread.
 const SHARE_HERE_MAX: f64 = 0.6;
@@ -196,7 +269,7 @@ impl Forecast {
         self.queue.clear();
         self.urgent.clear();
         self.queue_due = u64::MAX;
-        self.pending = None;
+        self.pending.clear();
         self.scene = None;
         pool.safe_until_s.fill(f64::NEG_INFINITY);
         pool.record_arrivals = false;
@@ -222,7 +295,7 @@ impl Forecast {
         self.revision = scene.index.revision;
         self.scene = Some(scene);
         self.calendar.clear();
-        self.pending = None;
+        self.pending.clear();
         self.queue.clear();
         self.queue_due = u64::MAX;
         self.queue_since = clock.steps;
@@ -237,13 +310,13 @@ impl Forecast {
         let scene = self.scene.clone().expect("a scene while forecasting");
         let times = self.times.window();
         let jobs: Vec<_> = queue.chunks(FORECAST_CHUNK).map(|chunk| || scene.forecast(times, now, chunk)).collect();
-        let mut happenings = Vec::new();
+        let mut batch = Batch::new(now, 0);
         for part in crate::parallel::run_in_order(jobs, parallel, crate::parallel::MIN_HEAVY_PARALLEL_JOBS) {
-            happenings.extend(part);
+            batch.append(part);
         }
         self.count(queue.len());
         queue.clear();
-        self.schedule(sorted_by_step(happenings));
+        self.schedule(sorted_by_step(batch));
     }
 
     fn count(&mut self, particles: usize) {
@@ -251,18 +324,18 @@ impl Forecast {
         self.batches += 1;
     }
 
-    fn schedule(&mut self, happenings: Vec<(u64, Planned)>) {
-        if !happenings.is_empty() {
-            self.calendar.push(Scheduled { happenings, next: 0 });
+    fn schedule(&mut self, batch: Batch) {
+        if !batch.planned.is_empty() {
+            self.calendar.push(Scheduled { batch, next: 0 });
         }
     }
 
-    /// Waits for the pending batch, if any, and schedules it: the other thread's part, then this one's.
-    /// `on_time`: joined in the step it is due in, when whether it was ready tells which thread is the
-    /// busier.
+    /// Waits for the oldest pending batch, if any, and schedules it: the other thread's part, then this
+    /// one's. `on_time`: joined in the step it is due in, when whether it was ready tells which thread is
+    /// the busier.
     fn join_pending(&mut self, on_time: bool) {
-        if let Some(Pending { batch, here, .. }) = self.pending.take() {
-            let happenings = match batch {
+        if let Some(Pending { batch, here, .. }) = self.pending.pop_front() {
+            let batch = match batch {
                 PendingBatch::Running(task) => {
                     if on_time {
                         self.share_here = if task.is_finished() {
@@ -275,7 +348,7 @@ impl Forecast {
                 }
                 PendingBatch::Done(h) => h,
             };
-            self.schedule(happenings);
+            self.schedule(batch);
             self.schedule(here);
         }
     }
@@ -299,32 +372,33 @@ fn queued(pool: &ParticlePool, i: usize, emitted: Option<(u64, f64)>) -> Queued 
     }
 }
 
-/// Happenings by step, each step's in the order given: a counting sort over the steps the batch spans
-/// (at most the calendar's reach), stable like a merge sort but in two passes.
-fn sorted_by_step(happenings: Vec<(u64, Planned)>) -> Vec<(u64, Planned)> {
-    let Some(first) = happenings.iter().map(|&(step, _)| step).min() else { return happenings };
-    let last = happenings.iter().map(|&(step, _)| step).max().unwrap_or(first);
+/// A batch's happenings by step, each step's in the order given: a counting sort over the steps the
+/// batch spans (at most the calendar's reach), stable like a merge sort but in two passes.
+fn sorted_by_step(mut batch: Batch) -> Batch {
+    let planned = &batch.planned;
+    let Some(first) = planned.iter().map(|p| p.step).min() else { return batch };
+    let last = planned.iter().map(|p| p.step).max().unwrap_or(first);
     let span = (last - first) as usize + 1;
-    if span > 4 * happenings.len() + 64 {
+    if span > 4 * planned.len() + 64 {
         // Sparse (a batch of a few far-flung flights): a comparison sort does less.
-        let mut happenings = happenings;
-        happenings.sort_by_key(|&(step, _)| step);
-        return happenings;
+        batch.planned.sort_by_key(|p| p.step);
+        return batch;
     }
     let mut start = vec![0usize; span + 1];
-    for &(step, _) in &happenings {
-        start[(step - first) as usize + 1] += 1;
+    for p in planned {
+        start[(p.step - first) as usize + 1] += 1;
     }
     for k in 1..=span {
         start[k] += start[k - 1];
     }
-    let mut sorted = happenings.clone();
-    for &entry in &happenings {
-        let slot = &mut start[(entry.0 - first) as usize];
-        sorted[*slot] = entry;
+    let mut sorted = planned.clone();
+    for &p in planned {
+        let slot = &mut start[(p.step - first) as usize];
+        sorted[*slot] = p;
         *slot += 1;
     }
-    sorted
+    batch.planned = sorted;
+    batch
 }
 
 /// Run condition: the step-by-step integration and collision systems run (no forecast holds).
@@ -549,7 +623,7 @@ impl ForecastScene {
 
     /// Forecasts `queue` over the steps `times` starts, the first being step `from`: the happenings, by
     /// step, in queue order.
-    fn forecast(&self, times: &[f64], from: u64, queue: &[Queued]) -> Vec<(u64, Planned)> {
+    fn forecast(&self, times: &[f64], from: u64, queue: &[Queued]) -> Batch {
         let ctx = ForecastContext {
             flight: self.flight,
             index: &self.index,
@@ -559,14 +633,14 @@ impl ForecastScene {
             dt_s: self.dt_s,
             times,
         };
-        let mut out = Vec::with_capacity(queue.len() * 2);
+        let mut out = Batch::new(from, queue.len() * 2);
         for q in queue {
             let mut flyer = q.flyer;
             if q.emitted_in != Some(from) {
                 flyer.first_step_time_s = None;
             }
             let id = q.id;
-            forecast_flight(&ctx, flyer, |k, happening| out.push((from + k as u64, Planned { id, happening })));
+            forecast_flight(&ctx, flyer, |k, happening| out.record(k, id, happening));
         }
         out
     }
@@ -575,8 +649,8 @@ impl ForecastScene {
 /// A batch being forecast: on another thread, or (without parallel work) already done. Either way it is
 /// scheduled in the step its forecast starts in, so the calendar does not depend on threads.
 enum PendingBatch {
-    Running(bevy::tasks::Task<Vec<(u64, Planned)>>),
-    Done(Vec<(u64, Planned)>),
+    Running(bevy::tasks::Task<Batch>),
+    Done(Batch),
 }
 
 impl std::fmt::Debug for PendingBatch {
@@ -594,7 +668,7 @@ impl std::fmt::Debug for PendingBatch {
 struct Pending {
     due: u64,
     batch: PendingBatch,
-    here: Vec<(u64, Planned)>,
+    here: Batch,
 }
 
 /// Queues the particles that arrived in the pool since the last step and forecasts them in batches. New
@@ -649,19 +723,26 @@ pub fn plan_flights(
         forecast.forecast_now(&mut urgent, now, settings.parallel);
     }
     forecast.urgent = urgent;
-    if forecast.pending.as_ref().is_some_and(|p| p.due <= now) {
-        forecast.join_pending(true);
+    // Batches are joined in the order they were started, so that the calendar keeps the queue's order: a
+    // batch due now brings in those before it too.
+    if let Some(last_due) = forecast.pending.iter().rposition(|p| p.due <= now) {
+        for _ in 0..=last_due {
+            let on_time = forecast.pending.front().is_some_and(|p| p.due <= now);
+            forecast.join_pending(on_time);
+        }
     }
     if forecast.queue.is_empty() {
         return;
     }
     let mut queue = std::mem::take(&mut forecast.queue);
     if forecast.queue_due <= now {
-        // Due now: after the batch before it, so that the calendar keeps the order of the queue.
-        forecast.join_pending(false);
+        // Due now: after the batches before it, so that the calendar keeps the order of the queue.
+        while !forecast.pending.is_empty() {
+            forecast.join_pending(false);
+        }
         forecast.forecast_now(&mut queue, now, settings.parallel);
         forecast.queue_due = u64::MAX;
-    } else if forecast.pending.is_none()
+    } else if forecast.pending.len() < MAX_PENDING
         && now >= forecast.queue_since + (forecast.queue_due - forecast.queue_since) / 2
     {
         let due = forecast.queue_due;
@@ -679,9 +760,9 @@ pub fn plan_flights(
             let here = sorted_by_step(scene.forecast(&forecast.times.window()[(due - now) as usize..], due, &mine));
             (PendingBatch::Running(task), here)
         } else {
-            (PendingBatch::Done(sorted_by_step(scene.forecast(&times, due, &batch))), Vec::new())
+            (PendingBatch::Done(sorted_by_step(scene.forecast(&times, due, &batch))), Batch::default())
         };
-        forecast.pending = Some(Pending { due, batch: pending, here });
+        forecast.pending.push_back(Pending { due, batch: pending, here });
         forecast.queue_due = u64::MAX;
     }
     forecast.queue = queue;
@@ -705,42 +786,45 @@ pub fn apply_forecast(
     let now = clock.steps;
     let t_end = clock.time_s + settings.dt_s;
     for scheduled in &mut forecast.calendar {
-        while let Some(&(step, planned)) = scheduled.happenings.get(scheduled.next) {
-            // None is ever late (tested); should one be, it is applied now rather than lost.
-            debug_assert!(step >= now, "a happening was left behind");
-            if step > now {
+        let batch = &scheduled.batch;
+        // None is ever late (tested); should one be, it is applied now rather than lost.
+        debug_assert!(batch.planned.get(scheduled.next).is_none_or(|p| batch.first_step + p.step as u64 >= now));
+        let Some(due) = now.checked_sub(batch.first_step) else { continue };
+        while let Some(&planned) = batch.planned.get(scheduled.next) {
+            if planned.step as u64 > due {
                 break;
             }
             scheduled.next += 1;
             let i = pool.slot(planned.id);
-            match planned.happening {
-                Happening::Rebound { surface } => {
+            match planned.entry {
+                Entry::Rebound { surface } => {
                     pending.rebounds[surface as usize] += 1;
                     ledger.rebound_events += 1;
                 }
-                Happening::Moved { position, velocity, rng } => {
+                Entry::Moved { state } => {
+                    let (position, velocity, rng) = batch.moved[state as usize];
                     (pool.position[i], pool.velocity[i], pool.anchor_time_s[i], pool.rng[i]) =
                         (position, velocity, t_end, rng);
                 }
-                Happening::Adhered { surface, uv, front } => {
+                Entry::Adhered { surface, uv, front } => {
                     pending.deposits.push(Deposit { surface, uv, mass_kg: pool.mass[i], front });
                     pool.fate[i] = Fate::Adhered;
                     pool.retiring.push(i as u32);
                 }
-                Happening::Retired { fate, non_finite } => {
+                Entry::Retired { fate, non_finite } => {
                     ledger.faults.particles_non_finite += u64::from(non_finite);
                     pool.fate[i] = fate;
                     pool.retiring.push(i as u32);
                 }
-                Happening::Continue { safe_until_s } => {
+                Entry::Continue { safe_until_s } => {
                     pool.safe_until_s[i] = safe_until_s;
                     forecast.urgent.push(queued(pool, i, None));
                 }
             }
         }
     }
-    forecast.calendar.retain(|s| s.next < s.happenings.len());
-    pool.retiring.sort_unstable();
+    forecast.calendar.retain(|s| s.next < s.batch.planned.len());
+    pool.sort_retiring();
     forecast.times.advance(settings.dt_s);
     forecast.base_step += 1;
 }
@@ -771,18 +855,39 @@ mod tests {
     #[test]
     fn happenings_are_sorted_by_step_keeping_each_steps_order() {
         let mut state = 7u64;
-        for (n, spread) in [(0usize, 1u64), (1, 1), (500, 40), (500, 100_000), (3000, 16_384)] {
-            let happenings: Vec<(u64, Planned)> = (0..n)
-                .map(|k| {
-                    state = crate::rng::mix64(state);
-                    let step = 1000 + state % spread;
-                    (step, Planned { id: k as u32, happening: Happening::Rebound { surface: 0 } })
-                })
-                .collect();
-            let mut expected = happenings.clone();
-            expected.sort_by_key(|&(step, _)| step);
-            assert_eq!(sorted_by_step(happenings), expected, "{n} happenings over {spread} steps");
+        for (n, spread) in [(0usize, 1u32), (1, 1), (500, 40), (500, 100_000), (3000, 16_384)] {
+            let mut batch = Batch::new(1000, n);
+            for k in 0..n {
+                state = crate::rng::mix64(state);
+                batch.planned.push(Planned {
+                    step: (state % spread as u64) as u32,
+                    id: k as u32,
+                    entry: Entry::Rebound { surface: 0 },
+                });
+            }
+            let mut expected = batch.planned.clone();
+            expected.sort_by_key(|p| p.step);
+            assert_eq!(sorted_by_step(batch).planned, expected, "{n} happenings over {spread} steps");
         }
+    }
+
+    #[test]
+    fn the_calendar_keeps_a_happening_in_32_bytes_and_a_rebound_state_aside() {
+        assert!(std::mem::size_of::<Planned>() <= 32, "{} bytes", std::mem::size_of::<Planned>());
+        let state = (DVec3::new(1.0, 2.0, 3.0), DVec3::new(-4.0, 5.0, -6.0), 77);
+        let mut a = Batch::new(9, 4);
+        a.record(0, 1, Happening::Rebound { surface: 2 });
+        a.record(1, 1, Happening::Moved { position: state.0, velocity: state.1, rng: state.2 });
+        let mut b = Batch::new(9, 4);
+        b.record(3, 5, Happening::Moved { position: state.1, velocity: state.0, rng: 3 });
+        b.record(4, 5, Happening::Continue { safe_until_s: 0.25 });
+        a.append(b);
+        assert_eq!(a.planned.len(), 4);
+        assert_eq!(a.planned[1].entry, Entry::Moved { state: 0 });
+        assert_eq!(a.planned[2].entry, Entry::Moved { state: 1 }, "appended states are renumbered");
+        assert_eq!(a.moved[0], state);
+        assert_eq!(a.moved[1], (state.1, state.0, 3));
+        assert_eq!(a.planned[3], Planned { step: 4, id: 5, entry: Entry::Continue { safe_until_s: 0.25 } });
     }
 
     #[test]
