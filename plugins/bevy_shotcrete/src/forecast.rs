@@ -25,12 +25,13 @@
 //! reach any surface's box or leave the bounds (per axis, at the fastest velocity component toward it plus
 //! gravity: [`SurfaceIndex::clearance_time`], one bound for a step's new particles). Once half that wait
 //! has passed for the first of them, the queue is forecast on another thread while the steps go on, and
-//! scheduled in the step its first particle may meet something. The stepping thread forecasts the last
-//! part of the queue itself meanwhile, a share that follows which thread is the busier (raised when a
-//! batch was not ready in its step, lowered when it was); its part is scheduled right after the other, so
-//! each step's happenings are applied in queue order whatever the share (tested). Particles shed by
-//! cohesion failure, and flights that run past the calendar's end ([`MAX_HORIZON_STEPS`]), are forecast
-//! at the next step.
+//! scheduled in the step its first particle may meet something. Two batches may be in flight at once
+//! (the other thread goes on to the second instead of waiting); they are scheduled in the order they
+//! started. The stepping thread forecasts the last part of the queue itself meanwhile, a share that
+//! follows which thread is the busier (raised when a batch was not ready in its step, lowered when it
+//! was); its part is scheduled right after the other, so each step's happenings are applied in queue
+//! order whatever the share (tested). Particles shed by cohesion failure, and flights that run past the
+//! calendar's end ([`MAX_HORIZON_STEPS`]), are forecast at the next step.
 //!
 //! # When it runs
 //! When [`SimulationSettings::forecast`] is set, the integrator is analytic without drag, free-flight
@@ -80,8 +81,8 @@ pub enum Happening {
     Continue { safe_until_s: f64 },
 }
 
-/// A happening as the calendar keeps it (24 bytes, 32 with its step and particle): a rebounding particle's new state is kept aside, in
-/// [`Batch::moved`].
+/// A happening as the calendar keeps it (24 bytes, 32 with its step and particle): a rebounding
+/// particle's new state is kept aside, in [`Batch::moved`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Entry {
     Rebound {

@@ -215,7 +215,8 @@ impl ParticlePool {
     /// of a comparison sort).
     pub fn sort_retiring(&mut self) {
         let words = self.len().div_ceil(64);
-        if self.retiring.len() * 8 < words || self.retiring.len() < 64 {
+        // The comparison sort is the quicker below a few hundred (measured on `paper.ron`'s hundred a step).
+        if self.retiring.len() * 8 < words || self.retiring.len() < 512 {
             self.retiring.sort_unstable();
             return;
         }
@@ -355,7 +356,7 @@ mod tests {
     #[test]
     fn retiring_indices_come_out_in_increasing_order_whichever_way_they_are_sorted() {
         let mut state = 11u64;
-        for (n, share) in [(10usize, 2u64), (500, 3), (5000, 2), (5000, 50), (130, 1), (64, 1)] {
+        for (n, share) in [(10usize, 2u64), (500, 3), (5000, 2), (5000, 50), (20_000, 7), (130, 1), (600, 1)] {
             let mut pool = ParticlePool::with_capacity(n);
             for i in 0..n {
                 pool.push(particle(i as f64));
