@@ -395,8 +395,13 @@ mod tests {
                 pool.remove_retiring();
                 pool.begin_step();
             }
-            let new: Vec<NewParticle> =
-                (0..more).map(|i| NewParticle { step_time_s: i as f64 * 1e-4, ..particle(100.0 + i as f64) }).collect();
+            let new: Vec<NewParticle> = (0..more)
+                .map(|i| NewParticle {
+                    step_time_s: i as f64 * 1e-4,
+                    birth_s: 1.0 + i as f64 * 1e-4,
+                    ..particle(100.0 + i as f64)
+                })
+                .collect();
             let pushed = new.iter().filter(|&&p| one_by_one.push(p)).count();
             assert_eq!(at_once.push_all(&new), pushed, "as many as there is room for");
             assert_eq!(one_by_one.position, at_once.position);
@@ -406,6 +411,17 @@ mod tests {
             assert_eq!(one_by_one.arrivals, at_once.arrivals);
             for (k, &id) in at_once.id.iter().enumerate() {
                 assert_eq!(at_once.slot(id), k);
+            }
+            // What a new particle starts with, independently of `push` (which is a one-element `push_all`).
+            for (k, p) in (at_once.first_new..at_once.len()).zip(&new) {
+                assert_eq!(
+                    (at_once.position[k], at_once.velocity[k], at_once.mass[k]),
+                    (p.position, p.velocity, p.mass_kg)
+                );
+                assert_eq!((at_once.birth_s[k], at_once.anchor_time_s[k]), (p.birth_s, p.birth_s));
+                assert_eq!(at_once.safe_until_s[k], f64::NEG_INFINITY);
+                assert_eq!(at_once.fate[k], Fate::Flying);
+                assert_eq!((at_once.end_position[k], at_once.end_velocity[k]), (p.position, p.velocity));
             }
         }
     }
