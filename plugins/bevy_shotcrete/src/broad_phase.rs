@@ -315,6 +315,12 @@ impl FreeFlight {
         Self { p, v, g, g_abs, drag_free, chord_margin, gravity_axis, dt_s, chord_sag_m }
     }
 
+    /// The same gravity terms for another state (nothing recomputed).
+    #[inline(always)]
+    pub fn from(&self, p: DVec3, v: DVec3) -> Self {
+        Self { p, v, ..*self }
+    }
+
     /// How soon a gap `d` closes at closing velocity `toward` with acceleration at most `a`.
     #[inline]
     pub fn gap_time(&self, d: f64, toward: f64, a: f64) -> f64 {

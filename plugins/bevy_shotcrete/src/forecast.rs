@@ -231,6 +231,9 @@ pub struct Forecast {
     queue: Vec<Queued>,
     queue_due: u64,
     queue_since: u64,
+    /// A queue's memory handed back by a finished batch, for the next queue (memory this thread wrote
+    /// not long ago is quicker to write again than fresh memory).
+    spare_queue: Vec<Queued>,
     /// Particles to forecast at the next step, on their own.
     urgent: Vec<Queued>,
     /// The batch being forecast.
@@ -345,7 +348,12 @@ impl Forecast {
                             (self.share_here + SHARE_HERE_UP).min(SHARE_HERE_MAX)
                         };
                     }
-                    bevy::tasks::block_on(task)
+                    let (batch, mut queue) = bevy::tasks::block_on(task);
+                    queue.clear();
+                    if queue.capacity() > self.spare_queue.capacity() {
+                        self.spare_queue = queue;
+                    }
+                    batch
                 }
                 PendingBatch::Done(h) => h,
             };
@@ -356,6 +364,7 @@ impl Forecast {
 }
 
 /// A queue entry for pool particle `i`.
+#[inline(always)]
 fn queued(pool: &ParticlePool, i: usize, emitted: Option<(u64, f64)>) -> Queued {
     Queued {
         id: pool.id[i],
@@ -515,14 +524,14 @@ pub fn forecast_flight(ctx: &ForecastContext, flyer: Flyer, mut record: impl FnM
     // Scenes with obstacles are not forecast.
     static NO_OBSTACLES: ObstacleSet = ObstacleSet { obstacles: Vec::new(), reach: Vec::new(), lifetime_reach: None };
     let g = flight.gravity;
-    let foresight = Foresight::Parabola { dt_s: dt };
+    let motion = crate::broad_phase::FreeFlight::new(DVec3::ZERO, DVec3::ZERO, g, Foresight::Parabola { dt_s: dt });
     let (lo, hi) = bounds.unwrap_or((DVec3::NEG_INFINITY, DVec3::INFINITY));
     let Flyer { mut position, mut velocity, mut anchor_s, rng, birth_s, mut safe_until_s, .. } = flyer;
     let mut rng = ParticleRng(rng);
     let mut first_step_time = flyer.first_step_time_s;
     if flyer.fresh {
         // As integration bounds a new particle: from where it leaves the nozzle.
-        let reach = index.time_to_reach(position, velocity, g, dt, bounds, foresight);
+        let reach = index.time_to_reach_from(motion.from(position, velocity), dt, bounds);
         safe_until_s = birth_s + reach.min(max_age_s);
     }
     let horizon = times.len() - 1;
@@ -571,7 +580,7 @@ pub fn forecast_flight(ctx: &ForecastContext, flyer: Flyer, mut record: impl FnM
         }
         let age = t_end - birth_s;
         if step.adhered.is_none() {
-            let reach = index.time_to_reach(step.position, step.velocity, g, dt, bounds, foresight);
+            let reach = index.time_to_reach_from(motion.from(step.position, step.velocity), dt, bounds);
             safe_until_s = t_end + reach.min(max_age_s - age);
         }
         let retired = |fate, non_finite| Happening::Retired { fate, non_finite };
@@ -650,7 +659,8 @@ impl ForecastScene {
 /// A batch being forecast: on another thread, or (without parallel work) already done. Either way it is
 /// scheduled in the step its forecast starts in, so the calendar does not depend on threads.
 enum PendingBatch {
-    Running(bevy::tasks::Task<Batch>),
+    /// With the queue it forecast, whose memory is used again.
+    Running(bevy::tasks::Task<(Batch, Vec<Queued>)>),
     Done(Batch),
 }
 
@@ -756,7 +766,7 @@ pub fn plan_flights(
             let share = forecast.share_here_override.unwrap_or(forecast.share_here).clamp(0.0, 1.0);
             let mine = batch.split_off(batch.len() - (batch.len() as f64 * share).round() as usize);
             let pool = bevy::tasks::ComputeTaskPool::get_or_init(bevy::tasks::TaskPool::default);
-            let task = pool.spawn(async move { sorted_by_step(scene.forecast(&times, due, &batch)) });
+            let task = pool.spawn(async move { (sorted_by_step(scene.forecast(&times, due, &batch)), batch) });
             let scene = forecast.scene.as_ref().expect("a scene while forecasting");
             let here = sorted_by_step(scene.forecast(&forecast.times.window()[(due - now) as usize..], due, &mine));
             (PendingBatch::Running(task), here)
@@ -765,6 +775,7 @@ pub fn plan_flights(
         };
         forecast.pending.push_back(Pending { due, batch: pending, here });
         forecast.queue_due = u64::MAX;
+        queue = std::mem::take(&mut forecast.spare_queue);
     }
     forecast.queue = queue;
 }
@@ -791,9 +802,18 @@ pub fn apply_forecast(
         // None is ever late (tested); should one be, it is applied now rather than lost.
         debug_assert!(batch.planned.get(scheduled.next).is_none_or(|p| batch.first_step + p.step as u64 >= now));
         let Some(due) = now.checked_sub(batch.first_step) else { continue };
-        while let Some(&planned) = batch.planned.get(scheduled.next) {
-            if planned.step as u64 > due {
-                break;
+        let start = scheduled.next;
+        let end = start + batch.planned[start..].partition_point(|p| p.step as u64 <= due);
+        let ahead = crate::particles::PREFETCH_AHEAD;
+        for k in start..end {
+            let planned = batch.planned[k];
+            // The particles lie anywhere in the pool: their slots are asked for well ahead and their mass
+            // and fate a little ahead (from the slot fetched by then), so the misses overlap.
+            if let Some(p) = batch.planned.get(k + 2 * ahead).filter(|_| k + 2 * ahead < end) {
+                pool.prefetch_slot(p.id);
+            }
+            if let Some(p) = batch.planned.get(k + ahead).filter(|_| k + ahead < end) {
+                pool.prefetch_mass_and_fate(p.id);
             }
             scheduled.next += 1;
             let i = pool.slot(planned.id);

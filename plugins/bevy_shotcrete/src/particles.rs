@@ -118,6 +118,26 @@ impl ParticlePool {
         self.slot_of[id as usize] as usize
     }
 
+    /// Asks for the cache line that holds the slot of identity `id` ([`prefetch`]); an identity never
+    /// handed out is ignored.
+    #[inline]
+    pub(crate) fn prefetch_slot(&self, id: u32) {
+        if let Some(slot) = self.slot_of.get(id as usize) {
+            prefetch(slot);
+        }
+    }
+
+    /// Asks for the cache lines of the mass and fate of the particle with identity `id`, whose slot
+    /// should have been asked for some time before ([`ParticlePool::prefetch_slot`]).
+    #[inline]
+    pub(crate) fn prefetch_mass_and_fate(&self, id: u32) {
+        let i = self.slot_of.get(id as usize).map_or(usize::MAX, |&i| i as usize);
+        if let (Some(mass), Some(fate)) = (self.mass.get(i), self.fate.get(i)) {
+            prefetch(mass);
+            prefetch(fate);
+        }
+    }
+
     pub fn capacity(&self) -> usize {
         self.capacity
     }
@@ -260,7 +280,12 @@ impl ParticlePool {
             }
         }
         fn apply<T: Copy>(v: &mut Vec<T>, moves: &[(u32, u32)], len: usize) {
-            for &(to, from) in moves {
+            // The slots written to lie anywhere in the pool: each is asked for some moves ahead, so that
+            // many are on their way from memory at once.
+            for (k, &(to, from)) in moves.iter().enumerate() {
+                if let Some(&(ahead, _)) = moves.get(k + PREFETCH_AHEAD) {
+                    prefetch(&v[ahead as usize]);
+                }
                 v[to as usize] = v[from as usize];
             }
             v.truncate(len);
@@ -275,7 +300,10 @@ impl ParticlePool {
         apply(&mut self.anchor_time_s, &moves, len);
         apply(&mut self.id, &moves, len);
         // A slot filled and emptied again (beyond the new length) has no particle to point to.
-        for &(to, _) in &moves {
+        for (k, &(to, _)) in moves.iter().enumerate() {
+            if let Some(&id) = moves.get(k + PREFETCH_AHEAD).and_then(|&(ahead, _)| self.id.get(ahead as usize)) {
+                prefetch(&self.slot_of[id as usize]);
+            }
             if let Some(&id) = self.id.get(to as usize) {
                 self.slot_of[id as usize] = to;
             }
@@ -290,6 +318,24 @@ impl ParticlePool {
         self.first_new = self.len();
         self.new_step_time.clear();
     }
+}
+
+/// How many scattered accesses ahead [`prefetch`] asks for a cache line.
+pub(crate) const PREFETCH_AHEAD: usize = 16;
+
+/// Asks the processor to start fetching the cache line that holds `x` (a hint: nothing else changes).
+/// For loops that write to scattered places in arrays too large for the caches, where the misses
+/// otherwise come one after another.
+#[inline(always)]
+pub(crate) fn prefetch<T>(x: &T) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        // SAFETY: a prefetch only hints the cache; it reads nothing and cannot fault (and the address
+        // comes from a reference).
+        unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>((x as *const T).cast()) };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = x;
 }
 
 /// Brings the pool's capacity up to date with the settings and opens the step. When the settings or

@@ -196,11 +196,24 @@ impl SurfaceIndex {
         bounds: Option<(DVec3, DVec3)>,
         foresight: crate::broad_phase::Foresight,
     ) -> f64 {
+        self.time_to_reach_from(crate::broad_phase::FreeFlight::new(p, v, g, foresight), dt, bounds)
+    }
+
+    /// [`SurfaceIndex::time_to_reach`] for a flight whose gravity terms are worked out already (one
+    /// [`crate::broad_phase::FreeFlight`] made for a scene, [`crate::broad_phase::FreeFlight::from`] for
+    /// each state).
+    #[inline]
+    pub fn time_to_reach_from(
+        &self,
+        motion: crate::broad_phase::FreeFlight,
+        dt: f64,
+        bounds: Option<(DVec3, DVec3)>,
+    ) -> f64 {
+        let (p, v, g) = (motion.p, motion.v, motion.g);
         if !(p.is_finite() && v.is_finite() && g.is_finite() && dt.is_finite()) {
             // No bound for a broken state: tested every step (and retired as non-finite).
             return 0.0;
         }
-        let motion = crate::broad_phase::FreeFlight::new(p, v, g, foresight);
         let mut t = f64::INFINITY;
         // Planes first: usually the nearest, so that the tests after them mostly end without a root.
         for &(origin, normal) in &self.planes {
