@@ -175,3 +175,25 @@ fn the_setting_accelerator_delays_failure() {
     };
     assert!(first_failure(50.0) > first_failure(0.0));
 }
+
+#[test]
+fn a_wall_turned_into_a_ceiling_by_gravity_lets_its_layer_fall() {
+    // h_max 1 m on a wall, 2 mm overhead: the held nozzle builds a layer of several millimetres that a
+    // wall holds. Gravity then turned to point out of the wall's face makes the wall a ceiling: the layer,
+    // still being sprayed, must fail at once (h_max worked out for the new gravity, not kept from before).
+    let mut scene = scene("overspray.ron");
+    let c = Cohesion { h_max_wall_m: 1.0, h_max_overhead_m: 0.002, hardening_per_s: 0.0 };
+    scene.materials.insert("wet_mix".into(), wet_mix_with(Some(c), None));
+    scene.nozzles[0].nozzle.active_s = None;
+    let mut app = bevy_shotcrete::scene::headless_app(&scene);
+    steps(app.world_mut(), 400);
+    let world = app.world_mut();
+    let thickest =
+        world.query::<&Heightfield>().iter(world).flat_map(|h| h.thickness.iter().copied()).fold(0.0, f64::max);
+    assert!(thickest > 0.004, "a layer of {thickest} m: too thin to tell overhead from wall");
+    assert_eq!(world.resource::<MassLedger>().detachment_events, 0, "a wall holds it");
+    // The wall's face looks along +z (toward the nozzle): gravity along +z hangs the layer overhead.
+    world.resource_mut::<Gravity>().0 = bevy::math::DVec3::new(0.0, 0.0, 9.81);
+    steps(app.world_mut(), 30);
+    assert!(app.world().resource::<MassLedger>().detachment_events > 0, "overhead, the layer falls");
+}

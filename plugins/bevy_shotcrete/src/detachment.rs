@@ -36,6 +36,7 @@ use crate::geometry::{CONTACT_OFFSET, PlacedShape};
 use crate::heightfield::{DIRTY_TILE, Heightfield};
 use crate::integrator::Gravity;
 use crate::ledger::MassLedger;
+use crate::material::Cohesion;
 use crate::particles::{NewParticle, ParticlePool};
 use crate::rng::mix64;
 use crate::schedule::{SimulationClock, SimulationSettings};
@@ -71,6 +72,10 @@ pub struct SeedFill {
     /// Tiles of the dirty box to look in (scratch of [`SeedFill::rows_to_scan`]).
     tiles: Vec<bool>,
     rows: Vec<(usize, usize, usize)>,
+    /// h_max per column as last worked out, and what it was worked out from (the index's revision,
+    /// which changes whenever a surface moves, the side the layer is on, gravity and the criterion).
+    h_max_col: Vec<f64>,
+    h_max_key: Option<(u64, bool, DVec3, Cohesion)>,
 }
 
 impl SeedFill {
@@ -292,22 +297,28 @@ pub fn detach_layers(
         }
         let (nu, nv) = (hf.nu, hf.nv);
         let side = if tally.layer_on_front() { 1.0 } else { -1.0 };
-        // h_max per column: constant on a plane, by angle on a cylinder.
-        let h_max_col: Vec<f64> = match &indexed.shape {
-            PlacedShape::Rectangle { frame, .. } => {
-                vec![cohesion.h_max(angle_to_gravity(frame.z * side, gravity.0)); nu]
-            }
-            PlacedShape::Cylinder { .. } => (0..nu)
-                .map(|i| {
-                    let (_, n) = indexed.shape.point_at(DVec2::new((i as f64 + 0.5) * hf.du, 0.0));
-                    cohesion.h_max(angle_to_gravity(n * side, gravity.0))
-                })
-                .collect(),
-        };
+        // h_max per column: constant on a plane, by angle on a cylinder; worked out again only when what
+        // it depends on changed.
+        let key = Some((index.revision, side > 0.0, gravity.0, cohesion));
+        if fill.h_max_key != key || fill.h_max_col.len() != nu {
+            fill.h_max_col = match &indexed.shape {
+                PlacedShape::Rectangle { frame, .. } => {
+                    vec![cohesion.h_max(angle_to_gravity(frame.z * side, gravity.0)); nu]
+                }
+                PlacedShape::Cylinder { .. } => (0..nu)
+                    .map(|i| {
+                        let (_, n) = indexed.shape.point_at(DVec2::new((i as f64 + 0.5) * hf.du, 0.0));
+                        cohesion.h_max(angle_to_gravity(n * side, gravity.0))
+                    })
+                    .collect(),
+            };
+            fill.h_max_key = key;
+        }
+        let h_max_col = std::mem::take(&mut fill.h_max_col);
         let rows = fill.rows_to_scan(&hf, &h_max_col, cohesion.hardening_per_s >= 0.0);
         hf.clear_dirty();
         if rows.is_empty() {
-            fill.rows = rows;
+            (fill.rows, fill.h_max_col) = (rows, h_max_col);
             continue;
         }
         let hf_ref = &*hf;
@@ -319,7 +330,7 @@ pub fn detach_layers(
                 base
             }
         });
-        fill.rows = rows;
+        (fill.rows, fill.h_max_col) = (rows, h_max_col);
         let area = hf.cell_area();
         let density = surface.material.density_kg_m3;
         for failure in failures {

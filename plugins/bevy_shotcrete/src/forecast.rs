@@ -803,7 +803,9 @@ pub fn apply_forecast(
         debug_assert!(batch.planned.get(scheduled.next).is_none_or(|p| batch.first_step + p.step as u64 >= now));
         let Some(due) = now.checked_sub(batch.first_step) else { continue };
         let start = scheduled.next;
-        let end = start + batch.planned[start..].partition_point(|p| p.step as u64 <= due);
+        // This step's happenings (a scan, not a binary search: they are applied next anyway, whereas the
+        // probes of a search over the whole batch would each miss the cache).
+        let end = start + batch.planned[start..].iter().take_while(|p| p.step as u64 <= due).count();
         let ahead = crate::particles::PREFETCH_AHEAD;
         for k in start..end {
             let planned = batch.planned[k];
