@@ -811,11 +811,11 @@ pub fn apply_forecast(
             let planned = batch.planned[k];
             // The particles lie anywhere in the pool: their slots are asked for well ahead and their mass
             // and fate a little ahead (from the slot fetched by then), so the misses overlap.
-            if let Some(p) = batch.planned.get(k + 2 * ahead).filter(|_| k + 2 * ahead < end) {
-                pool.prefetch_slot(p.id);
+            if k + 2 * ahead < end {
+                pool.prefetch_slot(batch.planned[k + 2 * ahead].id);
             }
-            if let Some(p) = batch.planned.get(k + ahead).filter(|_| k + ahead < end) {
-                pool.prefetch_mass_and_fate(p.id);
+            if k + ahead < end {
+                pool.prefetch_mass_and_fate(batch.planned[k + ahead].id);
             }
             scheduled.next += 1;
             let i = pool.slot(planned.id);
