@@ -231,12 +231,12 @@ pub struct Forecast {
     queue: Vec<Queued>,
     queue_due: u64,
     queue_since: u64,
-    /// A queue's memory handed back by a finished batch, for the next queue (memory this thread wrote
-    /// not long ago is quicker to write again than fresh memory).
+    /// A queue's memory handed back by a finished batch, for the next queue: writing into memory the
+    /// other core had last read, freshly allocated, stalled the queueing (measured).
     spare_queue: Vec<Queued>,
     /// Particles to forecast at the next step, on their own.
     urgent: Vec<Queued>,
-    /// The batch being forecast.
+    /// The batches being forecast (at most [`MAX_PENDING`]), oldest first.
     pending: std::collections::VecDeque<Pending>,
     /// What the forecasts read (made when forecasting starts).
     scene: Option<ForecastScene>,
