@@ -720,7 +720,7 @@ fn panels(
             ui.separator();
             ui.label(egui::RichText::new("Statistics").strong());
             let impacts = ledger.rebound_events
-                + ledger.emitted_particles.saturating_sub(pool.len() as u64 + ledger.escaped_particles);
+                + ledger.emitted_particles.saturating_sub(pool.airborne_len() as u64 + ledger.escaped_particles);
             let rebound = if impacts > 0 { 100.0 * ledger.rebound_events as f64 / impacts as f64 } else { 0.0 };
             egui::Grid::new("stats").show(ui, |ui| {
                 let mut row = |k: &str, v: String| {
@@ -729,7 +729,7 @@ fn panels(
                     ui.end_row();
                 };
                 row("simulated", format!("{:.2} s", clock.time_s));
-                row("live particles", format!("{}", pool.len()));
+                row("live particles", format!("{}", pool.airborne_len()));
                 row("emitted", format!("{} ({:.2} kg)", ledger.emitted_particles, ledger.emitted_mass_kg));
                 row("deposited", format!("{:.2} kg", ledger.deposited_mass_kg));
                 row("on obstacles", format!("{:.3} kg", ledger.obstacle_mass_kg));

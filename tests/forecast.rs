@@ -22,11 +22,10 @@ fn snapshot(world: &mut World) -> Snapshot {
     let fields = heightfield_bits(world);
     let pool = world.resource::<ParticlePool>();
     let nano = |x: f64| (x * 1e9).round() as i64;
+    // Held by the forecast or in the pool's arrays: every airborne particle, as kept.
     let mut airborne: Vec<[i64; 6]> = pool
-        .position
-        .iter()
-        .zip(&pool.velocity)
-        .map(|(p, v)| {
+        .airborne_anchors()
+        .map(|(p, v, _)| {
             let (p, v) = (p.to_array().map(nano), v.to_array().map(nano));
             [p[0], p[1], p[2], v[0], v[1], v[2]]
         })
@@ -38,6 +37,12 @@ fn snapshot(world: &mut World) -> Snapshot {
 /// Runs `scene` with and without the forecast, comparing after every `every` steps; returns the
 /// forecast's counters.
 fn compare_with_step_by_step(name: &str, scene: &Scene, every: u64) -> (u64, u64) {
+    compare_stopping_the_forecast(name, scene, every, None)
+}
+
+/// [`compare_with_step_by_step`], the forecast switched off after `stop_at` steps (if given): its held
+/// particles go back into the pool and fly on step by step.
+fn compare_stopping_the_forecast(name: &str, scene: &Scene, every: u64, stop_at: Option<u64>) -> (u64, u64) {
     let mut apps: Vec<App> = [true, false]
         .into_iter()
         .map(|forecast| {
@@ -50,6 +55,12 @@ fn compare_with_step_by_step(name: &str, scene: &Scene, every: u64) -> (u64, u64
     let mut done = 0;
     while done < total {
         let n = every.min(total - done);
+        if stop_at == Some(done) {
+            let world = apps[0].world_mut();
+            assert!(world.resource::<Forecast>().active, "{name}: forecasting before it is switched off");
+            assert!(world.resource::<ParticlePool>().held_len() > 100, "{name}: particles held");
+            world.resource_mut::<SimulationSettings>().forecast = false;
+        }
         for app in &mut apps {
             steps(app.world_mut(), n);
         }
@@ -115,6 +126,15 @@ fn the_forecast_gives_what_the_step_by_step_systems_give() {
 }
 
 #[test]
+fn particles_held_by_a_forecast_that_stops_fly_on_step_by_step() {
+    // Mid-spray, with particles between the nozzle and the wall, bars and ground: they go back into the
+    // pool as they are and the step-by-step systems take them the rest of the way.
+    let scene = quick(scene("paper.ron"), 0.4, 0.3);
+    let (forecasts, _) = compare_stopping_the_forecast("paper, stopped", &scene, 5, Some(150));
+    assert!(forecasts > 3000, "{forecasts} forecast before the stop");
+}
+
+#[test]
 fn scenes_that_need_step_by_step_flight_do_not_forecast() {
     // The cushion makes rebound depend on the layer already deposited; drag and explicit Euler are not
     // the anchored parabola the forecast flies.
@@ -174,7 +194,8 @@ fn the_share_of_a_batch_the_stepping_thread_forecasts_changes_nothing() {
         let world = app.world_mut();
         assert!(world.resource::<Forecast>().batches > 10, "forecast in batches");
         let pool = world.resource::<ParticlePool>();
-        let airborne: Vec<[u64; 3]> = pool.position.iter().map(|p| p.to_array().map(f64::to_bits)).collect();
+        let airborne: Vec<[u64; 3]> = pool.airborne_anchors().map(|(p, _, _)| p.to_array().map(f64::to_bits)).collect();
+        assert!(airborne.len() > 1000, "{} particles airborne at the end", airborne.len());
         (heightfield_bits(world), world.resource::<MassLedger>().clone(), airborne)
     };
     let reference = run(None, false);

@@ -27,7 +27,7 @@ fn gravity_flight_follows_the_parabola_with_the_exact_integrator() {
     app.world_mut().get_mut::<Nozzle>(nozzle).unwrap().enabled = false;
     steps(app.world_mut(), 700);
     let pool = app.world().resource::<ParticlePool>();
-    assert_eq!(pool.len(), 1);
+    assert_eq!(pool.airborne_len(), 1);
     let t = 0.7;
     // The spray axis as the emitter sees it: the global transform's rotation, taken to f64.
     let axis = GlobalTransform::from(aim).to_scale_rotation_translation().1.as_dquat() * bevy::math::DVec3::NEG_Z;
@@ -35,7 +35,7 @@ fn gravity_flight_follows_the_parabola_with_the_exact_integrator() {
     let g = bevy::math::DVec3::new(0.0, -9.81, 0.0);
     let expected = origin.as_dvec3() + v0 * t + g * (0.5 * t * t);
     let now = app.world().resource::<SimulationClock>().time_s;
-    let (position, velocity) = (pool.position_at(0, now, g), pool.velocity_at(0, now, g));
+    let (position, velocity) = pool.airborne_states(now, g).next().expect("one particle airborne");
     let err = (position - expected).length();
     assert!(err < 1e-6, "position off the parabola by {err} m");
     let verr = (velocity - (v0 + g * t)).length();
@@ -87,14 +87,14 @@ fn restitution_scales_the_normal_and_tangential_parts() {
     let (tally, app) = fire_at_wall(40.0, material(vec![(0.0, 1.0)], 0.3, 0.8), 200);
     assert_eq!(tally.rebounds, 200);
     let pool = app.world().resource::<ParticlePool>();
-    assert!(!pool.is_empty());
+    assert!(pool.airborne_len() > 0);
     let dir = Vec3::new(40f32.to_radians().sin(), 0.0, -40f32.to_radians().cos());
     let tip = Transform::from_translation(-dir).looking_to(dir, Vec3::Y);
     let v_in =
         GlobalTransform::from(tip).to_scale_rotation_translation().1.as_dquat() * bevy::math::DVec3::NEG_Z * 30.0;
     let expected = bevy::math::DVec3::new(v_in.x * 0.8, v_in.y * 0.8, -v_in.z * 0.3);
-    for v in &pool.velocity {
-        assert!((*v - expected).length() < 1e-9, "{v} vs {expected}");
+    for (_, v, _) in pool.airborne_anchors() {
+        assert!((v - expected).length() < 1e-9, "{v} vs {expected}");
     }
 }
 
@@ -168,8 +168,7 @@ fn no_tunnelling_through_a_thin_wall_however_long_the_step() {
     for _ in 0..20 {
         steps(app.world_mut(), 1);
         let (pool, now) = (app.world().resource::<ParticlePool>(), app.world().resource::<SimulationClock>().time_s);
-        for i in 0..pool.len() {
-            let p = pool.position_at(i, now, bevy::math::DVec3::ZERO);
+        for (p, _) in pool.airborne_states(now, bevy::math::DVec3::ZERO) {
             assert!(p.z.abs() < 0.025, "a particle escaped the gap: {p}");
         }
     }
@@ -202,7 +201,7 @@ fn a_full_pool_holds_emission_back_and_counts_it() {
     spawn_at(&mut app, Transform::IDENTITY, pencil(1.0, 10_000.0));
     steps(app.world_mut(), 10);
     let ledger = app.world().resource::<MassLedger>();
-    assert_eq!(app.world().resource::<ParticlePool>().len(), 50);
+    assert_eq!(app.world().resource::<ParticlePool>().airborne_len(), 50);
     assert_eq!(ledger.emitted_particles, 50);
     assert_eq!(ledger.held_back_particles, 100 - 50);
     assert!((ledger.emitted_mass_kg - 50.0 * 1e-4).abs() < 1e-15);
@@ -298,7 +297,8 @@ fn skipping_provably_free_flight_changes_no_result() {
             let world = app.world_mut();
             let fields = heightfield_bits(world);
             let pool = world.resource::<ParticlePool>();
-            let mut airborne: Vec<[u64; 3]> = pool.position.iter().map(|p| p.to_array().map(f64::to_bits)).collect();
+            let mut airborne: Vec<[u64; 3]> =
+                pool.airborne_anchors().map(|(p, _, _)| p.to_array().map(f64::to_bits)).collect();
             airborne.sort();
             (fields, world.resource::<MassLedger>().clone(), airborne)
         };
@@ -344,8 +344,8 @@ fn parallel_and_sequential_runs_give_the_same_bits() {
         let mut app = simulated(&scene);
         let world = app.world_mut();
         let pool = world.resource::<ParticlePool>();
-        assert!(pool.len() > 5000, "too few particles to split: {}", pool.len());
-        let airborne: Vec<[u64; 3]> = pool.position.iter().map(|p| p.to_array().map(f64::to_bits)).collect();
+        assert!(pool.airborne_len() > 5000, "too few particles to split: {}", pool.airborne_len());
+        let airborne: Vec<[u64; 3]> = pool.airborne_anchors().map(|(p, _, _)| p.to_array().map(f64::to_bits)).collect();
         (heightfield_bits(world), world.resource::<MassLedger>().clone(), airborne)
     };
     let (a, b) = (run(true), run(false));
@@ -382,8 +382,7 @@ fn particles_coming_to_rest_on_a_rebounding_floor_neither_leak_nor_jitter() {
     for _ in 0..3000 {
         steps(app.world_mut(), 1);
         let (pool, now) = (app.world().resource::<ParticlePool>(), app.world().resource::<SimulationClock>().time_s);
-        for i in 0..pool.len() {
-            let p = pool.position_at(i, now, bevy::math::DVec3::new(0.0, -9.81, 0.0));
+        for (p, _) in pool.airborne_states(now, bevy::math::DVec3::new(0.0, -9.81, 0.0)) {
             let height = (p - frame.origin).dot(frame.z);
             assert!(height > 0.0, "a particle leaked through the floor: {p}, {height} m");
             assert!(height < 0.12, "a particle gained height: {p}");

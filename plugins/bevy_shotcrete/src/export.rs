@@ -169,7 +169,7 @@ impl RunReport {
         let ledger = world.resource::<MassLedger>().clone();
         let (airborne_particles, airborne_mass_kg) = {
             let pool = world.resource::<ParticlePool>();
-            (pool.len() as u64, pool.total_mass())
+            (pool.airborne_len() as u64, pool.total_mass())
         };
         let order: Vec<Entity> = world.resource::<SurfaceIndex>().surfaces.iter().map(|s| s.entity).collect();
         let mut q = world.query::<(Option<&Name>, &SpraySurface, &Heightfield, &SurfaceTally)>();

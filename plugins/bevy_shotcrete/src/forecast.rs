@@ -39,9 +39,19 @@
 //! obstacle backend's collision system stands down meanwhile (it runs under [`step_by_step`]): with no
 //! obstacle box nothing is cast, so the forecast's surfaces-only flight is what it would compute.
 //! Whenever the surfaces, the settings, gravity or the pool are replaced or changed, the plans are dropped
-//! and every particle is forecast again from its state in the pool (which always holds the state the
-//! step-by-step systems would hold, so nothing is lost); when the scene stops qualifying the step-by-step
-//! systems go on from that state.
+//! and every particle is forecast again from its state in the pool; when the scene stops qualifying the
+//! step-by-step systems go on from that state.
+//!
+//! # Held particles
+//! While the forecast holds, the particles it has taken over leave the pool's arrays for
+//! [`crate::particles::HeldParticle`] records (at each step's start of flight, everything the arrays
+//! gained since the last step: the step's emission and particles shed by failing layers). A record holds
+//! what the arrays would (the state at its anchor, updated when the particle rebounds), so nothing is
+//! lost: when the plans are dropped the held particles go back into the arrays
+//! ([`crate::particles::ParticlePool::release_held`]). In between, nothing moves particles around the
+//! arrays: a happening touches its particle's record alone, and a particle that leaves the air frees its
+//! record instead of being swap-removed from every array (at 1 M particles/s the arrays were megabytes,
+//! and each removal a cache miss in each of them).
 
 use bevy::ecs::prelude::*;
 use bevy::math::{DVec2, DVec3};
@@ -236,6 +246,8 @@ pub struct Forecast {
     spare_queue: Vec<Queued>,
     /// Particles to forecast at the next step, on their own.
     urgent: Vec<Queued>,
+    /// Scratch: the held identities of the particles taken out of the pool's arrays this step.
+    held_ids: Vec<u32>,
     /// The batches being forecast (at most [`MAX_PENDING`]), oldest first.
     pending: std::collections::VecDeque<Pending>,
     /// What the forecasts read (made when forecasting starts).
@@ -266,7 +278,8 @@ impl Forecast {
         self.times.window().len().saturating_sub(1)
     }
 
-    /// Drops every plan; the pool's state stands, with no free-flight bound.
+    /// Drops every plan; the pool's state stands (the held particles back in its arrays), with no
+    /// free-flight bound.
     fn drop_plans(&mut self, pool: &mut ParticlePool) {
         self.active = false;
         self.calendar.clear();
@@ -275,12 +288,11 @@ impl Forecast {
         self.queue_due = u64::MAX;
         self.pending.clear();
         self.scene = None;
+        pool.release_held();
         pool.safe_until_s.fill(f64::NEG_INFINITY);
-        pool.record_arrivals = false;
-        pool.arrivals.clear();
     }
 
-    /// Starts forecasting at the clock's step: every particle in the pool is forecast at once.
+    /// Starts forecasting at the clock's step: every particle in the pool is held and forecast at once.
     fn start(
         &mut self,
         clock: &SimulationClock,
@@ -303,9 +315,9 @@ impl Forecast {
         self.queue.clear();
         self.queue_due = u64::MAX;
         self.queue_since = clock.steps;
-        self.urgent = (0..pool.len()).map(|i| queued(pool, i, None)).collect();
-        pool.record_arrivals = true;
-        pool.arrivals.clear();
+        let mut ids = Vec::with_capacity(pool.len());
+        pool.hold_all(&mut ids);
+        self.urgent = ids.iter().map(|&id| queued(pool, id, None)).collect();
         self.active = true;
     }
 
@@ -363,18 +375,19 @@ impl Forecast {
     }
 }
 
-/// A queue entry for pool particle `i`.
+/// A queue entry for held particle `id`.
 #[inline(always)]
-fn queued(pool: &ParticlePool, i: usize, emitted: Option<(u64, f64)>) -> Queued {
+fn queued(pool: &ParticlePool, id: u32, emitted: Option<(u64, f64)>) -> Queued {
+    let held = pool.held(id);
     Queued {
-        id: pool.id[i],
+        id,
         flyer: Flyer {
-            position: pool.position[i],
-            velocity: pool.velocity[i],
-            anchor_s: pool.anchor_time_s[i],
-            rng: pool.rng[i],
-            birth_s: pool.birth_s[i],
-            safe_until_s: pool.safe_until_s[i],
+            position: held.position,
+            velocity: held.velocity,
+            anchor_s: held.anchor_time_s,
+            rng: held.rng,
+            birth_s: held.birth_s,
+            safe_until_s: held.safe_until_s,
             first_step_time_s: emitted.map(|(_, tau)| tau),
             fresh: emitted.is_some(),
         },
@@ -699,27 +712,36 @@ pub fn plan_flights(
     let forecast = &mut *forecast;
     let now = clock.steps;
     let dt = settings.dt_s;
-    let arrivals = std::mem::take(&mut pool.arrivals);
     if forecast.queue.is_empty() {
         forecast.queue_since = now;
     }
+    // Everything in the pool's arrays came since the last step (this step's emission, particles shed by
+    // failing layers): it is held from now on, and queued or forecast at once.
+    let first_new = pool.first_new.min(pool.len());
+    let step_times = std::mem::take(&mut pool.new_step_time);
+    let mut ids = std::mem::take(&mut forecast.held_ids);
+    ids.clear();
+    pool.hold_all(&mut ids);
     // This step's new particles: due at the last step before which none can reach anything, from the
     // boxes around their positions and velocities (with a step to spare on each side for rounding).
     let mut at = Aabb { min: DVec3::INFINITY, max: DVec3::NEG_INFINITY };
     let mut velocity = at;
     let mut new_ones = 0;
-    for &id in &arrivals {
-        let i = pool.slot(id);
-        if i >= pool.first_new {
-            let tau = pool.new_step_time[i - pool.first_new];
-            forecast.queue.push(queued(&pool, i, Some((now, tau))));
-            (at.min, at.max) = (at.min.min(pool.position[i]), at.max.max(pool.position[i]));
-            (velocity.min, velocity.max) = (velocity.min.min(pool.velocity[i]), velocity.max.max(pool.velocity[i]));
+    for (i, &id) in ids.iter().enumerate() {
+        if i >= first_new {
+            let q = queued(&pool, id, Some((now, step_times[i - first_new])));
+            let (p, v) = (q.flyer.position, q.flyer.velocity);
+            forecast.queue.push(q);
+            (at.min, at.max) = (at.min.min(p), at.max.max(p));
+            (velocity.min, velocity.max) = (velocity.min.min(v), velocity.max.max(v));
             new_ones += 1;
         } else {
-            forecast.urgent.push(queued(&pool, i, None));
+            forecast.urgent.push(queued(&pool, id, None));
         }
     }
+    forecast.held_ids = ids;
+    pool.new_step_time = step_times;
+    pool.new_step_time.clear();
     if new_ones > 0 {
         let bounds = settings.bounds_box();
         let lead = index.clearance_time(at, velocity, gravity.0, bounds);
@@ -727,8 +749,6 @@ pub fn plan_flights(
         let wait = if lead_steps >= 2.0 { (lead_steps as u64 - 2).min(forecast.horizon() as u64 - 1) } else { 0 };
         forecast.queue_due = forecast.queue_due.min(now + wait);
     }
-    pool.arrivals = arrivals;
-    pool.arrivals.clear();
     let mut urgent = std::mem::take(&mut forecast.urgent);
     if !urgent.is_empty() {
         forecast.forecast_now(&mut urgent, now, settings.parallel);
@@ -794,7 +814,6 @@ pub fn apply_forecast(
     let (forecast, pool, pending) = (&mut *forecast, &mut *pool, &mut *pending);
     pending.rebounds.clear();
     pending.rebounds.resize(index.surfaces.len(), 0);
-    pool.retiring.clear();
     let now = clock.steps;
     let t_end = clock.time_s + settings.dt_s;
     for scheduled in &mut forecast.calendar {
@@ -809,16 +828,13 @@ pub fn apply_forecast(
         let ahead = crate::particles::PREFETCH_AHEAD;
         for k in start..end {
             let planned = batch.planned[k];
-            // The particles lie anywhere in the pool: their slots are asked for well ahead and their mass
-            // and fate a little ahead (from the slot fetched by then), so the misses overlap.
-            if k + 2 * ahead < end {
-                pool.prefetch_slot(batch.planned[k + 2 * ahead].id);
-            }
+            // The held particles' records lie anywhere in memory: each is asked for some happenings
+            // ahead, so that the misses overlap.
             if k + ahead < end {
-                pool.prefetch_mass_and_fate(batch.planned[k + ahead].id);
+                pool.prefetch_held(batch.planned[k + ahead].id);
             }
             scheduled.next += 1;
-            let i = pool.slot(planned.id);
+            let id = planned.id;
             match planned.entry {
                 Entry::Rebound { surface } => {
                     pending.rebounds[surface as usize] += 1;
@@ -826,28 +842,26 @@ pub fn apply_forecast(
                 }
                 Entry::Moved { state } => {
                     let (position, velocity, rng) = batch.moved[state as usize];
-                    (pool.position[i], pool.velocity[i], pool.anchor_time_s[i], pool.rng[i]) =
-                        (position, velocity, t_end, rng);
+                    let held = pool.held_mut(id);
+                    (held.position, held.velocity, held.anchor_time_s, held.rng) = (position, velocity, t_end, rng);
                 }
                 Entry::Adhered { surface, uv, front } => {
-                    pending.deposits.push(Deposit { surface, uv, mass_kg: pool.mass[i], front });
-                    pool.fate[i] = Fate::Adhered;
-                    pool.retiring.push(i as u32);
+                    let mass_kg = pool.retire_held(id);
+                    pending.deposits.push(Deposit { surface, uv, mass_kg, front });
                 }
                 Entry::Retired { fate, non_finite } => {
                     ledger.faults.particles_non_finite += u64::from(non_finite);
-                    pool.fate[i] = fate;
-                    pool.retiring.push(i as u32);
+                    let mass_kg = pool.retire_held(id);
+                    ledger.count_escape(fate, mass_kg);
                 }
                 Entry::Continue { safe_until_s } => {
-                    pool.safe_until_s[i] = safe_until_s;
-                    forecast.urgent.push(queued(pool, i, None));
+                    pool.held_mut(id).safe_until_s = safe_until_s;
+                    forecast.urgent.push(queued(pool, id, None));
                 }
             }
         }
     }
     forecast.calendar.retain(|s| s.next < s.batch.planned.len());
-    pool.sort_retiring();
     forecast.times.advance(settings.dt_s);
     forecast.base_step += 1;
 }

@@ -55,6 +55,21 @@ pub struct MassLedger {
 }
 
 impl MassLedger {
+    /// Counts a particle of mass `mass_kg` leaving the air with `fate`: escaped, by its reason (adhered
+    /// mass is counted by deposition, so an adhered or flying fate counts nothing).
+    #[inline]
+    pub fn count_escape(&mut self, fate: Fate, mass_kg: f64) {
+        let counter = match fate {
+            Fate::OutOfBounds => &mut self.out_of_bounds_particles,
+            Fate::Expired => &mut self.expired_particles,
+            Fate::Unreachable => &mut self.unreachable_particles,
+            Fate::Flying | Fate::Adhered => return,
+        };
+        *counter += 1;
+        self.escaped_particles += 1;
+        self.escaped_mass_kg += mass_kg;
+    }
+
     /// `emitted - (deposited + on obstacles + airborne + escaped)`, in kg.
     pub fn residual(&self, airborne_mass_kg: f64) -> f64 {
         self.emitted_mass_kg
@@ -68,16 +83,7 @@ pub fn retire_particles(mut pool: ResMut<ParticlePool>, mut ledger: ResMut<MassL
     let pool = &mut *pool;
     for &i in &pool.retiring {
         let i = i as usize;
-        let fate = pool.fate[i];
-        let counter = match fate {
-            Fate::OutOfBounds => &mut ledger.out_of_bounds_particles,
-            Fate::Expired => &mut ledger.expired_particles,
-            Fate::Unreachable => &mut ledger.unreachable_particles,
-            Fate::Flying | Fate::Adhered => continue,
-        };
-        *counter += 1;
-        ledger.escaped_particles += 1;
-        ledger.escaped_mass_kg += pool.mass[i];
+        ledger.count_escape(pool.fate[i], pool.mass[i]);
     }
     pool.remove_retiring();
 }

@@ -3,6 +3,14 @@
 //! Particles are not entities. The pool holds one array per attribute, all the same length, in a fixed
 //! capacity allocated once. A particle's index is its slot for the current step only: retirement compacts
 //! the arrays in order, so the arrangement (and with it every result) depends on nothing but the seed.
+//!
+//! While [`crate::forecast`] holds (a scene whose flights are worked out ahead), the particles it has
+//! forecast leave the arrays for [`HeldParticle`] records, one per particle, named by a held identity:
+//! nothing steps them, and what the forecast does to one of them (a rebound, its end) touches that one
+//! record instead of a slot in every array. They are still airborne particles of the pool: counted by
+//! [`ParticlePool::airborne_len`], [`ParticlePool::total_mass`] and [`ParticlePool::free`], listed by
+//! [`ParticlePool::airborne_states`], and put back into the arrays when the forecast stops
+//! ([`ParticlePool::release_held`]).
 
 use bevy::ecs::change_detection::DetectChanges;
 use bevy::ecs::resource::Resource;
@@ -34,6 +42,34 @@ pub struct NewParticle {
     pub step_time_s: f64,
     /// Simulation time of emission.
     pub birth_s: f64,
+}
+
+/// A particle the forecast holds out of the arrays: its state as the arrays would hold it (at its anchor
+/// time, [`ParticlePool::position_at`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HeldParticle {
+    pub position: DVec3,
+    pub velocity: DVec3,
+    pub anchor_time_s: f64,
+    pub birth_s: f64,
+    pub mass_kg: f64,
+    pub safe_until_s: f64,
+    pub rng: u64,
+    /// Whether the record holds a particle (a record let go of waits for the next).
+    pub live: bool,
+}
+
+impl HeldParticle {
+    const EMPTY: Self = Self {
+        position: DVec3::ZERO,
+        velocity: DVec3::ZERO,
+        anchor_time_s: 0.0,
+        birth_s: 0.0,
+        mass_kg: 0.0,
+        safe_until_s: f64::NEG_INFINITY,
+        rng: 0,
+        live: false,
+    };
 }
 
 /// All airborne particles.
@@ -74,10 +110,11 @@ pub struct ParticlePool {
     /// The index of the particle with each identity (meaningless for identities not in use).
     slot_of: Vec<u32>,
     free_ids: Vec<u32>,
-    /// When set, the identity of every particle pushed is appended to `arrivals` (for
-    /// [`crate::forecast`], which drains it).
-    pub record_arrivals: bool,
-    pub arrivals: Vec<u32>,
+    /// Particles held out of the arrays by the forecast, by held identity (an index into a ring of
+    /// records at most half full), how many, and where the search for a free record goes on from.
+    held: Vec<HeldParticle>,
+    held_len: usize,
+    held_cursor: usize,
     /// Scratch of [`ParticlePool::remove_retiring`].
     moves: Vec<(u32, u32)>,
     /// Scratch of [`ParticlePool::sort_retiring`].
@@ -105,8 +142,9 @@ impl ParticlePool {
             id: Vec::with_capacity(capacity),
             slot_of: Vec::new(),
             free_ids: Vec::new(),
-            record_arrivals: false,
-            arrivals: Vec::new(),
+            held: Vec::new(),
+            held_len: 0,
+            held_cursor: 0,
             moves: Vec::new(),
             retiring_bits: Vec::new(),
         }
@@ -118,34 +156,14 @@ impl ParticlePool {
         self.slot_of[id as usize] as usize
     }
 
-    /// Asks for the cache line that holds the slot of identity `id` ([`prefetch`]); an identity never
-    /// handed out is ignored.
-    #[inline]
-    pub(crate) fn prefetch_slot(&self, id: u32) {
-        if let Some(slot) = self.slot_of.get(id as usize) {
-            prefetch(slot);
-        }
-    }
-
-    /// Asks for the cache lines of the mass and fate of the particle with identity `id`, whose slot
-    /// should have been asked for some time before ([`ParticlePool::prefetch_slot`]).
-    #[inline]
-    pub(crate) fn prefetch_mass_and_fate(&self, id: u32) {
-        let i = self.slot_of.get(id as usize).map_or(usize::MAX, |&i| i as usize);
-        if let (Some(mass), Some(fate)) = (self.mass.get(i), self.fate.get(i)) {
-            prefetch(mass);
-            prefetch(fate);
-        }
-    }
-
     pub fn capacity(&self) -> usize {
         self.capacity
     }
 
     /// Changes the capacity; it never drops below the particles already airborne.
     pub fn set_capacity(&mut self, capacity: usize) {
-        self.capacity = capacity.max(self.len());
-        let extra = self.capacity - self.len();
+        self.capacity = capacity.max(self.airborne_len());
+        let extra = self.capacity - self.airborne_len();
         for v in [&mut self.position, &mut self.velocity, &mut self.end_position, &mut self.end_velocity] {
             v.reserve_exact(extra);
         }
@@ -157,16 +175,34 @@ impl ParticlePool {
         self.id.reserve_exact(extra);
     }
 
+    /// Particles in the arrays (the ones stepped; see [`ParticlePool::airborne_len`] for all).
     pub fn len(&self) -> usize {
         self.position.len()
     }
 
+    /// Whether the arrays hold no particle (held ones aside).
     pub fn is_empty(&self) -> bool {
         self.position.is_empty()
     }
 
+    /// Every airborne particle: the arrays' and the held.
+    pub fn airborne_len(&self) -> usize {
+        self.len() + self.held_len
+    }
+
+    /// Particles the forecast holds out of the arrays.
+    pub fn held_len(&self) -> usize {
+        self.held_len
+    }
+
+    /// Held records there is room for (at most twice the capacity: the ring is kept at most half full).
+    pub fn held_records_capacity(&self) -> usize {
+        self.held.capacity()
+    }
+
+    /// Room for more particles, held ones counted.
     pub fn free(&self) -> usize {
-        self.capacity - self.len()
+        self.capacity.saturating_sub(self.airborne_len())
     }
 
     /// Marks the start of a step: particles pushed from now on are this step's new ones.
@@ -203,11 +239,146 @@ impl ParticlePool {
             });
             self.slot_of[id as usize] = slot as u32;
             self.id.push(id);
-            if self.record_arrivals {
-                self.arrivals.push(id);
-            }
         }
         particles.len()
+    }
+
+    /// Moves every particle of the arrays into held records, in their order, appending each one's held
+    /// identity to `ids`; the arrays are left empty (and their identities all free again).
+    pub fn hold_all(&mut self, ids: &mut Vec<u32>) {
+        for i in 0..self.len() {
+            let id = self.free_held_record();
+            // Field by field into the record (not a whole record built aside and copied in).
+            let h = &mut self.held[id as usize];
+            h.position = self.position[i];
+            h.velocity = self.velocity[i];
+            h.anchor_time_s = self.anchor_time_s[i];
+            h.birth_s = self.birth_s[i];
+            h.mass_kg = self.mass[i];
+            h.safe_until_s = self.safe_until_s[i];
+            h.rng = self.rng[i];
+            ids.push(id);
+        }
+        for v in [&mut self.position, &mut self.velocity, &mut self.end_position, &mut self.end_velocity] {
+            v.clear();
+        }
+        for v in [&mut self.mass, &mut self.birth_s, &mut self.safe_until_s, &mut self.anchor_time_s] {
+            v.clear();
+        }
+        self.rng.clear();
+        self.fate.clear();
+        self.id.clear();
+        self.slot_of.clear();
+        self.free_ids.clear();
+        self.retiring.clear();
+        self.candidates.clear();
+        self.first_new = 0;
+        self.new_step_time.clear();
+    }
+
+    /// A free held record, taken: the next free one round the ring from the last taken, so that records
+    /// are filled one after another, as particles leave the nozzle, and mostly let go of in the same
+    /// order (flights take similar times). The ring grows while more than half of it is taken, so
+    /// that a free record is never far.
+    #[inline]
+    fn free_held_record(&mut self) -> u32 {
+        self.held_len += 1;
+        if 2 * self.held_len > self.held.len() {
+            if self.held.len() == self.held.capacity() {
+                // Grown by hand, so that the records never take room for more than twice the capacity.
+                let (most, len) = (2 * self.capacity.max(1), self.held.len());
+                self.held.reserve_exact(len.max(64).min(most.saturating_sub(len)).max(1));
+            }
+            self.held.push(HeldParticle { live: true, ..HeldParticle::EMPTY });
+            return (self.held.len() - 1) as u32;
+        }
+        loop {
+            let c = self.held_cursor;
+            self.held_cursor = if c + 1 == self.held.len() { 0 } else { c + 1 };
+            if !self.held[c].live {
+                self.held[c].live = true;
+                return c as u32;
+            }
+        }
+    }
+
+    /// The held particle with identity `id` (which must be held).
+    #[inline]
+    pub fn held(&self, id: u32) -> &HeldParticle {
+        &self.held[id as usize]
+    }
+
+    #[inline]
+    pub fn held_mut(&mut self, id: u32) -> &mut HeldParticle {
+        &mut self.held[id as usize]
+    }
+
+    /// Asks for the cache line of held particle `id`'s mass ([`prefetch`]).
+    #[inline]
+    pub(crate) fn prefetch_held(&self, id: u32) {
+        if let Some(h) = self.held.get(id as usize) {
+            prefetch(&h.mass_kg);
+        }
+    }
+
+    /// Lets go of held particle `id` (it has left the air); returns its mass.
+    #[inline]
+    pub fn retire_held(&mut self, id: u32) -> f64 {
+        let h = &mut self.held[id as usize];
+        debug_assert!(h.live, "held particle {id} retires twice");
+        h.live = false;
+        self.held_len -= 1;
+        h.mass_kg
+    }
+
+    /// Puts every held particle back at the end of the arrays, in the order of their held identities,
+    /// with no free-flight bound (as new particles of no step: they fly whole steps).
+    pub fn release_held(&mut self) {
+        let held = std::mem::take(&mut self.held);
+        for h in held.iter().filter(|h| h.live) {
+            let slot = self.len();
+            self.position.push(h.position);
+            self.velocity.push(h.velocity);
+            self.mass.push(h.mass_kg);
+            self.birth_s.push(h.birth_s);
+            self.rng.push(h.rng);
+            self.fate.push(Fate::Flying);
+            self.safe_until_s.push(f64::NEG_INFINITY);
+            self.anchor_time_s.push(h.anchor_time_s);
+            self.end_position.push(h.position);
+            self.end_velocity.push(h.velocity);
+            let id = self.free_ids.pop().unwrap_or_else(|| {
+                self.slot_of.push(0);
+                (self.slot_of.len() - 1) as u32
+            });
+            self.slot_of[id as usize] = slot as u32;
+            self.id.push(id);
+        }
+        self.held = held;
+        self.held.clear();
+        self.held_len = 0;
+        self.held_cursor = 0;
+        self.first_new = self.len();
+        self.new_step_time.clear();
+    }
+
+    /// Every airborne particle's position and velocity at simulation time `t` under gravity `g`: the
+    /// arrays' in their order, then the held ones.
+    pub fn airborne_states(&self, t: f64, g: DVec3) -> impl Iterator<Item = (DVec3, DVec3)> + '_ {
+        let arrays = (0..self.len()).map(move |i| self.state_at(i, t, g));
+        let held = self
+            .held
+            .iter()
+            .filter(|h| h.live)
+            .map(move |h| crate::integrator::ballistic(g, h.position, h.velocity, (t - h.anchor_time_s).max(0.0)));
+        arrays.chain(held)
+    }
+
+    /// Every airborne particle's state as kept (at its anchor time): position, velocity, anchor time.
+    pub fn airborne_anchors(&self) -> impl Iterator<Item = (DVec3, DVec3, f64)> + '_ {
+        let arrays = (0..self.len()).map(move |i| (self.position[i], self.velocity[i], self.anchor_time_s[i]));
+        let held = self.held.iter().filter(|h| h.live).map(|h| (h.position, h.velocity, h.anchor_time_s));
+        arrays.chain(held)
     }
 
     /// Particle `i`'s position at simulation time `t` (not before its anchor time) under gravity `g`.
@@ -225,9 +396,9 @@ impl ParticlePool {
         crate::integrator::ballistic(g, self.position[i], self.velocity[i], tau)
     }
 
-    /// Total mass of the airborne particles.
+    /// Total mass of the airborne particles (held ones included).
     pub fn total_mass(&self) -> f64 {
-        self.mass.iter().sum()
+        self.mass.iter().sum::<f64>() + self.held.iter().filter(|h| h.live).map(|h| h.mass_kg).sum::<f64>()
     }
 
     /// Puts `retiring` (distinct indices into the pool, in any order) in increasing order: where they are
@@ -370,6 +541,72 @@ mod tests {
     }
 
     #[test]
+    fn held_particles_stay_airborne_and_come_back_in_order() {
+        let capacity = 40;
+        let mut pool = ParticlePool::with_capacity(capacity);
+        let mut expected: Vec<(u32, HeldParticle)> = Vec::new();
+        let mut state = 11u64;
+        let mut next_mass = 1.0;
+        let mut peak = 0;
+        for round in 0..200 {
+            // A few new particles (integer masses: every sum is exact), all held.
+            let room = pool.free();
+            state = crate::rng::mix64(state);
+            let n = (state % 6) as usize;
+            assert_eq!(room, capacity - expected.len(), "round {round}: held particles take room");
+            pool.begin_step();
+            for _ in 0..n.min(room) {
+                let p = NewParticle {
+                    velocity: DVec3::new(next_mass, -1.0, 2.0),
+                    rng: next_mass as u64,
+                    birth_s: round as f64,
+                    ..particle(next_mass)
+                };
+                assert!(pool.push(p));
+                next_mass += 1.0;
+            }
+            let mut ids = Vec::new();
+            let arrays: Vec<_> = (0..pool.len()).map(|i| (pool.position[i], pool.mass[i], pool.rng[i])).collect();
+            pool.hold_all(&mut ids);
+            assert!(pool.is_empty() && pool.id.is_empty() && pool.first_new == 0);
+            for (&id, &(position, mass_kg, rng)) in ids.iter().zip(&arrays) {
+                let h = *pool.held(id);
+                assert!(h.live && !expected.iter().any(|(e, _)| *e == id), "identity {id} given twice");
+                assert_eq!((h.position, h.mass_kg, h.rng, h.anchor_time_s), (position, mass_kg, rng, h.birth_s));
+                expected.push((id, h));
+            }
+            peak = peak.max(expected.len());
+            // Some leave the air, about as many as arrive.
+            state = crate::rng::mix64(state);
+            let leaving = (state % 6) as usize;
+            for _ in 0..leaving.min(expected.len()) {
+                state = crate::rng::mix64(state);
+                let (id, h) = expected.swap_remove((state % expected.len() as u64) as usize);
+                assert_eq!(pool.retire_held(id), h.mass_kg);
+            }
+            assert_eq!(pool.held_len(), expected.len());
+            assert_eq!(pool.airborne_len(), expected.len());
+            assert_eq!(pool.total_mass(), expected.iter().map(|(_, h)| h.mass_kg).sum::<f64>());
+            assert_eq!(pool.airborne_anchors().count(), expected.len());
+        }
+        // The ring stays at most half full, with room for at most twice the capacity.
+        assert!(pool.held.len() <= 2 * peak, "{} records for at most {peak} particles", pool.held.len());
+        assert!(pool.held_records_capacity() <= 2 * capacity);
+        // Back into the arrays in the order of their held identities, whole-step particles with no bound.
+        expected.sort_by_key(|(id, _)| *id);
+        pool.begin_step();
+        pool.release_held();
+        assert_eq!((pool.held_len(), pool.len(), pool.first_new), (0, expected.len(), expected.len()));
+        for (k, (_, h)) in expected.iter().enumerate() {
+            assert_eq!((pool.position[k], pool.velocity[k], pool.mass[k]), (h.position, h.velocity, h.mass_kg));
+            assert_eq!((pool.rng[k], pool.birth_s[k], pool.anchor_time_s[k]), (h.rng, h.birth_s, h.anchor_time_s));
+            assert_eq!((pool.safe_until_s[k], pool.fate[k]), (f64::NEG_INFINITY, Fate::Flying));
+            assert_eq!(pool.slot(pool.id[k]), k);
+        }
+        assert_eq!(pool.airborne_anchors().count(), expected.len());
+    }
+
+    #[test]
     fn removal_matches_one_swap_remove_after_another() {
         let mut state = 3u64;
         for round in 0..200 {
@@ -432,7 +669,6 @@ mod tests {
             let (mut one_by_one, mut at_once) =
                 (ParticlePool::with_capacity(capacity), ParticlePool::with_capacity(capacity));
             for pool in [&mut one_by_one, &mut at_once] {
-                pool.record_arrivals = true;
                 for i in 0..already {
                     pool.push(particle(i as f64));
                 }
@@ -454,7 +690,6 @@ mod tests {
             assert_eq!(one_by_one.mass, at_once.mass);
             assert_eq!(one_by_one.new_step_time, at_once.new_step_time);
             assert_eq!(one_by_one.id, at_once.id);
-            assert_eq!(one_by_one.arrivals, at_once.arrivals);
             for (k, &id) in at_once.id.iter().enumerate() {
                 assert_eq!(at_once.slot(id), k);
             }

@@ -291,14 +291,18 @@ fn update_particles(
         }
         return;
     }
-    let n = if settings.show_particles { pool.len() } else { 0 };
+    // Every airborne particle counts, those the forecast holds as well.
+    let n = if settings.show_particles { pool.airborne_len() } else { 0 };
     let shown = n.min(assets.markers.len());
     let stride = if shown == 0 { 1.0 } else { n as f64 / shown as f64 };
+    let mut states = pool.airborne_states(clock.time_s, gravity.0).enumerate();
     for (k, &e) in assets.markers.iter().enumerate() {
         let Ok((mut transform, mut visibility)) = markers.get_mut(e) else { continue };
-        if k < shown {
-            let i = ((k as f64 * stride) as usize).min(n - 1);
-            let p = pool.position_at(i, clock.time_s, gravity.0);
+        // With a stride of at least one the indices rise, so one pass over the particles finds them all.
+        let i = ((k as f64 * stride) as usize).min(n.saturating_sub(1));
+        if k < shown
+            && let Some((_, (p, _))) = states.find(|&(j, _)| j >= i)
+        {
             transform.translation = Vec3::new(p.x as f32, p.y as f32, p.z as f32);
             visibility.set_if_neq(Visibility::Inherited);
         } else {
