@@ -48,7 +48,7 @@
 //! gained since the last step: the step's emission and particles shed by failing layers). A record holds
 //! what the arrays would (the state at its anchor, updated when the particle rebounds), so nothing is
 //! lost: when the plans are dropped the held particles go back into the arrays
-//! ([`crate::particles::ParticlePool::release_held`]). In between, nothing moves particles around the
+//! (`ParticlePool::release_held`). In between, nothing moves particles around the
 //! arrays: a happening touches its particle's record alone, and a particle that leaves the air frees its
 //! record instead of being swap-removed from every array (at 1 M particles/s the arrays were megabytes,
 //! and each removal a cache miss in each of them).

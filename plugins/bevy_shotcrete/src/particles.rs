@@ -10,7 +10,7 @@
 //! record instead of a slot in every array. They are still airborne particles of the pool: counted by
 //! [`ParticlePool::airborne_len`], [`ParticlePool::total_mass`] and [`ParticlePool::free`], listed by
 //! [`ParticlePool::airborne_states`], and put back into the arrays when the forecast stops
-//! ([`ParticlePool::release_held`]).
+//! (`release_held`).
 
 use bevy::ecs::change_detection::DetectChanges;
 use bevy::ecs::resource::Resource;
@@ -245,7 +245,7 @@ impl ParticlePool {
 
     /// Moves every particle of the arrays into held records, in their order, appending each one's held
     /// identity to `ids`; the arrays are left empty (and their identities all free again).
-    pub fn hold_all(&mut self, ids: &mut Vec<u32>) {
+    pub(crate) fn hold_all(&mut self, ids: &mut Vec<u32>) {
         for i in 0..self.len() {
             let id = self.free_held_record();
             // Field by field into the record (not a whole record built aside and copied in).
@@ -309,7 +309,7 @@ impl ParticlePool {
     }
 
     #[inline]
-    pub fn held_mut(&mut self, id: u32) -> &mut HeldParticle {
+    pub(crate) fn held_mut(&mut self, id: u32) -> &mut HeldParticle {
         &mut self.held[id as usize]
     }
 
@@ -323,7 +323,7 @@ impl ParticlePool {
 
     /// Lets go of held particle `id` (it has left the air); returns its mass.
     #[inline]
-    pub fn retire_held(&mut self, id: u32) -> f64 {
+    pub(crate) fn retire_held(&mut self, id: u32) -> f64 {
         let h = &mut self.held[id as usize];
         debug_assert!(h.live, "held particle {id} retires twice");
         h.live = false;
@@ -333,7 +333,7 @@ impl ParticlePool {
 
     /// Puts every held particle back at the end of the arrays, in the order of their held identities,
     /// with no free-flight bound (as new particles of no step: they fly whole steps).
-    pub fn release_held(&mut self) {
+    pub(crate) fn release_held(&mut self) {
         let held = std::mem::take(&mut self.held);
         for h in held.iter().filter(|h| h.live) {
             let slot = self.len();
