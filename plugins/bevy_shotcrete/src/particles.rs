@@ -334,44 +334,36 @@ impl ParticlePool {
     /// Puts every held particle back at the end of the arrays, in the order of their held identities,
     /// with no free-flight bound (as new particles of no step: they fly whole steps).
     pub(crate) fn release_held(&mut self) {
-        let held = std::mem::take(&mut self.held);
-        for h in held.iter().filter(|h| h.live) {
-            let slot = self.len();
-            self.position.push(h.position);
-            self.velocity.push(h.velocity);
-            self.mass.push(h.mass_kg);
-            self.birth_s.push(h.birth_s);
-            self.rng.push(h.rng);
-            self.fate.push(Fate::Flying);
-            self.safe_until_s.push(f64::NEG_INFINITY);
-            self.anchor_time_s.push(h.anchor_time_s);
-            self.end_position.push(h.position);
-            self.end_velocity.push(h.velocity);
-            let id = self.free_ids.pop().unwrap_or_else(|| {
-                self.slot_of.push(0);
-                (self.slot_of.len() - 1) as u32
-            });
-            self.slot_of[id as usize] = slot as u32;
-            self.id.push(id);
+        let mut held = std::mem::take(&mut self.held);
+        (self.held_len, self.held_cursor) = (0, 0);
+        let live = || held.iter().filter(|h| h.live);
+        let back: Vec<NewParticle> = live()
+            .map(|h| NewParticle {
+                position: h.position,
+                velocity: h.velocity,
+                mass_kg: h.mass_kg,
+                rng: h.rng,
+                step_time_s: 0.0,
+                birth_s: h.birth_s,
+            })
+            .collect();
+        // They took room already: the arrays have it for all of them.
+        let first = self.len();
+        let pushed = self.push_all(&back);
+        debug_assert_eq!(pushed, back.len(), "held particles fit the capacity");
+        // Pushed as anchored at their birth; their anchor is that of their last rebound.
+        for (anchor, h) in self.anchor_time_s[first..].iter_mut().zip(live()) {
+            *anchor = h.anchor_time_s;
         }
+        held.clear();
         self.held = held;
-        self.held.clear();
-        self.held_len = 0;
-        self.held_cursor = 0;
-        self.first_new = self.len();
-        self.new_step_time.clear();
+        self.begin_step();
     }
 
     /// Every airborne particle's position and velocity at simulation time `t` under gravity `g`: the
     /// arrays' in their order, then the held ones.
     pub fn airborne_states(&self, t: f64, g: DVec3) -> impl Iterator<Item = (DVec3, DVec3)> + '_ {
-        let arrays = (0..self.len()).map(move |i| self.state_at(i, t, g));
-        let held = self
-            .held
-            .iter()
-            .filter(|h| h.live)
-            .map(move |h| crate::integrator::ballistic(g, h.position, h.velocity, (t - h.anchor_time_s).max(0.0)));
-        arrays.chain(held)
+        self.airborne_anchors().map(move |(p, v, anchor)| crate::integrator::ballistic(g, p, v, (t - anchor).max(0.0)))
     }
 
     /// Every airborne particle's state as kept (at its anchor time): position, velocity, anchor time.
