@@ -38,8 +38,17 @@ struct Coordinate {
 }
 
 impl Coordinate {
-    fn along(motion: &FreeFlight, axis: DVec3, offset: f64) -> Self {
-        Self { a: motion.p.dot(axis) - offset, b: motion.v.dot(axis), c: motion.g.dot(axis) }
+    fn along(motion: &FreeFlight, axis: LayerAxis, offset: f64) -> Self {
+        match axis {
+            // A finite state's dot product with a world axis is its component, or minus it (up to the sign
+            // of a zero; multiplying by one is exact).
+            LayerAxis::World(k, sign) => {
+                Self { a: motion.p[k] * sign - offset, b: motion.v[k] * sign, c: motion.g[k] * sign }
+            }
+            LayerAxis::Tilted(axis) => {
+                Self { a: motion.p.dot(axis) - offset, b: motion.v.dot(axis), c: motion.g.dot(axis) }
+            }
+        }
     }
 
     fn at(&self, t: f64) -> f64 {
@@ -73,6 +82,22 @@ impl Coordinate {
     }
 }
 
+/// One of a layer's three axes: a world axis or its opposite (`sign` 1 or -1: the usual grid, set square
+/// to the world), or any unit vector.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum LayerAxis {
+    World(usize, f64),
+    Tilted(DVec3),
+}
+
+impl LayerAxis {
+    fn of(u: DVec3) -> Self {
+        let unit = |k: usize| [DVec3::X, DVec3::Y, DVec3::Z][k];
+        let world = (0..3).find_map(|k| [1.0, -1.0].into_iter().find(|&sign| u == unit(k) * sign).map(|s| (k, s)));
+        world.map_or(LayerAxis::Tilted(u), |(k, sign)| LayerAxis::World(k, sign))
+    }
+}
+
 /// Parallel bars of one radius and length, their axes in one plane.
 #[derive(Clone, Debug, PartialEq)]
 pub struct BarLayer {
@@ -91,6 +116,8 @@ pub struct BarLayer {
     positions: Vec<f64>,
     /// `1 / spacing` when the bars are evenly spaced (to within the slack), for a look-up without search.
     inv_spacing: Option<f64>,
+    /// `normal`, `across` and `along` as the look-ups use them.
+    axes: [LayerAxis; 3],
 }
 
 impl BarLayer {
@@ -168,7 +195,20 @@ impl BarLayer {
         let even = spacing > 0.0 && uneven.is_finite() && uneven <= 0.01 * radius;
         let inv_spacing = even.then(|| 1.0 / spacing);
         let slack = if even { slack + uneven } else { slack };
-        Some(BarLayer { along, across, normal, plane, centre, radius, half_length, slack, positions, inv_spacing })
+        let axes = [LayerAxis::of(normal), LayerAxis::of(across), LayerAxis::of(along)];
+        Some(BarLayer {
+            along,
+            across,
+            normal,
+            plane,
+            centre,
+            radius,
+            half_length,
+            slack,
+            positions,
+            inv_spacing,
+            axes,
+        })
     }
 
     pub fn bar_count(&self) -> usize {
@@ -181,20 +221,25 @@ impl BarLayer {
     /// Boxes are widened by the chord's sag and the rounding margin, so no chord of a step touches a bar
     /// before the bound. At most one step early where the look-up finds at most four bars over a window
     /// of the slab (each is then solved exactly); otherwise the window's start.
-    pub fn time_to_enter(&self, motion: &FreeFlight, mut best: f64) -> f64 {
-        if motion.chord_margin.is_none() {
+    pub fn time_to_enter(&self, motion: &FreeFlight, best: f64) -> f64 {
+        if motion.chord_margin.is_none() || !(motion.p.is_finite() && motion.v.is_finite() && motion.g.is_finite()) {
             return 0.0;
         }
+        self.time_to_enter_finite(motion, best)
+    }
+
+    /// [`BarLayer::time_to_enter`] for a finite state with a chord margin (as
+    /// [`crate::surface::SurfaceIndex::time_to_reach_from`] has checked).
+    #[inline]
+    pub(crate) fn time_to_enter_finite(&self, motion: &FreeFlight, mut best: f64) -> f64 {
         // The chord strays from the parabola along gravity, which need not lie along a world axis or a
         // layer axis: its whole sag, not the largest per-axis part of it.
         let m = motion.chord_sag_m + self.slack;
         let (r, h) = (self.radius + m, self.half_length + m);
-        let d = Coordinate::along(motion, self.normal, self.plane);
-        let c = Coordinate::along(motion, self.across, 0.0);
-        let s = Coordinate::along(motion, self.along, self.centre);
-        if !(motion.p.is_finite() && motion.v.is_finite() && motion.g.is_finite()) {
-            return 0.0;
-        }
+        let [normal, across, along] = self.axes;
+        let d = Coordinate::along(motion, normal, self.plane);
+        let c = Coordinate::along(motion, across, 0.0);
+        let s = Coordinate::along(motion, along, self.centre);
         if d.c == 0.0 {
             // Gravity along the plane: a straight crossing of the slab, one window.
             return match d.window(-r, r, 0.0) {
@@ -404,6 +449,31 @@ mod tests {
                 (from + jitter * 0.02, dir * rng.random_range(5.0..40.0))
             })
             .collect()
+    }
+
+    #[test]
+    fn world_axes_are_read_off_and_give_the_bounds_of_the_dot_products() {
+        let index = paper_mesh();
+        let g = DVec3::new(0.0, -9.81, 0.0);
+        let general: Vec<BarLayer> = index
+            .bar_layers
+            .iter()
+            .map(|l| {
+                // The paper's grid stands square to the world: every axis is read off as a component.
+                assert!(l.axes.iter().all(|a| matches!(a, LayerAxis::World(..))), "{:?}", l.axes);
+                BarLayer { axes: [l.normal, l.across, l.along].map(LayerAxis::Tilted), ..l.clone() }
+            })
+            .collect();
+        let mut finite = 0;
+        for (p, v) in sprays(3000, DVec3::new(0.0, 1.0, 0.6), DVec3::new(0.0, 1.0, 0.0), 0.4, 11) {
+            let motion = FreeFlight::new(p, v, g, Foresight::Parabola { dt_s: 1e-3 });
+            for (fast, slow) in index.bar_layers.iter().zip(&general) {
+                let (a, b) = (fast.time_to_enter(&motion, f64::INFINITY), slow.time_to_enter(&motion, f64::INFINITY));
+                assert_eq!(a, b, "p {p}, v {v}");
+                finite += usize::from(a.is_finite());
+            }
+        }
+        assert!(finite > 500, "{finite} finite bounds");
     }
 
     #[test]

@@ -57,7 +57,7 @@ use bevy::ecs::prelude::*;
 use bevy::math::{DVec2, DVec3};
 
 use crate::broad_phase::Foresight;
-use crate::collision::{Contact, ContactLimits, Deposit, PendingDeposits, StepOutcome, resolve_step};
+use crate::collision::{Contact, ContactLimits, Deposit, PendingDeposits, resolve_step};
 use crate::geometry::Aabb;
 use crate::integrator::{Drag, Flight, Gravity, Integrator, ballistic};
 use crate::ledger::MassLedger;
@@ -563,9 +563,10 @@ pub fn forecast_flight(ctx: &ForecastContext, flyer: Flyer, mut record: impl FnM
             None => (dt, ballistic(g, position, velocity, t_end - anchor_s)),
         };
         let mut rebounded = false;
-        let step = if index.cannot_hit(p0, p1) {
-            StepOutcome { position: p1, velocity: v1, adhered: None }
-        } else {
+        // No quick `cannot_hit` first: the bound wakes a particle where it may meet something, and mostly
+        // does, so the quick test mostly repeats the full one's first part (where nothing is hit,
+        // `resolve_step` leaves the step's end, `p1, v1`, as the quick test's answer would).
+        let step = {
             let on_rebound = |contact: Contact, _speed: f64| {
                 if let Contact::Surface { surface, .. } = contact {
                     record(k, Happening::Rebound { surface });

@@ -259,7 +259,7 @@ impl SurfaceIndex {
         // A bound under one step means a test next step, however small: the search stops there.
         if motion.chord_margin.is_some() {
             for layer in &self.bar_layers {
-                t = layer.time_to_enter(&motion, t);
+                t = layer.time_to_enter_finite(&motion, t);
             }
             t = self.unlayered_tree.time_to_enter(&motion, dt, t, dt);
         } else {
