@@ -184,6 +184,13 @@ pub fn run(scene_path: &Path, out: Option<PathBuf>, overrides: &Overrides, quiet
     Ok(false)
 }
 
+/// A line on standard output, which may have been closed (`shotcrete bench | head -1`): the figures are
+/// for a reader, and a reader gone away is no reason to stop (or to panic, as `println!` does).
+fn say(line: std::fmt::Arguments) {
+    use std::io::Write as _;
+    let _ = writeln!(std::io::stdout().lock(), "{line}");
+}
+
 pub fn bench(scene_path: &Path, repeat: u32, overrides: &Overrides) -> Result<(), RunError> {
     let scene = load(scene_path, overrides)?;
     let mut factors = Vec::new();
@@ -191,7 +198,7 @@ pub fn bench(scene_path: &Path, repeat: u32, overrides: &Overrides) -> Result<()
         let app = build_app(&scene, scene_path, k > 0)?;
         let (mut app, wall) = simulate(app, &scene, None);
         let report = RunReport::from_world(app.world_mut(), &scene_path.display().to_string(), wall);
-        println!(
+        say(format_args!(
             "run {}: {:.3} s simulated in {:.3} s: {:.1}x real time, {} particles ({:.0} particles/s of wall time)",
             k + 1,
             report.sim_time_s,
@@ -199,10 +206,10 @@ pub fn bench(scene_path: &Path, repeat: u32, overrides: &Overrides) -> Result<()
             report.realtime_factor,
             report.emitted.particles,
             report.emitted.particles as f64 / wall
-        );
+        ));
         factors.push(report.realtime_factor);
     }
     factors.sort_by(f64::total_cmp);
-    println!("median real-time factor: {:.1}x ({})", factors[factors.len() / 2], scene_path.display());
+    say(format_args!("median real-time factor: {:.1}x ({})", factors[factors.len() / 2], scene_path.display()));
     Ok(())
 }

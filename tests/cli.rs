@@ -228,3 +228,20 @@ fn a_broken_robot_is_a_clear_error_with_exit_status_2() {
     assert!(!stderr.contains("panicked"));
     assert!(!dir.join("out/report.json").exists(), "no results for a scene that did not load");
 }
+
+#[test]
+fn bench_goes_on_when_its_reader_goes_away() {
+    // Standard output closed before the first figure is written, as `shotcrete bench | head -1` does it
+    // after one line: the rest of the run must not panic on the broken pipe.
+    let mut child = shotcrete()
+        .args(["bench", "scenes/wall.ron", "--duration", "0.05", "--repeat", "2"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "exit {:?}: {stderr}", out.status);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
