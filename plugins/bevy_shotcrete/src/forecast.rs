@@ -241,8 +241,9 @@ pub struct Forecast {
     queue: Vec<Queued>,
     queue_due: u64,
     queue_since: u64,
-    /// A queue's memory handed back by a finished batch, for the next queue: writing into memory the
-    /// other core had last read, freshly allocated, stalled the queueing (measured).
+    /// A queue's memory handed back by a finished batch (or by one forecast on this thread, without
+    /// parallel work), for the next queue: writing into memory the other core had last read, freshly
+    /// allocated, stalled the queueing (measured); without parallel work a fresh queue grew by copying.
     spare_queue: Vec<Queued>,
     /// Particles to forecast at the next step, on their own.
     urgent: Vec<Queued>,
@@ -792,7 +793,11 @@ pub fn plan_flights(
             let here = sorted_by_step(scene.forecast(&forecast.times.window()[(due - now) as usize..], due, &mine));
             (PendingBatch::Running(task), here)
         } else {
-            (PendingBatch::Done(sorted_by_step(scene.forecast(&times, due, &batch))), Batch::default())
+            let done = sorted_by_step(scene.forecast(&times, due, &batch));
+            // The queue's memory used again, as a finished task hands it back.
+            batch.clear();
+            forecast.spare_queue = batch;
+            (PendingBatch::Done(done), Batch::default())
         };
         forecast.pending.push_back(Pending { due, batch: pending, here });
         forecast.queue_due = u64::MAX;
