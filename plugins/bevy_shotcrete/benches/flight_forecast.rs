@@ -45,15 +45,15 @@ fn main() {
     let dt = settings.dt_s;
     let horizon = (settings.max_lifetime_s / dt).ceil() as usize + 2;
     let times: Vec<f64> = (0..=horizon).map(|k| k as f64 * dt).collect();
-    let ctx = ForecastContext {
-        flight: Flight { integrator: settings.integrator, gravity, drag: settings.drag },
+    let ctx = ForecastContext::new(
+        Flight { integrator: settings.integrator, gravity, drag: settings.drag },
         index,
-        limits: settings.contact_limits(),
-        bounds: settings.bounds_box(),
-        max_age_s: settings.max_lifetime_s,
-        dt_s: dt,
-        times: &times,
-    };
+        settings.contact_limits(),
+        settings.bounds_box(),
+        settings.max_lifetime_s,
+        dt,
+        &times,
+    );
     let flyers = emitted(&nozzle.pose.transform(), &nozzle.nozzle);
     let mut digest = 0u64;
     let mut happenings = 0usize;

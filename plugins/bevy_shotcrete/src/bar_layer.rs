@@ -118,6 +118,8 @@ pub struct BarLayer {
     inv_spacing: Option<f64>,
     /// `normal`, `across` and `along` as the look-ups use them.
     axes: [LayerAxis; 3],
+    /// The index of the last bar, `positions.len() - 1`, as a float (converted once).
+    last_bar: f64,
 }
 
 impl BarLayer {
@@ -208,6 +210,7 @@ impl BarLayer {
             positions,
             inv_spacing,
             axes,
+            last_bar: (n - 1) as f64,
         })
     }
 
@@ -266,7 +269,7 @@ impl BarLayer {
     /// The bound given by one window `(t0, t1)` in the slab: `Ok` with the best so far if later windows
     /// may still lower it, `Err` with the final answer if none can (the window starts at or after `best`,
     /// or never ends, or holds too many bars to solve one by one).
-    #[inline]
+    #[inline(always)]
     fn bound_in_window(
         &self,
         d: &Coordinate,
@@ -314,12 +317,14 @@ impl BarLayer {
                 // name every bar whose real one is in range (rounding of the index is far below it).
                 let x0 = self.positions[0];
                 let (a, b) = ((lo - self.slack - x0) * inv, (hi + self.slack - x0) * inv);
-                if !(a < n as f64 && b >= 0.0) {
+                let last_bar = self.last_bar;
+                if !(a <= last_bar && b >= 0.0) {
                     return (0, 0);
                 }
-                // ceil(a) and floor(b) + 1, clamped to the bars (signed casts: no library call).
+                // ceil(a) and floor(b) + 1, clamped to the bars (signed casts: no library call; both are
+                // finite here and `b` is not negative, so truncation through `i64` is its floor).
                 let first = if a <= 0.0 { 0 } else { (a as i64 + i64::from(a > (a as i64) as f64)) as usize };
-                let last = if b >= (n - 1) as f64 { n } else { b as usize + 1 };
+                let last = if b >= last_bar { n } else { b as i64 as usize + 1 };
                 (first, last)
             }
             None => (self.positions.partition_point(|&x| x < lo), self.positions.partition_point(|&x| x <= hi)),

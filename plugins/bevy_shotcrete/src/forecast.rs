@@ -491,6 +491,24 @@ pub struct ForecastContext<'a> {
     /// Start times of the steps from the one the forecast starts in: `times[k]` starts step `k` of the
     /// forecast; the forecast covers `times.len() - 1` steps.
     pub times: &'a [f64],
+    /// The free-flight bound's gravity terms, worked out once for every flight.
+    motion: crate::broad_phase::FreeFlight,
+}
+
+impl<'a> ForecastContext<'a> {
+    pub fn new(
+        flight: Flight,
+        index: &'a SurfaceIndex,
+        limits: ContactLimits,
+        bounds: Option<(DVec3, DVec3)>,
+        max_age_s: f64,
+        dt_s: f64,
+        times: &'a [f64],
+    ) -> Self {
+        let foresight = Foresight::Parabola { dt_s };
+        let motion = crate::broad_phase::FreeFlight::new(DVec3::ZERO, DVec3::ZERO, flight.gravity, foresight);
+        Self { flight, index, limits, bounds, max_age_s, dt_s, times, motion }
+    }
 }
 
 /// A particle's state where its forecast starts (as the pool holds it).
@@ -534,11 +552,10 @@ fn wake_step(times: &[f64], from: usize, safe: f64, dt: f64) -> usize {
 /// `ctx.times` until it adheres or retires or the window ends; `record(step, happening)` is told what
 /// happens, in order.
 pub fn forecast_flight(ctx: &ForecastContext, flyer: Flyer, mut record: impl FnMut(usize, Happening)) {
-    let ForecastContext { flight, index, limits, bounds, max_age_s, dt_s: dt, times } = *ctx;
+    let ForecastContext { flight, index, limits, bounds, max_age_s, dt_s: dt, times, motion } = *ctx;
     // Scenes with obstacles are not forecast.
     static NO_OBSTACLES: ObstacleSet = ObstacleSet { obstacles: Vec::new(), reach: Vec::new(), lifetime_reach: None };
     let g = flight.gravity;
-    let motion = crate::broad_phase::FreeFlight::new(DVec3::ZERO, DVec3::ZERO, g, Foresight::Parabola { dt_s: dt });
     let (lo, hi) = bounds.unwrap_or((DVec3::NEG_INFINITY, DVec3::INFINITY));
     let Flyer { mut position, mut velocity, mut anchor_s, rng, birth_s, mut safe_until_s, .. } = flyer;
     let mut rng = ParticleRng(rng);
@@ -649,15 +666,8 @@ impl ForecastScene {
     /// Forecasts `queue` over the steps `times` starts, the first being step `from`: the happenings, by
     /// step, in queue order.
     fn forecast(&self, times: &[f64], from: u64, queue: &[Queued]) -> Batch {
-        let ctx = ForecastContext {
-            flight: self.flight,
-            index: &self.index,
-            limits: self.limits,
-            bounds: self.bounds,
-            max_age_s: self.max_age_s,
-            dt_s: self.dt_s,
-            times,
-        };
+        let ctx =
+            ForecastContext::new(self.flight, &self.index, self.limits, self.bounds, self.max_age_s, self.dt_s, times);
         let mut out = Batch::new(from, queue.len() * 2);
         for q in queue {
             let mut flyer = q.flyer;
