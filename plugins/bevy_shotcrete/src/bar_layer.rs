@@ -61,6 +61,7 @@ impl Coordinate {
     }
 
     /// The first interval of times from `t` on with the coordinate in `[lo, hi]`.
+    #[inline(always)]
     fn window(&self, lo: f64, hi: f64, t: f64) -> Option<(f64, f64)> {
         let (lo, hi) = (lo - self.a, hi - self.a);
         if self.c != 0.0 {

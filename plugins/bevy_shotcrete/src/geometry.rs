@@ -118,9 +118,11 @@ impl Aabb {
         Self { min: p0.min(p1), max: p0.max(p1) }
     }
 
+    /// Both boxes' six comparisons at once (no branch between them: which box a tree walk meets overlaps
+    /// is hard to predict).
     #[inline]
     pub fn overlaps(&self, other: &Aabb) -> bool {
-        self.min.cmple(other.max).all() && other.min.cmple(self.max).all()
+        (self.min.cmple(other.max) & other.min.cmple(self.max)).all()
     }
 
     pub fn contains(&self, p: DVec3) -> bool {
