@@ -479,7 +479,7 @@ pub fn decide_forecast(
     }
 }
 
-/// What a forecast reads: the scene, the settings and the step times ahead.
+/// What a forecast reads: the scene, the settings and the step times ahead ([`ForecastContext::new`]).
 #[derive(Clone, Copy)]
 pub struct ForecastContext<'a> {
     pub flight: Flight,
@@ -496,6 +496,8 @@ pub struct ForecastContext<'a> {
 }
 
 impl<'a> ForecastContext<'a> {
+    /// The context of flights forecast with the analytic integrator without drag (the only flight the
+    /// forecast runs for) over the step times `times`.
     pub fn new(
         flight: Flight,
         index: &'a SurfaceIndex,
