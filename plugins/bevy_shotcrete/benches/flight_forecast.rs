@@ -96,7 +96,7 @@ fn fold(h: &Happening) -> u64 {
     }
 }
 
-/// Particles leaving `nozzle` at `pose`, at rest of the clock: uniform over the aperture, in the spread
+/// Particles leaving `nozzle` at `pose` at the start of the clock: uniform over the aperture, in the spread
 /// cone, speeds uniform in the range (a stand-in for the emission sampler, with its own seed).
 fn emitted(pose: &bevy::prelude::Transform, nozzle: &Nozzle) -> Vec<Flyer> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);

@@ -92,6 +92,15 @@ enum LayerAxis {
 }
 
 impl LayerAxis {
+    /// The unit vector (the look-ups read components instead; the tests compare against it).
+    #[cfg(test)]
+    fn vector(self) -> DVec3 {
+        match self {
+            LayerAxis::World(k, sign) => [DVec3::X, DVec3::Y, DVec3::Z][k] * sign,
+            LayerAxis::Tilted(u) => u,
+        }
+    }
+
     fn of(u: DVec3) -> Self {
         let unit = |k: usize| [DVec3::X, DVec3::Y, DVec3::Z][k];
         let world = (0..3).find_map(|k| [1.0, -1.0].into_iter().find(|&sign| u == unit(k) * sign).map(|s| (k, s)));
@@ -102,10 +111,9 @@ impl LayerAxis {
 /// Parallel bars of one radius and length, their axes in one plane.
 #[derive(Clone, Debug, PartialEq)]
 pub struct BarLayer {
-    /// Along the bars, across them in the plane, and normal to the plane (unit, right-handed).
-    along: DVec3,
-    across: DVec3,
-    normal: DVec3,
+    /// Normal to the plane, across the bars in the plane, and along them (unit, right-handed with the
+    /// normal last: `along x across = normal`), as the look-ups read them.
+    axes: [LayerAxis; 3],
     /// `normal . x` of the plane and `along . x` of the bars' centres.
     plane: f64,
     centre: f64,
@@ -117,8 +125,6 @@ pub struct BarLayer {
     positions: Vec<f64>,
     /// `1 / spacing` when the bars are evenly spaced (to within the slack), for a look-up without search.
     inv_spacing: Option<f64>,
-    /// `normal`, `across` and `along` as the look-ups use them.
-    axes: [LayerAxis; 3],
     /// The index of the last bar, `positions.len() - 1`, as a float (converted once).
     last_bar: f64,
 }
@@ -200,9 +206,7 @@ impl BarLayer {
         let slack = if even { slack + uneven } else { slack };
         let axes = [LayerAxis::of(normal), LayerAxis::of(across), LayerAxis::of(along)];
         Some(BarLayer {
-            along,
-            across,
-            normal,
+            axes,
             plane,
             centre,
             radius,
@@ -210,7 +214,6 @@ impl BarLayer {
             slack,
             positions,
             inv_spacing,
-            axes,
             last_bar: (n - 1) as f64,
         })
     }
@@ -410,7 +413,7 @@ mod tests {
             assert!(layer.inv_spacing.is_some_and(|inv| (inv * 0.15 - 1.0).abs() < 1e-6));
             assert!(layer.slack < 1e-6, "slack {}", layer.slack);
             // Snapped to the world axes: the normal is exactly along Z, so gravity has no part along it.
-            assert_eq!(layer.normal.abs(), DVec3::Z);
+            assert_eq!(layer.axes[0].vector().abs(), DVec3::Z);
         }
         // Two bars, or bars in two planes, make no layer.
         let two = grid_index(Pose::default(), (0.1, 0.1), (0.1, 1.0), 0.01);
@@ -467,7 +470,7 @@ mod tests {
             .map(|l| {
                 // The paper's grid stands square to the world: every axis is read off as a component.
                 assert!(l.axes.iter().all(|a| matches!(a, LayerAxis::World(..))), "{:?}", l.axes);
-                BarLayer { axes: [l.normal, l.across, l.along].map(LayerAxis::Tilted), ..l.clone() }
+                BarLayer { axes: l.axes.map(|a| LayerAxis::Tilted(a.vector())), ..l.clone() }
             })
             .collect();
         let mut finite = 0;
