@@ -522,7 +522,7 @@ pub fn emit_particles(
             room -= 1;
             emitted_mass += mass;
         }
-        let pushed = pool.push_all(&batch);
+        let pushed = pool.push_emitted(&batch);
         debug_assert_eq!(pushed, batch.len(), "room was counted");
         emitter.emitted += batch.len() as u64;
         ledger.emitted_particles += batch.len() as u64;

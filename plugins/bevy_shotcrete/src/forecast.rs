@@ -44,8 +44,9 @@
 //!
 //! # Held particles
 //! While the forecast holds, the particles it has taken over leave the pool's arrays for
-//! [`crate::particles::HeldParticle`] records (at each step's start of flight, everything the arrays
-//! gained since the last step: the step's emission and particles shed by failing layers). A record holds
+//! [`crate::particles::HeldParticle`] records: the step's emission goes straight into records
+//! ([`crate::particles::ParticlePool::push_emitted`]), and at each step's start of flight everything the
+//! arrays gained since the last step (particles shed by failing layers) is moved into records. A record holds
 //! what the arrays would (the state at its anchor, updated when the particle rebounds), so nothing is
 //! lost: when the plans are dropped the held particles go back into the arrays
 //! (`ParticlePool::release_held`). In between, nothing moves particles around the
@@ -247,8 +248,10 @@ pub struct Forecast {
     spare_queue: Vec<Queued>,
     /// Particles to forecast at the next step, on their own.
     urgent: Vec<Queued>,
-    /// Scratch: the held identities of the particles taken out of the pool's arrays this step.
+    /// Scratch: the held identities of the particles taken out of the pool's arrays this step, and of
+    /// those emitted straight into held records (with their remaining step times).
     held_ids: Vec<u32>,
+    emitted: Vec<(u32, f64)>,
     /// The batches being forecast (at most [`MAX_PENDING`]), oldest first.
     pending: std::collections::VecDeque<Pending>,
     /// What the forecasts read (made when forecasting starts).
@@ -319,6 +322,7 @@ impl Forecast {
         let mut ids = Vec::with_capacity(pool.len());
         pool.hold_all(&mut ids);
         self.urgent = ids.iter().map(|&id| queued(pool, id, None)).collect();
+        pool.set_hold_emission(true);
         self.active = true;
     }
 
@@ -729,26 +733,18 @@ pub fn plan_flights(
     if forecast.queue.is_empty() {
         forecast.queue_since = now;
     }
-    // Everything in the pool's arrays came since the last step (this step's emission, particles shed by
-    // failing layers): it is held from now on, and queued or forecast at once.
+    // Everything in the pool's arrays came since the last step (particles shed by failing layers, and the
+    // step's emission unless it went straight into held records): it is held from now on, and queued or
+    // forecast at once. The step's emission is queued in emission order.
     let first_new = pool.first_new.min(pool.len());
     let step_times = std::mem::take(&mut pool.new_step_time);
     let mut ids = std::mem::take(&mut forecast.held_ids);
     ids.clear();
     pool.hold_all(&mut ids);
-    // This step's new particles: due at the last step before which none can reach anything, from the
-    // boxes around their positions and velocities (with a step to spare on each side for rounding).
-    let mut at = Aabb { min: DVec3::INFINITY, max: DVec3::NEG_INFINITY };
-    let mut velocity = at;
-    let mut new_ones = 0;
+    let first_queued = forecast.queue.len();
     for (i, &id) in ids.iter().enumerate() {
         if i >= first_new {
-            let q = queued(&pool, id, Some((now, step_times[i - first_new])));
-            let (p, v) = (q.flyer.position, q.flyer.velocity);
-            forecast.queue.push(q);
-            (at.min, at.max) = (at.min.min(p), at.max.max(p));
-            (velocity.min, velocity.max) = (velocity.min.min(v), velocity.max.max(v));
-            new_ones += 1;
+            forecast.queue.push(queued(&pool, id, Some((now, step_times[i - first_new]))));
         } else {
             forecast.urgent.push(queued(&pool, id, None));
         }
@@ -756,6 +752,20 @@ pub fn plan_flights(
     forecast.held_ids = ids;
     pool.new_step_time = step_times;
     pool.new_step_time.clear();
+    let mut emitted = std::mem::take(&mut forecast.emitted);
+    pool.take_emitted_held(&mut emitted);
+    forecast.queue.extend(emitted.drain(..).map(|(id, step_time)| queued(&pool, id, Some((now, step_time)))));
+    forecast.emitted = emitted;
+    // This step's new particles: due at the last step before which none can reach anything, from the
+    // boxes around their positions and velocities (with a step to spare on each side for rounding).
+    let mut at = Aabb { min: DVec3::INFINITY, max: DVec3::NEG_INFINITY };
+    let mut velocity = at;
+    let new_ones = forecast.queue.len() - first_queued;
+    for q in &forecast.queue[first_queued..] {
+        let (p, v) = (q.flyer.position, q.flyer.velocity);
+        (at.min, at.max) = (at.min.min(p), at.max.max(p));
+        (velocity.min, velocity.max) = (velocity.min.min(v), velocity.max.max(v));
+    }
     if new_ones > 0 {
         let bounds = settings.bounds_box();
         let lead = index.clearance_time(at, velocity, gravity.0, bounds);

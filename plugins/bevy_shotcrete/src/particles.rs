@@ -115,6 +115,11 @@ pub struct ParticlePool {
     held: Vec<HeldParticle>,
     held_len: usize,
     held_cursor: usize,
+    /// While the forecast holds, a step's emission goes straight into held records
+    /// ([`ParticlePool::push_emitted`]) instead of through the arrays; the held identities and remaining
+    /// flight times in the step of those not yet taken by the forecast, in emission order.
+    hold_emission: bool,
+    emitted_held: Vec<(u32, f64)>,
     /// Scratch of [`ParticlePool::remove_retiring`].
     moves: Vec<(u32, u32)>,
     /// Scratch of [`ParticlePool::sort_retiring`].
@@ -145,6 +150,8 @@ impl ParticlePool {
             held: Vec::new(),
             held_len: 0,
             held_cursor: 0,
+            hold_emission: false,
+            emitted_held: Vec::new(),
             moves: Vec::new(),
             retiring_bits: Vec::new(),
         }
@@ -243,6 +250,42 @@ impl ParticlePool {
         particles.len()
     }
 
+    /// Adds a step's emission, as many as there is room for; returns how many. Into the arrays as
+    /// [`ParticlePool::push_all`] does, or, while the forecast holds (it takes every new particle into
+    /// a held record at its next planning), straight into held records: the same state, without the
+    /// round trip through the arrays.
+    pub fn push_emitted(&mut self, particles: &[NewParticle]) -> usize {
+        if !self.hold_emission {
+            return self.push_all(particles);
+        }
+        let particles = &particles[..particles.len().min(self.free())];
+        for p in particles {
+            let id = self.free_held_record();
+            // As `push_all` then `hold_all` would leave it: anchored at its birth, no free-flight bound.
+            let h = &mut self.held[id as usize];
+            h.position = p.position;
+            h.velocity = p.velocity;
+            h.anchor_time_s = p.birth_s;
+            h.birth_s = p.birth_s;
+            h.mass_kg = p.mass_kg;
+            h.safe_until_s = f64::NEG_INFINITY;
+            h.rng = p.rng;
+            self.emitted_held.push((id, p.step_time_s));
+        }
+        particles.len()
+    }
+
+    /// Whether the step's emission goes straight into held records (see [`ParticlePool::push_emitted`]).
+    pub(crate) fn set_hold_emission(&mut self, on: bool) {
+        self.hold_emission = on;
+    }
+
+    /// The held identities and remaining step times of the particles emitted straight into held records
+    /// since the last call, in emission order, appended to `out`.
+    pub(crate) fn take_emitted_held(&mut self, out: &mut Vec<(u32, f64)>) {
+        out.append(&mut self.emitted_held);
+    }
+
     /// Moves every particle of the arrays into held records, in their order, appending each one's held
     /// identity to `ids`; the arrays are left empty (and their identities all free again).
     pub(crate) fn hold_all(&mut self, ids: &mut Vec<u32>) {
@@ -334,6 +377,10 @@ impl ParticlePool {
     /// Puts every held particle back at the end of the arrays, in the order of their held identities,
     /// with no free-flight bound (as new particles of no step: they fly whole steps).
     pub(crate) fn release_held(&mut self) {
+        // Emission held straight away is taken by the forecast in the same step; should some be left,
+        // they go back with the rest (as whole-step particles).
+        self.hold_emission = false;
+        self.emitted_held.clear();
         let mut held = std::mem::take(&mut self.held);
         (self.held_len, self.held_cursor) = (0, 0);
         let live = || held.iter().filter(|h| h.live);
@@ -596,6 +643,53 @@ mod tests {
             assert_eq!(pool.slot(pool.id[k]), k);
         }
         assert_eq!(pool.airborne_anchors().count(), expected.len());
+    }
+
+    #[test]
+    fn emission_held_straight_away_is_what_the_round_trip_through_the_arrays_left() {
+        let capacity = 7;
+        let (mut via_arrays, mut direct) =
+            (ParticlePool::with_capacity(capacity), ParticlePool::with_capacity(capacity));
+        direct.set_hold_emission(true);
+        let batch: Vec<_> = (0..5)
+            .map(|k| NewParticle {
+                velocity: DVec3::new(k as f64, -1.0, 2.5),
+                rng: 40 + k,
+                step_time_s: 1e-4 * k as f64,
+                birth_s: 0.25 + k as f64,
+                ..particle(1.0 + k as f64)
+            })
+            .collect();
+        let mut from_arrays = Vec::new();
+        for round in 0..2 {
+            // The second round overflows the capacity: both stop at the same particle.
+            via_arrays.begin_step();
+            direct.begin_step();
+            let pushed = via_arrays.push_all(&batch);
+            assert_eq!(direct.push_emitted(&batch), pushed, "round {round}");
+            assert!(direct.is_empty(), "nothing goes through the arrays");
+            let times = via_arrays.new_step_time.clone();
+            let mut ids = Vec::new();
+            via_arrays.hold_all(&mut ids);
+            from_arrays.extend(ids.into_iter().zip(times));
+        }
+        let mut emitted = Vec::new();
+        direct.take_emitted_held(&mut emitted);
+        assert_eq!(emitted.len(), capacity);
+        assert_eq!(
+            emitted.iter().map(|e| e.1).collect::<Vec<_>>(),
+            from_arrays.iter().map(|e| e.1).collect::<Vec<_>>()
+        );
+        for (&(a, _), &(b, _)) in from_arrays.iter().zip(&emitted) {
+            assert_eq!(via_arrays.held(a), direct.held(b));
+        }
+        assert_eq!((direct.held_len(), direct.free(), direct.total_mass()), (7, 0, via_arrays.total_mass()));
+        // Taken once: the next planning finds none left.
+        direct.take_emitted_held(&mut emitted);
+        assert_eq!(emitted.len(), capacity);
+        // Released, emission goes through the arrays again.
+        direct.release_held();
+        assert_eq!((direct.len(), direct.held_len(), direct.hold_emission), (capacity, 0, false));
     }
 
     #[test]
