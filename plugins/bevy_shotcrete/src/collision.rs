@@ -505,10 +505,12 @@ pub fn deposit_particles(
     pending.alive.clear();
     pending.alive.extend(index.surfaces.iter().map(|s| surfaces.contains(s.entity)));
     // A deposit whose place or mass is not a usable number is counted as a fault and dropped.
+    // (Marked with no surface, so that the sorting below passes it over.)
     let usable = |d: &Deposit| d.uv.is_finite() && d.mass_kg.is_finite() && d.mass_kg >= 0.0;
-    for d in &pending.deposits {
+    for d in &mut pending.deposits {
         if !usable(d) {
             ledger.faults.deposits_rejected += 1;
+            d.surface = u32::MAX;
         } else if pending.alive[d.surface as usize] {
             ledger.deposited_mass_kg += d.mass_kg;
             starts[d.surface as usize + 1] += 1;
@@ -530,7 +532,7 @@ pub fn deposit_particles(
     for d in pending.deposits.drain(..) {
         let k = d.surface as usize;
         // Usable deposits on surfaces still there (none are counted for the others).
-        if usable(&d) && next[k] < starts[k + 1] {
+        if k < n && next[k] < starts[k + 1] {
             by_surface[next[k]] = d;
             next[k] += 1;
         }

@@ -130,6 +130,43 @@ pub struct SurfaceIndex {
     /// Changes with every rebuild of the index, and is never the same for two rebuilds (of any index) in
     /// one process: what the forecast's plans were made against.
     pub revision: u64,
+    /// The free-flight bound's view of `planes`, in their order (made with them).
+    bound_planes: Vec<BoundPlane>,
+    /// Per axis, whether the low and the high face of `all` lie on a plane square to that axis: that
+    /// plane's bound is the face's to the bit wherever the face's counts (the particle between the faces),
+    /// so the face is not worked out again.
+    all_faces_on_planes: [[bool; 2]; 3],
+}
+
+/// A plane as the free-flight bound reads it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum BoundPlane {
+    /// Its normal is `sign` times world axis `axis` exactly, and it passes through `offset` on that axis:
+    /// its signed distance and closing speed are read off the particle's components (the dot products'
+    /// other terms are zeros).
+    Square {
+        axis: usize,
+        offset: f64,
+        sign: f64,
+    },
+    Tilted {
+        origin: DVec3,
+        normal: DVec3,
+    },
+}
+
+impl BoundPlane {
+    fn new(origin: DVec3, normal: DVec3) -> Self {
+        let axes = [DVec3::X, DVec3::Y, DVec3::Z];
+        for (axis, e) in axes.into_iter().enumerate() {
+            for sign in [1.0, -1.0] {
+                if normal == e * sign {
+                    return BoundPlane::Square { axis, offset: origin[axis], sign };
+                }
+            }
+        }
+        BoundPlane::Tilted { origin, normal }
+    }
 }
 
 /// A fresh [`SurfaceIndex::revision`].
@@ -216,9 +253,13 @@ impl SurfaceIndex {
         }
         let mut t = f64::INFINITY;
         // Planes first: usually the nearest, so that the tests after them mostly end without a root.
-        for &(origin, normal) in &self.planes {
-            let d = (p - origin).dot(normal);
-            let (vn, gn) = (v.dot(normal), g.dot(normal).abs());
+        for plane in &self.bound_planes {
+            let (d, vn, gn) = match *plane {
+                BoundPlane::Square { axis, offset, sign } => {
+                    ((p[axis] - offset) * sign, v[axis] * sign, motion.g_abs[axis])
+                }
+                BoundPlane::Tilted { origin, normal } => ((p - origin).dot(normal), v.dot(normal), g.dot(normal).abs()),
+            };
             // Closing speed: toward the plane from whichever side the particle is on.
             t = if d > 0.0 { motion.gap_time_below(d, -vn, gn, t) } else { motion.gap_time_below(-d, vn, gn, t) };
         }
@@ -236,10 +277,11 @@ impl SurfaceIndex {
             for a in 0..3 {
                 if (all.min[a]..=all.max[a]).contains(&p[a]) {
                     let ga = motion.g_abs[a];
-                    if g[a] <= 0.0 {
+                    let [low_on_plane, high_on_plane] = self.all_faces_on_planes[a];
+                    if g[a] <= 0.0 && !low_on_plane {
                         t = motion.gap_time_below(p[a] - all.min[a], -v[a], ga, t);
                     }
-                    if g[a] >= 0.0 {
+                    if g[a] >= 0.0 && !high_on_plane {
                         t = motion.gap_time_below(all.max[a] - p[a], v[a], ga, t);
                     }
                 }
@@ -261,7 +303,9 @@ impl SurfaceIndex {
             for layer in &self.bar_layers {
                 t = layer.time_to_enter_finite(&motion, t);
             }
-            t = self.unlayered_tree.time_to_enter(&motion, dt, t, dt);
+            if !self.unlayered_tree.is_empty() {
+                t = self.unlayered_tree.time_to_enter(&motion, dt, t, dt);
+            }
         } else {
             t = self.cylinder_tree.time_to_enter(&motion, dt, t, dt);
         }
@@ -376,6 +420,17 @@ impl SurfaceIndex {
             .map(|s| s.aabb)
             .chain(self.obstacle_lifetime)
             .reduce(|a, b| Aabb { min: a.min.min(b.min), max: a.max.max(b.max) });
+        self.bound_planes = self.planes.iter().map(|&(origin, normal)| BoundPlane::new(origin, normal)).collect();
+        self.all_faces_on_planes = [[false; 2]; 3];
+        if let Some(all) = self.all {
+            for plane in &self.bound_planes {
+                if let BoundPlane::Square { axis, offset, .. } = *plane {
+                    let faces = &mut self.all_faces_on_planes[axis];
+                    faces[0] |= offset == all.min[axis];
+                    faces[1] |= offset == all.max[axis];
+                }
+            }
+        }
     }
 
     /// Builds the entry of one surface.
@@ -462,4 +517,81 @@ pub fn sync_surfaces(
     index.refresh_broad_phase();
     index.revision = next_revision();
     ledger.faults.surfaces_rejected = rejected;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::broad_phase::Foresight;
+    use crate::material::MaterialPreset;
+    use bevy::math::{Quat, Vec3};
+    use bevy::transform::components::{GlobalTransform, Transform};
+
+    /// The index of rectangles posed as a scene spawns them (`f32` transforms).
+    fn rectangles(poses: &[(Vec3, Quat, (f64, f64))]) -> SurfaceIndex {
+        let mut index = SurfaceIndex::default();
+        for (k, &(at, rotation, size_m)) in poses.iter().enumerate() {
+            let surface = SpraySurface {
+                shape: SurfaceShape::Rectangle { size_m },
+                material: MaterialPreset::WetMix.material(),
+                cell_size_m: 0.05,
+            };
+            let global = GlobalTransform::from(Transform::from_translation(at).with_rotation(rotation));
+            index.surfaces.push(SurfaceIndex::entry(Entity::from_raw_u32(k as u32 + 1).unwrap(), &surface, &global));
+        }
+        index.refresh_broad_phase();
+        index
+    }
+
+    #[test]
+    fn planes_square_to_the_world_are_read_off_and_bound_as_their_dot_products_do() {
+        // A wall facing +Z, the ground (turned by -90 degrees about X: off the axes by rounding) whose box
+        // reaches down to the wall's plane, and a plane facing -X added by hand (one of each sign).
+        let mut index = rectangles(&[
+            (Vec3::new(0.0, 1.0, 0.0), Quat::IDENTITY, (2.0, 2.0)),
+            (Vec3::new(0.0, 0.0, 2.0), Quat::from_rotation_x(-std::f32::consts::FRAC_PI_2), (6.0, 4.0)),
+        ]);
+        index.bound_planes.push(BoundPlane::new(DVec3::new(0.7, 0.0, 0.0), DVec3::NEG_X));
+        assert_eq!(index.bound_planes[0], BoundPlane::Square { axis: 2, offset: 0.0, sign: 1.0 });
+        assert!(matches!(index.bound_planes[1], BoundPlane::Tilted { .. }));
+        assert_eq!(index.bound_planes[2], BoundPlane::Square { axis: 0, offset: 0.7, sign: -1.0 });
+        // The wall lies on the low Z face of the box of everything: that face is left to it.
+        assert_eq!(index.all_faces_on_planes, [[false; 2], [false; 2], [true, false]]);
+        let mut general = index.clone();
+        general.bound_planes = [(DVec3::ZERO, DVec3::Z), index.planes[1], (DVec3::new(0.7, 0.0, 0.0), DVec3::NEG_X)]
+            .iter()
+            .map(|&(origin, normal)| BoundPlane::Tilted { origin, normal })
+            .collect();
+        general.all_faces_on_planes = [[false; 2]; 3];
+        let mut state = 21u64;
+        let mut draw = |lo: f64, hi: f64| {
+            state = crate::rng::mix64(state);
+            lo + (hi - lo) * ((state >> 11) as f64 / (1u64 << 53) as f64)
+        };
+        let bounds = Some((DVec3::new(-6.0, -1.0, -1.0), DVec3::new(6.0, 6.0, 6.0)));
+        let (mut finite, mut zero) = (0, 0);
+        for k in 0..20_000 {
+            // Near and across the planes (some exactly on them), moving any way; gravity down or slanted.
+            let mut p = DVec3::new(draw(-1.0, 1.5), draw(-0.5, 2.5), draw(-0.5, 4.5));
+            if k % 10 == 0 {
+                p.z = 0.0;
+            }
+            let v = DVec3::new(draw(-30.0, 30.0), draw(-30.0, 30.0), draw(-30.0, 30.0));
+            let g = if k % 2 == 0 { DVec3::new(0.0, -9.81, 0.0) } else { DVec3::new(0.0, -9.0, draw(-4.0, 4.0)) };
+            let foresight = match k % 3 {
+                0 => Foresight::Parabola { dt_s: 0.001 },
+                1 => Foresight::DragFree,
+                _ => Foresight::Dragged,
+            };
+            let b = if k % 4 == 3 { None } else { bounds };
+            let (read_off, dotted) = (
+                index.time_to_reach(p, v, g, 0.001, b, foresight),
+                general.time_to_reach(p, v, g, 0.001, b, foresight),
+            );
+            assert!(read_off == dotted, "state {k}: p {p} v {v} g {g}: {read_off} against {dotted}");
+            finite += usize::from(read_off.is_finite() && read_off > 0.0);
+            zero += usize::from(read_off == 0.0);
+        }
+        assert!(finite > 15_000 && zero > 500, "{finite} finite bounds, {zero} zero");
+    }
 }
