@@ -419,7 +419,8 @@ fn sorted_by_step(mut batch: Batch) -> Batch {
     for k in 1..=span {
         start[k] += start[k - 1];
     }
-    let mut sorted = planned.clone();
+    // Every slot is written below: filled with the first entry (stores only) rather than a copy of all.
+    let mut sorted = vec![planned[0]; planned.len()];
     for &p in planned {
         let slot = &mut start[(p.step - first) as usize];
         sorted[*slot] = p;
@@ -754,7 +755,11 @@ pub fn plan_flights(
     pool.new_step_time.clear();
     let mut emitted = std::mem::take(&mut forecast.emitted);
     pool.take_emitted_held(&mut emitted);
-    forecast.queue.extend(emitted.drain(..).map(|(id, step_time)| queued(&pool, id, Some((now, step_time)))));
+    // Pushed one by one, each built in place (an `extend` over a mapped drain copied each through the stack).
+    for &(id, step_time) in &emitted {
+        forecast.queue.push(queued(&pool, id, Some((now, step_time))));
+    }
+    emitted.clear();
     forecast.emitted = emitted;
     // This step's new particles: due at the last step before which none can reach anything, from the
     // boxes around their positions and velocities (with a step to spare on each side for rounding).

@@ -323,7 +323,7 @@ impl ParticlePool {
     /// are filled one after another, as particles leave the nozzle, and mostly let go of in the same
     /// order (flights take similar times). The ring grows while more than half of it is taken, so
     /// that a free record is never far.
-    #[inline]
+    #[inline(always)]
     fn free_held_record(&mut self) -> u32 {
         self.held_len += 1;
         if 2 * self.held_len > self.held.len() {
