@@ -169,19 +169,20 @@ impl SeedFill {
     ) -> Vec<Failure> {
         let (i0, j0, i1, j1) = window;
         let rows = (j0..=j1.min(nv.saturating_sub(1))).map(|j| (j, i0, i1));
-        self.find_in_rows(h, nu, nv, rows, h_max)
+        self.find_in_rows(h, nu, nv, rows, |c, _| h_max(c))
     }
 
     /// As [`SeedFill::find`], with the seeds looked for in row pieces `(j, i0, i1)` (cells `i0..=i1` of
     /// row `j`), given in row-major order without overlap: the same regions, in the same order, as one
-    /// window over them all where no seed lies outside the pieces.
+    /// window over them all where no seed lies outside the pieces. `h_max(c, i)` is told the cell's
+    /// column `i` too (`c % nu`, which it need not divide for).
     pub fn find_in_rows(
         &mut self,
         h: &[f64],
         nu: usize,
         nv: usize,
         rows: impl IntoIterator<Item = (usize, usize, usize)>,
-        h_max: impl Fn(usize) -> f64,
+        h_max: impl Fn(usize, usize) -> f64,
     ) -> Vec<Failure> {
         assert_eq!(h.len(), nu * nv, "grid size");
         if self.marks.len() != h.len() || self.generation > u32::MAX / 2 - (h.len() as u32).min(u32::MAX / 4) {
@@ -204,7 +205,7 @@ impl SeedFill {
                 if in_region_this_scan(self.marks[c]) {
                     continue;
                 }
-                let limit = h_max(c);
+                let limit = h_max(c, i);
                 if !limit.is_finite() {
                     continue;
                 }
@@ -322,8 +323,8 @@ pub fn detach_layers(
             continue;
         }
         let hf_ref = &*hf;
-        let failures = fill.find_in_rows(&hf_ref.thickness, nu, nv, rows.iter().copied(), |c| {
-            let base = h_max_col[c % nu];
+        let failures = fill.find_in_rows(&hf_ref.thickness, nu, nv, rows.iter().copied(), |c, i| {
+            let base = h_max_col[i];
             if hf_ref.track_deposit_time && !hf_ref.deposit_time.is_empty() {
                 base * (1.0 + cohesion.hardening_per_s * (now - hf_ref.deposit_time[c] as f64).max(0.0))
             } else {
@@ -523,7 +524,7 @@ mod tests {
             let expected = SeedFill::default().find(&hf.thickness, hf.nu, hf.nv, whole, limit);
             let mut fill = SeedFill::default();
             let rows = fill.rows_to_scan(&hf, &h_max_col, true);
-            let found = fill.find_in_rows(&hf.thickness, hf.nu, hf.nv, rows.iter().copied(), limit);
+            let found = fill.find_in_rows(&hf.thickness, hf.nu, hf.nv, rows.iter().copied(), |c, _| limit(c));
             assert_eq!(found, expected, "round {round}");
             let cells: usize = rows.iter().map(|&(_, a, b)| b - a + 1).sum();
             assert!(cells < hf.nu * hf.nv, "round {round}: the scan is narrower than the grid");

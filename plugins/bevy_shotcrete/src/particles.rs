@@ -45,18 +45,17 @@ pub struct NewParticle {
 }
 
 /// A particle the forecast holds out of the arrays: its state as the arrays would hold it (at its anchor
-/// time, [`ParticlePool::position_at`]).
+/// time, [`ParticlePool::position_at`]). Its mass, and whether the record holds a particle at all, are
+/// kept apart ([`ParticlePool::held_mass_kg`], [`ParticlePool::is_held`]): a particle's adhesion reads
+/// only those, from dense arrays, instead of a record last touched when it left the nozzle.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct HeldParticle {
     pub position: DVec3,
     pub velocity: DVec3,
     pub anchor_time_s: f64,
     pub birth_s: f64,
-    pub mass_kg: f64,
     pub safe_until_s: f64,
     pub rng: u64,
-    /// Whether the record holds a particle (a record let go of waits for the next).
-    pub live: bool,
 }
 
 impl HeldParticle {
@@ -65,10 +64,8 @@ impl HeldParticle {
         velocity: DVec3::ZERO,
         anchor_time_s: 0.0,
         birth_s: 0.0,
-        mass_kg: 0.0,
         safe_until_s: f64::NEG_INFINITY,
         rng: 0,
-        live: false,
     };
 }
 
@@ -113,6 +110,10 @@ pub struct ParticlePool {
     /// Particles held out of the arrays by the forecast, by held identity (an index into a ring of
     /// records at most half full), how many, and where the search for a free record goes on from.
     held: Vec<HeldParticle>,
+    /// Each record's particle's mass, and whether the record holds one (a record let go of waits for the
+    /// next), by held identity.
+    held_mass: Vec<f64>,
+    held_live: Vec<bool>,
     held_len: usize,
     held_cursor: usize,
     /// While the forecast holds, a step's emission goes straight into held records
@@ -148,6 +149,8 @@ impl ParticlePool {
             slot_of: Vec::new(),
             free_ids: Vec::new(),
             held: Vec::new(),
+            held_mass: Vec::new(),
+            held_live: Vec::new(),
             held_len: 0,
             held_cursor: 0,
             hold_emission: false,
@@ -267,9 +270,9 @@ impl ParticlePool {
             h.velocity = p.velocity;
             h.anchor_time_s = p.birth_s;
             h.birth_s = p.birth_s;
-            h.mass_kg = p.mass_kg;
             h.safe_until_s = f64::NEG_INFINITY;
             h.rng = p.rng;
+            self.held_mass[id as usize] = p.mass_kg;
             self.emitted_held.push((id, p.step_time_s));
         }
         particles.len()
@@ -297,9 +300,9 @@ impl ParticlePool {
             h.velocity = self.velocity[i];
             h.anchor_time_s = self.anchor_time_s[i];
             h.birth_s = self.birth_s[i];
-            h.mass_kg = self.mass[i];
             h.safe_until_s = self.safe_until_s[i];
             h.rng = self.rng[i];
+            self.held_mass[id as usize] = self.mass[i];
             ids.push(id);
         }
         for v in [&mut self.position, &mut self.velocity, &mut self.end_position, &mut self.end_velocity] {
@@ -330,16 +333,21 @@ impl ParticlePool {
             if self.held.len() == self.held.capacity() {
                 // Grown by hand, so that the records never take room for more than twice the capacity.
                 let (most, len) = (2 * self.capacity.max(1), self.held.len());
-                self.held.reserve_exact(len.max(64).min(most.saturating_sub(len)).max(1));
+                let more = len.max(64).min(most.saturating_sub(len)).max(1);
+                self.held.reserve_exact(more);
+                self.held_mass.reserve_exact(more);
+                self.held_live.reserve_exact(more);
             }
-            self.held.push(HeldParticle { live: true, ..HeldParticle::EMPTY });
+            self.held.push(HeldParticle::EMPTY);
+            self.held_mass.push(0.0);
+            self.held_live.push(true);
             return (self.held.len() - 1) as u32;
         }
         loop {
             let c = self.held_cursor;
             self.held_cursor = if c + 1 == self.held.len() { 0 } else { c + 1 };
-            if !self.held[c].live {
-                self.held[c].live = true;
+            if !self.held_live[c] {
+                self.held_live[c] = true;
                 return c as u32;
             }
         }
@@ -356,22 +364,39 @@ impl ParticlePool {
         &mut self.held[id as usize]
     }
 
+    /// The mass of held particle `id` (which must be held).
+    #[inline]
+    pub fn held_mass_kg(&self, id: u32) -> f64 {
+        self.held_mass[id as usize]
+    }
+
+    /// Whether held identity `id` names a held particle now.
+    #[inline]
+    pub fn is_held(&self, id: u32) -> bool {
+        self.held_live.get(id as usize).copied().unwrap_or(false)
+    }
+
     /// Asks for the cache line of held particle `id`'s mass ([`prefetch`]).
     #[inline]
     pub(crate) fn prefetch_held(&self, id: u32) {
-        if let Some(h) = self.held.get(id as usize) {
-            prefetch(&h.mass_kg);
+        if let Some(m) = self.held_mass.get(id as usize) {
+            prefetch(m);
         }
     }
 
     /// Lets go of held particle `id` (it has left the air); returns its mass.
     #[inline]
     pub(crate) fn retire_held(&mut self, id: u32) -> f64 {
-        let h = &mut self.held[id as usize];
-        debug_assert!(h.live, "held particle {id} retires twice");
-        h.live = false;
+        let live = &mut self.held_live[id as usize];
+        debug_assert!(*live, "held particle {id} retires twice");
+        *live = false;
         self.held_len -= 1;
-        h.mass_kg
+        self.held_mass[id as usize]
+    }
+
+    /// The held records in use, with their masses, in the order of their held identities.
+    fn live_held(&self) -> impl Iterator<Item = (&HeldParticle, f64)> + Clone + '_ {
+        self.held.iter().zip(&self.held_mass).zip(&self.held_live).filter(|(_, live)| **live).map(|((h, &m), _)| (h, m))
     }
 
     /// Puts every held particle back at the end of the arrays, in the order of their held identities,
@@ -381,29 +406,28 @@ impl ParticlePool {
         // they go back with the rest (as whole-step particles).
         self.hold_emission = false;
         self.emitted_held.clear();
-        let mut held = std::mem::take(&mut self.held);
-        (self.held_len, self.held_cursor) = (0, 0);
-        let live = || held.iter().filter(|h| h.live);
-        let back: Vec<NewParticle> = live()
-            .map(|h| NewParticle {
+        let back: Vec<NewParticle> = self
+            .live_held()
+            .map(|(h, mass_kg)| NewParticle {
                 position: h.position,
                 velocity: h.velocity,
-                mass_kg: h.mass_kg,
+                mass_kg,
                 rng: h.rng,
                 step_time_s: 0.0,
                 birth_s: h.birth_s,
             })
             .collect();
+        // Pushed as anchored at their birth; their anchor is that of their last rebound.
+        let anchors: Vec<f64> = self.live_held().map(|(h, _)| h.anchor_time_s).collect();
+        (self.held_len, self.held_cursor) = (0, 0);
+        self.held.clear();
+        self.held_mass.clear();
+        self.held_live.clear();
         // They took room already: the arrays have it for all of them.
         let first = self.len();
         let pushed = self.push_all(&back);
         debug_assert_eq!(pushed, back.len(), "held particles fit the capacity");
-        // Pushed as anchored at their birth; their anchor is that of their last rebound.
-        for (anchor, h) in self.anchor_time_s[first..].iter_mut().zip(live()) {
-            *anchor = h.anchor_time_s;
-        }
-        held.clear();
-        self.held = held;
+        self.anchor_time_s[first..].copy_from_slice(&anchors);
         self.begin_step();
     }
 
@@ -416,7 +440,7 @@ impl ParticlePool {
     /// Every airborne particle's state as kept (at its anchor time): position, velocity, anchor time.
     pub fn airborne_anchors(&self) -> impl Iterator<Item = (DVec3, DVec3, f64)> + '_ {
         let arrays = (0..self.len()).map(move |i| (self.position[i], self.velocity[i], self.anchor_time_s[i]));
-        let held = self.held.iter().filter(|h| h.live).map(|h| (h.position, h.velocity, h.anchor_time_s));
+        let held = self.live_held().map(|(h, _)| (h.position, h.velocity, h.anchor_time_s));
         arrays.chain(held)
     }
 
@@ -437,7 +461,7 @@ impl ParticlePool {
 
     /// Total mass of the airborne particles (held ones included).
     pub fn total_mass(&self) -> f64 {
-        self.mass.iter().sum::<f64>() + self.held.iter().filter(|h| h.live).map(|h| h.mass_kg).sum::<f64>()
+        self.mass.iter().sum::<f64>() + self.live_held().map(|(_, m)| m).sum::<f64>()
     }
 
     /// Puts `retiring` (distinct indices into the pool, in any order) in increasing order: where they are
@@ -583,7 +607,7 @@ mod tests {
     fn held_particles_stay_airborne_and_come_back_in_order() {
         let capacity = 40;
         let mut pool = ParticlePool::with_capacity(capacity);
-        let mut expected: Vec<(u32, HeldParticle)> = Vec::new();
+        let mut expected: Vec<(u32, HeldParticle, f64)> = Vec::new();
         let mut state = 11u64;
         let mut next_mass = 1.0;
         let mut peak = 0;
@@ -609,10 +633,10 @@ mod tests {
             pool.hold_all(&mut ids);
             assert!(pool.is_empty() && pool.id.is_empty() && pool.first_new == 0);
             for (&id, &(position, mass_kg, rng)) in ids.iter().zip(&arrays) {
-                let h = *pool.held(id);
-                assert!(h.live && !expected.iter().any(|(e, _)| *e == id), "identity {id} given twice");
-                assert_eq!((h.position, h.mass_kg, h.rng, h.anchor_time_s), (position, mass_kg, rng, h.birth_s));
-                expected.push((id, h));
+                let (h, m) = (*pool.held(id), pool.held_mass_kg(id));
+                assert!(pool.is_held(id) && !expected.iter().any(|e| e.0 == id), "identity {id} given twice");
+                assert_eq!((h.position, m, h.rng, h.anchor_time_s), (position, mass_kg, rng, h.birth_s));
+                expected.push((id, h, m));
             }
             peak = peak.max(expected.len());
             // Some leave the air, about as many as arrive.
@@ -620,24 +644,25 @@ mod tests {
             let leaving = (state % 6) as usize;
             for _ in 0..leaving.min(expected.len()) {
                 state = crate::rng::mix64(state);
-                let (id, h) = expected.swap_remove((state % expected.len() as u64) as usize);
-                assert_eq!(pool.retire_held(id), h.mass_kg);
+                let (id, _, m) = expected.swap_remove((state % expected.len() as u64) as usize);
+                assert_eq!(pool.retire_held(id), m);
+                assert!(!pool.is_held(id));
             }
             assert_eq!(pool.held_len(), expected.len());
             assert_eq!(pool.airborne_len(), expected.len());
-            assert_eq!(pool.total_mass(), expected.iter().map(|(_, h)| h.mass_kg).sum::<f64>());
+            assert_eq!(pool.total_mass(), expected.iter().map(|e| e.2).sum::<f64>());
             assert_eq!(pool.airborne_anchors().count(), expected.len());
         }
         // The ring stays at most half full, with room for at most twice the capacity.
         assert!(pool.held.len() <= 2 * peak, "{} records for at most {peak} particles", pool.held.len());
         assert!(pool.held_records_capacity() <= 2 * capacity);
         // Back into the arrays in the order of their held identities, whole-step particles with no bound.
-        expected.sort_by_key(|(id, _)| *id);
+        expected.sort_by_key(|e| e.0);
         pool.begin_step();
         pool.release_held();
         assert_eq!((pool.held_len(), pool.len(), pool.first_new), (0, expected.len(), expected.len()));
-        for (k, (_, h)) in expected.iter().enumerate() {
-            assert_eq!((pool.position[k], pool.velocity[k], pool.mass[k]), (h.position, h.velocity, h.mass_kg));
+        for (k, (_, h, m)) in expected.iter().enumerate() {
+            assert_eq!((pool.position[k], pool.velocity[k], pool.mass[k]), (h.position, h.velocity, *m));
             assert_eq!((pool.rng[k], pool.birth_s[k], pool.anchor_time_s[k]), (h.rng, h.birth_s, h.anchor_time_s));
             assert_eq!((pool.safe_until_s[k], pool.fate[k]), (f64::NEG_INFINITY, Fate::Flying));
             assert_eq!(pool.slot(pool.id[k]), k);
@@ -682,6 +707,7 @@ mod tests {
         );
         for (&(a, _), &(b, _)) in from_arrays.iter().zip(&emitted) {
             assert_eq!(via_arrays.held(a), direct.held(b));
+            assert_eq!((via_arrays.held_mass_kg(a), direct.is_held(b)), (direct.held_mass_kg(b), true));
         }
         assert_eq!((direct.held_len(), direct.free(), direct.total_mass()), (7, 0, via_arrays.total_mass()));
         // Taken once: the next planning finds none left.
