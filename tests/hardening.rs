@@ -309,10 +309,7 @@ fn sealed_box(half: f64) -> SurfaceIndex {
             shape: placed,
             material: bouncy.clone(),
             volume_per_kg: 1.0 / 2300.0,
-            rebound_cosines: match &bouncy.rebound {
-                bevy_shotcrete::material::Rebound::Curve(curve) => curve.cosines(),
-                bevy_shotcrete::material::Rebound::AlwaysAdhere => Vec::new(),
-            },
+            rebound_bins: bevy_shotcrete::material::ReboundBins::of(&bouncy.rebound),
         });
     }
     index.refresh_broad_phase();

@@ -213,12 +213,12 @@ pub fn resolve_step<O: ObstacleCaster + ?Sized>(
             let rebounds = !(draw >= p_rebound);
             rebounds
         };
-        // On a surface the cosine of the angle mostly settles it (the same answer, without the angle).
+        // On a surface the cosine of the angle nearly always settles it (the same answer, without the angle).
         let settled = match contact {
             Contact::Surface { surface, .. } => {
                 let speed = v_hit.length();
                 let cos_angle = if speed == 0.0 { 1.0 } else { (v_hit.dot(normal).abs() / speed).clamp(0.0, 1.0) };
-                material.rebound_settled(&index.surfaces[surface as usize].rebound_cosines, cos_angle, draw)
+                material.rebound_settled(&index.surfaces[surface as usize].rebound_bins, cos_angle, draw)
             }
             Contact::Obstacle { .. } => None,
         };

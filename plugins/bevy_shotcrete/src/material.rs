@@ -38,45 +38,33 @@ impl ReboundCurve {
         pts[pts.len() - 1].1
     }
 
-    /// The cosines of the curve's angles, for [`ReboundCurve::settles`]; none for a table that does not
-    /// pass [`ReboundCurve::check`] (settling needs angles that increase within [0, 90], so that the
-    /// cosines fall), whose every rebound is then worked out from the angle.
-    pub fn cosines(&self) -> Vec<f64> {
+    /// Bounds on the probability over narrow ranges of the impact angle's cosine ([`ReboundBins`]); none
+    /// for a table that does not pass [`ReboundCurve::check`], whose every rebound is then worked out from
+    /// the angle.
+    pub fn bins(&self) -> ReboundBins {
         if self.check().is_err() {
-            return Vec::new();
+            return ReboundBins::default();
         }
-        self.0.iter().map(|&(a, _)| a.to_radians().cos()).collect()
-    }
-
-    /// Whether a particle rebounds for a uniform draw `draw` (it does when the draw is below the
-    /// probability), where the draw settles that for an impact whose angle has cosine `cos_angle`
-    /// without working out the angle: the cosine places the angle between two of the curve's points
-    /// (compared with `cosines`, from [`ReboundCurve::cosines`], with a margin of 1e-9, far beyond the
-    /// rounding of either side), and the probability between them lies within the points' values; a draw
-    /// clear of those (by 1e-12, beyond the rounding of the interpolation) gives the answer the
-    /// probability would. `None` when the angle is needed. The arc cosine is the costliest part of an
-    /// impact, and the curves are flat enough that most draws do not need it.
-    pub fn settles(&self, cosines: &[f64], cos_angle: f64, draw: f64) -> Option<bool> {
-        const MARGIN: f64 = 1e-9;
-        let pts = &self.0;
-        if pts.is_empty() || cosines.len() != pts.len() {
-            return None;
-        }
-        // Points the angle surely lies above (a leading run: the cosines fall), and the first it surely lies
-        // below (a trailing run starts there); a NaN: neither. Counted without early exits (a few points).
-        let above = cosines.iter().filter(|&&c| cos_angle < c - MARGIN).count();
-        let below = cosines.len() - cosines.iter().filter(|&&c| cos_angle > c + MARGIN).count();
-        let (first, last) = (above.saturating_sub(1), below.min(pts.len() - 1));
-        let (lo, hi) = pts[first..=last]
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &(_, p)| (lo.min(p), hi.max(p)));
-        if draw >= hi + 1e-12 {
-            Some(false)
-        } else if draw < lo - 1e-12 {
-            Some(true)
-        } else {
-            None
-        }
+        let n = ReboundBins::BINS as f64;
+        let bins = (0..ReboundBins::BINS)
+            .map(|b| {
+                // The angles whose cosine lies in the bin (the larger angle for the smaller cosine), widened by
+                // far more than the rounding of the arc cosine and the conversion to degrees.
+                let (c0, c1) = (b as f64 / n, (b + 1) as f64 / n);
+                let (a_lo, a_hi) = (
+                    c1.acos().to_degrees() - ReboundBins::ANGLE_MARGIN_DEG,
+                    c0.acos().to_degrees() + ReboundBins::ANGLE_MARGIN_DEG,
+                );
+                // Linear between points and constant beyond the ends: the extremes over the range are at its
+                // ends or at points inside it.
+                let ends = [self.probability(a_lo), self.probability(a_hi)];
+                let inside = self.0.iter().filter(|&&(a, _)| a > a_lo && a < a_hi).map(|&(_, p)| p);
+                ends.into_iter()
+                    .chain(inside)
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| (lo.min(p), hi.max(p)))
+            })
+            .collect();
+        ReboundBins(bins)
     }
 
     /// Why this table is not usable, if it is not.
@@ -98,6 +86,50 @@ impl ReboundCurve {
             last = a;
         }
         Ok(())
+    }
+}
+
+/// Bounds on a rebound curve's probability over narrow ranges of the cosine of the impact angle, so that
+/// the random draw settles most impacts without the angle (its arc cosine is the costliest part of an
+/// impact): bin `b` of [`ReboundBins::BINS`] holds the least and the greatest probability at the angles
+/// whose cosine lies in `[b / BINS, (b + 1) / BINS]` (widened by [`ReboundBins::ANGLE_MARGIN_DEG`]). A draw
+/// clear of them (by 1e-12, beyond the rounding of the interpolation) gives the answer the probability at
+/// the angle would; the others are left to it. Empty (nothing settled) without a usable curve.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ReboundBins(Vec<(f64, f64)>);
+
+impl ReboundBins {
+    /// Bins over cosines from 0 to 1 (a power of two: the bin of a cosine is found without rounding).
+    pub const BINS: usize = 256;
+    /// How far each bin's angles are widened: many orders of magnitude beyond the rounding of
+    /// `acos(cos).to_degrees()`.
+    pub const ANGLE_MARGIN_DEG: f64 = 1e-6;
+
+    /// The bins of `rebound`'s curve (none for [`Rebound::AlwaysAdhere`], which needs none).
+    pub fn of(rebound: &Rebound) -> Self {
+        match rebound {
+            Rebound::Curve(curve) => curve.bins(),
+            Rebound::AlwaysAdhere => Self::default(),
+        }
+    }
+
+    /// Whether a particle rebounds for a uniform draw `draw` (it does when the draw is below the
+    /// probability) at an impact whose angle has cosine `cos_angle`, where the bins settle that; `None`
+    /// where the angle is needed (and for a cosine outside [0, 1] or not a number).
+    #[inline]
+    pub fn settles(&self, cos_angle: f64, draw: f64) -> Option<bool> {
+        if self.0.is_empty() || !(0.0..=1.0).contains(&cos_angle) {
+            return None;
+        }
+        // Scaling by a power of two is exact, so the truncation is the bin the cosine lies in.
+        let (lo, hi) = self.0[((cos_angle * Self::BINS as f64) as usize).min(Self::BINS - 1)];
+        if draw >= hi + 1e-12 {
+            Some(false)
+        } else if draw < lo - 1e-12 {
+            Some(true)
+        } else {
+            None
+        }
     }
 }
 
@@ -195,14 +227,13 @@ impl SurfaceMaterial {
         }
     }
 
-    /// [`ReboundCurve::settles`] for this material on bare substrate: whether a uniform draw in [0, 1)
-    /// settles the rebound of an impact whose angle has cosine `cos_angle`, `cosines` being the curve's
-    /// ([`ReboundCurve::cosines`]). `None` when the angle is needed (and always with a cushion).
+    /// [`ReboundBins::settles`] for this material on bare substrate, `bins` being its curve's
+    /// ([`ReboundBins::of`]). `None` when the angle is needed (and always with a cushion).
     #[inline]
-    pub fn rebound_settled(&self, cosines: &[f64], cos_angle: f64, draw: f64) -> Option<bool> {
+    pub fn rebound_settled(&self, bins: &ReboundBins, cos_angle: f64, draw: f64) -> Option<bool> {
         match (&self.rebound, &self.cushion) {
             (_, Some(_)) => None,
-            (Rebound::Curve(curve), None) => curve.settles(cosines, cos_angle, draw),
+            (Rebound::Curve(_), None) => bins.settles(cos_angle, draw),
             // The probability is 0: every draw adheres.
             (Rebound::AlwaysAdhere, None) => Some(false),
         }
@@ -272,7 +303,7 @@ mod tests {
         for (curve, preset) in
             [(preset_curve(MaterialPreset::WetMix), true), (preset_curve(MaterialPreset::DryMix), true), (odd, false)]
         {
-            let cosines = curve.cosines();
+            let bins = curve.bins();
             let (mut settled, mut cases) = (0, 0);
             for k in 0..200_000 {
                 // Angles anywhere, and right at the curve's points (where the cosine comparison is closest).
@@ -288,22 +319,22 @@ mod tests {
                 let exact_angle = crate::geometry::impact_angle_deg(velocity, normal);
                 let draw = next();
                 cases += 1;
-                if let Some(rebounds) = curve.settles(&cosines, cos_angle, draw) {
+                if let Some(rebounds) = bins.settles(cos_angle, draw) {
                     settled += 1;
                     assert_eq!(rebounds, draw < curve.probability(exact_angle), "{draw} at {exact_angle} deg");
                 }
             }
             if preset {
-                assert!(settled * 10 > cases * 7, "most draws are settled: {settled} of {cases}");
+                assert!(settled * 100 > cases * 98, "nearly all draws are settled: {settled} of {cases}");
             }
-            // A cosine that is not a number places the angle nowhere: only draws clear of the whole curve.
-            assert_eq!(curve.settles(&cosines, f64::NAN, 0.999), Some(false));
-            assert_eq!(curve.settles(&cosines, f64::NAN, 0.5), None);
+            // A cosine that is not a number, or out of range, is left to the angle.
+            assert_eq!(bins.settles(f64::NAN, 0.999), None);
+            assert_eq!(bins.settles(1.0 + 1e-15, 0.999), None);
         }
         // A table built in code that would fail validation (angles not increasing) is never settled.
         let unsorted = ReboundCurve(vec![(60.0, 0.3), (10.0, 0.05), (80.0, 0.6)]);
-        assert!(unsorted.cosines().is_empty());
-        assert_eq!(unsorted.settles(&unsorted.cosines(), 0.9, 0.99), None);
+        assert_eq!(unsorted.bins(), ReboundBins::default());
+        assert_eq!(unsorted.bins().settles(0.9, 0.99), None);
     }
 
     #[test]

@@ -92,9 +92,9 @@ pub struct IndexedSurface {
     pub material: SurfaceMaterial,
     /// Deposited volume per kilogram, 1 / density.
     pub volume_per_kg: f64,
-    /// The cosines of the rebound curve's angles ([`crate::material::ReboundCurve::cosines`]; empty
-    /// without a curve).
-    pub rebound_cosines: Vec<f64>,
+    /// The rebound curve's probability bounds by the cosine of the impact angle
+    /// ([`crate::material::ReboundBins`]; empty without a curve).
+    pub rebound_bins: crate::material::ReboundBins,
 }
 
 /// Every surface, in entity order, with a compact copy of what the per-particle rejection test reads.
@@ -444,10 +444,7 @@ impl SurfaceIndex {
             shape,
             material: surface.material.clone(),
             volume_per_kg: 1.0 / surface.material.density_kg_m3,
-            rebound_cosines: match &surface.material.rebound {
-                crate::material::Rebound::Curve(curve) => curve.cosines(),
-                crate::material::Rebound::AlwaysAdhere => Vec::new(),
-            },
+            rebound_bins: crate::material::ReboundBins::of(&surface.material.rebound),
         }
     }
 }
