@@ -122,6 +122,13 @@ impl Heightfield {
         let mut dirty = self.dirty.unwrap_or(first);
         for (i0, j0, i1, j1) in cells {
             dirty = (dirty.0.min(i0), dirty.1.min(j0), dirty.2.max(i1), dirty.3.max(j1));
+            let (ti0, tj0) = (i0 / DIRTY_TILE, j0 / DIRTY_TILE);
+            if ti0 == i1 / DIRTY_TILE && tj0 == j1 / DIRTY_TILE {
+                // Most deposits touch cells of one tile.
+                let t = tj0 * tiles_u + ti0;
+                self.dirty_tiles[t / 64] |= 1 << (t % 64);
+                continue;
+            }
             for tj in j0 / DIRTY_TILE..=j1 / DIRTY_TILE {
                 for ti in i0 / DIRTY_TILE..=i1 / DIRTY_TILE {
                     let t = tj * tiles_u + ti;
@@ -170,8 +177,10 @@ impl Heightfield {
     /// The cell containing `uv`, clamped to the grid.
     #[inline]
     pub fn cell_of(&self, uv: DVec2) -> (usize, usize) {
-        let i = ((floor(uv.x / self.du).max(0.0)) as usize).min(self.nu - 1);
-        let j = ((floor(uv.y / self.dv).max(0.0)) as usize).min(self.nv - 1);
+        // The float-to-integer cast truncates, which is the floor from 0 up, and gives 0 for anything below
+        // (and for NaN) and the largest integer above: clamped, the floor's cell, without the floor.
+        let i = ((uv.x / self.du) as usize).min(self.nu - 1);
+        let j = ((uv.y / self.dv) as usize).min(self.nv - 1);
         (i, j)
     }
 
@@ -300,6 +309,26 @@ mod tests {
             };
             let (ours, std) = (floor(x), x.floor());
             assert!(ours.to_bits() == std.to_bits() || (x.is_nan() && ours.is_nan()), "{x}: {ours} vs {std}");
+        }
+    }
+
+    #[test]
+    fn the_cell_of_a_place_is_the_floor_of_its_cell_coordinates_clamped() {
+        let hf = Heightfield::new(DVec2::new(1.0, 0.5), 0.1);
+        let cell = |x: f64, n: usize| (x.floor().max(0.0) as usize).min(n - 1);
+        let mut state = 4u64;
+        let special = [0.0, -0.0, 1e-300, -1e-300, 0.1, 0.3, 0.5, 0.99999999, 1.0, 1.5, -0.05, -3.0, 1e300, -1e300];
+        for k in 0..20_000 {
+            state = crate::rng::mix64(state);
+            let pick = |s: u64| match s % 4 {
+                0 => special[(s / 4 % special.len() as u64) as usize],
+                1 => f64::from_bits(s),
+                2 => (s % 3000) as f64 / 1000.0 - 1.0,
+                _ => [f64::NAN, f64::INFINITY, f64::NEG_INFINITY][(s / 4 % 3) as usize],
+            };
+            let uv = DVec2::new(pick(state), pick(state.rotate_left(17)));
+            let floor_cell = (cell(uv.x / hf.du, hf.nu), cell(uv.y / hf.dv, hf.nv));
+            assert_eq!(hf.cell_of(uv), floor_cell, "case {k}: {uv}");
         }
     }
 
