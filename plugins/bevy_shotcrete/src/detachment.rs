@@ -83,8 +83,10 @@ impl SeedFill {
     /// for seeds in: the cells within one cell of a tile changed since the last scan (a cell can only have
     /// started to seed if it or a neighbour changed), less the tiles where no cell can seed because the
     /// highest of those cells stands no more than the lowest criterion of their columns (`h_max_col`)
-    /// above the lowest of their neighbours. That test holds only while h_max cannot shrink
-    /// (`h_max_only_grows`, no negative hardening). Empty when nothing need be scanned.
+    /// above the lowest of their neighbours, and within the rest only the cells that stand more than
+    /// their column's `h_max_col` above a 4-neighbour. Those two tests hold only while h_max cannot
+    /// shrink (`h_max_only_grows`, no negative hardening); without it, every cell near a changed tile.
+    /// Empty when nothing need be scanned.
     pub fn rows_to_scan(
         &mut self,
         hf: &Heightfield,
@@ -108,8 +110,8 @@ impl SeedFill {
                 ((tj + 1) * t - 1 + g).min(nv - 1),
             )
         };
-        let fold = |(a0, a1, b0, b1): (usize, usize, usize, usize), init: f64, f: fn(f64, f64) -> f64| {
-            (b0..=b1).fold(init, |acc, j| h[j * nu + a0..=j * nu + a1].iter().copied().fold(acc, f))
+        let fold = |(a0, a1, b0, b1): (usize, usize, usize, usize), init: f64, f: fn(&[f64], f64) -> f64| {
+            (b0..=b1).fold(init, |acc, j| f(&h[j * nu + a0..=j * nu + a1], acc))
         };
         let mut any = false;
         for tj in tj0..=tj1 {
@@ -120,8 +122,8 @@ impl SeedFill {
                 let look = grown(ti, tj, 1);
                 if h_max_only_grows {
                     let limit = h_max_col[look.0..=look.1].iter().copied().fold(f64::INFINITY, f64::min);
-                    let peak = fold(look, f64::NEG_INFINITY, f64::max);
-                    let floor = fold(grown(ti, tj, 2), f64::INFINITY, f64::min);
+                    let peak = fold(look, f64::NEG_INFINITY, highest);
+                    let floor = fold(grown(ti, tj, 2), f64::INFINITY, lowest);
                     if peak - floor <= limit {
                         continue;
                     }
@@ -150,7 +152,12 @@ impl SeedFill {
                 while ti < ti1 && active(ti + 1) {
                     ti += 1;
                 }
-                rows.push((j, grown(first, 0, 1).0, grown(ti, 0, 1).1));
+                let (a, b) = (grown(first, 0, 1).0, grown(ti, 0, 1).1);
+                if h_max_only_grows {
+                    push_seed_candidates(&mut rows, hf, h_max_col, j, a, b);
+                } else {
+                    rows.push((j, a, b));
+                }
                 ti += 1;
             }
         }
@@ -257,6 +264,108 @@ impl SeedFill {
             }
         }
         failures
+    }
+}
+
+/// The highest of `cells` and `init` (NaNs passed over, as `f64::max` does), four lanes at a time: the
+/// lanes' comparisons are independent, and the maximum of a set does not depend on the order it is taken
+/// in (but for the sign of a zero, which no difference of it with another number shows).
+fn highest(cells: &[f64], init: f64) -> f64 {
+    extreme(cells, init, |x, best| x > best)
+}
+
+/// The lowest of `cells` and `init`, as [`highest`].
+fn lowest(cells: &[f64], init: f64) -> f64 {
+    extreme(cells, init, |x, best| x < best)
+}
+
+#[inline(always)]
+fn extreme(cells: &[f64], init: f64, better: impl Fn(f64, f64) -> bool) -> f64 {
+    let mut lanes = [init; 4];
+    let mut chunks = cells.chunks_exact(4);
+    for chunk in &mut chunks {
+        for k in 0..4 {
+            if better(chunk[k], lanes[k]) {
+                lanes[k] = chunk[k];
+            }
+        }
+    }
+    for &x in chunks.remainder() {
+        if better(x, lanes[0]) {
+            lanes[0] = x;
+        }
+    }
+    lanes.into_iter().fold(init, |best, x| if better(x, best) { x } else { best })
+}
+
+/// Pushes onto `rows` the cells of `i0..=i1` in row `j` of `hf` that stand more than their column's
+/// `h_max_col` above one of their 4-neighbours, as pieces of neighbouring cells (in order). A cell that
+/// does not, cannot seed while its criterion is at least `h_max_col` ([`SeedFill::find_in_rows`]'s test,
+/// `h - min(neighbours) > h_max`, holds exactly when `h - n > h_max` holds for some neighbour `n`: the
+/// rounded difference only grows as `n` falls, and a NaN fails both). Rows away from the grid's edges are
+/// looked at eight cells at a time, comparisons only, so that most of them are passed over in a few
+/// vector instructions.
+fn push_seed_candidates(
+    rows: &mut Vec<(usize, usize, usize)>,
+    hf: &Heightfield,
+    h_max_col: &[f64],
+    j: usize,
+    i0: usize,
+    i1: usize,
+) {
+    const BLOCK: usize = 8;
+    let (nu, nv, h) = (hf.nu, hf.nv, &hf.thickness[..]);
+    let i1 = i1.min(nu - 1);
+    let row = &h[j * nu..(j + 1) * nu];
+    let up = (j > 0).then(|| &h[(j - 1) * nu..j * nu]);
+    let down = (j + 1 < nv).then(|| &h[(j + 1) * nu..(j + 2) * nu]);
+    let stands_above = |i: usize| {
+        let (x, limit) = (row[i], h_max_col[i]);
+        (i > 0 && x - row[i - 1] > limit)
+            || (i + 1 < nu && x - row[i + 1] > limit)
+            || up.is_some_and(|u| x - u[i] > limit)
+            || down.is_some_and(|d| x - d[i] > limit)
+    };
+    // Whether any cell of the block starting at `i` (inside the grid's edges, with both rows) stands out.
+    let block_stands_above = |i: usize, u: &[f64], d: &[f64]| {
+        let r: &[f64; BLOCK + 2] = row[i - 1..i + BLOCK + 1].try_into().expect("block within the row");
+        let u: &[f64; BLOCK] = u[i..i + BLOCK].try_into().expect("block within the row");
+        let d: &[f64; BLOCK] = d[i..i + BLOCK].try_into().expect("block within the row");
+        let l: &[f64; BLOCK] = h_max_col[i..i + BLOCK].try_into().expect("block within the row");
+        let mut any = false;
+        for k in 0..BLOCK {
+            let x = r[k + 1];
+            any |= (x - r[k] > l[k]) | (x - r[k + 2] > l[k]) | (x - u[k] > l[k]) | (x - d[k] > l[k]);
+        }
+        any
+    };
+    let mut run: Option<(usize, usize)> = None;
+    let mut i = i0;
+    while i <= i1 {
+        if let (Some(u), Some(d)) = (up, down)
+            && i > 0
+            && i + BLOCK < nu
+            && i + BLOCK - 1 <= i1
+            && !block_stands_above(i, u, d)
+        {
+            i += BLOCK;
+            continue;
+        }
+        if stands_above(i) {
+            run = match run {
+                Some((a, b)) if b + 1 == i => Some((a, i)),
+                other => {
+                    if let Some((a, b)) = other {
+                        rows.push((j, a, b));
+                    }
+                    Some((i, i))
+                }
+            };
+        }
+        i += 1;
+    }
+    if let Some((a, b)) = run {
+        rows.push((j, a, b));
     }
 }
 
@@ -532,6 +641,59 @@ mod tests {
                 assert!(!expected.is_empty(), "the test has failures to find");
             }
         }
+    }
+
+    #[test]
+    fn of_the_cells_near_changed_tiles_only_those_standing_above_a_neighbour_are_scanned() {
+        use crate::heightfield::Splat;
+        let mut state = 5u64;
+        let mut next = || {
+            state = mix64(state);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut kept_total = 0;
+        for round in 0..30 {
+            // 61 x 43 cells (rows not a multiple of the vector block), lumps anywhere, edges included.
+            let mut hf = Heightfield::new(DVec2::new(0.61, 0.43), 0.01);
+            for _ in 0..1 + round % 5 {
+                let uv = DVec2::new(next() * 0.61, next() * 0.43);
+                for _ in 0..30 {
+                    let jitter = DVec2::new(next() - 0.5, next() - 0.5) * 0.04;
+                    hf.deposit(uv + jitter, 1e-6 * next(), Splat::Bilinear, 0.0);
+                }
+            }
+            // Criteria by column, some never failing.
+            let h_max_col: Vec<f64> =
+                (0..hf.nu).map(|i| if i % 7 == 3 { f64::INFINITY } else { 0.002 + 0.004 * next() }).collect();
+            let (nu, nv, h) = (hf.nu, hf.nv, hf.thickness.clone());
+            let stands_above = |c: usize| {
+                let (i, j) = (c % nu, c / nu);
+                let mut low = f64::INFINITY;
+                for (ok, n) in
+                    [(i > 0, c.wrapping_sub(1)), (i + 1 < nu, c + 1), (j > 0, c.wrapping_sub(nu)), (j + 1 < nv, c + nu)]
+                {
+                    if ok {
+                        low = low.min(h[n]);
+                    }
+                }
+                h[c] - low > h_max_col[i]
+            };
+            let cells_of = |rows: &[(usize, usize, usize)]| -> Vec<usize> {
+                rows.iter().flat_map(|&(j, a, b)| (a..=b).map(move |i| j * nu + i)).collect()
+            };
+            let near = cells_of(&SeedFill::default().rows_to_scan(&hf, &h_max_col, false));
+            let rows = SeedFill::default().rows_to_scan(&hf, &h_max_col, true);
+            let kept = cells_of(&rows);
+            let expected: Vec<usize> = near.iter().copied().filter(|&c| stands_above(c)).collect();
+            assert_eq!(kept, expected, "round {round}");
+            // Pieces in row-major order, apart from one another.
+            for w in rows.windows(2) {
+                assert!(w[0].0 < w[1].0 || (w[0].0 == w[1].0 && w[0].2 + 1 < w[1].1), "round {round}: {w:?}");
+            }
+            kept_total += kept.len();
+            assert!(kept.len() < near.len(), "round {round}: most cells near the lumps stand above none");
+        }
+        assert!(kept_total > 0, "the test has cells that stand above a neighbour");
     }
 
     #[test]
