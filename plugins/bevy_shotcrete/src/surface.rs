@@ -263,30 +263,16 @@ impl SurfaceIndex {
             // Closing speed: toward the plane from whichever side the particle is on.
             t = if d > 0.0 { motion.gap_time_below(d, -vn, gn, t) } else { motion.gap_time_below(-d, vn, gn, t) };
         }
-        if let Some((lo, hi)) = bounds {
-            for a in 0..3 {
-                let ga = motion.g_abs[a];
-                t = motion.gap_time_below(p[a] - lo[a], -v[a], ga, t);
-                t = motion.gap_time_below(hi[a] - p[a], v[a], ga, t);
-            }
-        }
         // Leaving the box of everything is when a particle may become unreachable (and be retired early,
         // [`SurfaceIndex::unreachable`]): a test then, or it would fly on untested to the bounds. Only
         // faces that gravity does not pull back toward count (over the top, a particle comes back).
-        if let Some(all) = self.all.filter(|_| !self.changed_since_start && !self.obstacles_unbounded) {
-            for a in 0..3 {
-                if (all.min[a]..=all.max[a]).contains(&p[a]) {
-                    let ga = motion.g_abs[a];
-                    let [low_on_plane, high_on_plane] = self.all_faces_on_planes[a];
-                    if g[a] <= 0.0 && !low_on_plane {
-                        t = motion.gap_time_below(p[a] - all.min[a], -v[a], ga, t);
-                    }
-                    if g[a] >= 0.0 && !high_on_plane {
-                        t = motion.gap_time_below(all.max[a] - p[a], v[a], ga, t);
-                    }
-                }
-            }
-        }
+        // Each face bounded here, or lying on a plane bounded above, is one the particle (between the
+        // faces) must cross before any face of the bounds beyond it (its own gap is the smaller, closed at
+        // the same speed and acceleration), so that face of the bounds needs no bound of its own.
+        let all = self.all.filter(|_| !self.changed_since_start && !self.obstacles_unbounded);
+        t = self.faces_bound::<0>(&motion, all.as_ref(), bounds, t);
+        t = self.faces_bound::<1>(&motion, all.as_ref(), bounds, t);
+        t = self.faces_bound::<2>(&motion, all.as_ref(), bounds, t);
         if let Some(all) = self.obstacle_all {
             let gap = all.gap(p).length();
             if gap < OBSTACLE_NEAR_M && self.obstacle_reach.len() <= 64 {
@@ -310,6 +296,48 @@ impl SurfaceIndex {
             t = self.cylinder_tree.time_to_enter(&motion, dt, t, dt);
         }
         (t * (1.0 - 1e-6)).max(0.0)
+    }
+
+    /// The bounds' faces and the faces of the box of everything `all` square to axis `A`, for
+    /// [`SurfaceIndex::time_to_reach_from`] (see there; the axis a constant, so that no component is looked
+    /// up by a variable index).
+    #[inline(always)]
+    fn faces_bound<const A: usize>(
+        &self,
+        motion: &crate::broad_phase::FreeFlight,
+        all: Option<&Aabb>,
+        bounds: Option<(DVec3, DVec3)>,
+        mut t: f64,
+    ) -> f64 {
+        let (p, v, g, ga) = (motion.p[A], motion.v[A], motion.g[A], motion.g_abs[A]);
+        let (mut covered_low, mut covered_high) = (f64::NEG_INFINITY, f64::INFINITY);
+        if let Some(all) = all {
+            let (low, high) = (all.min[A], all.max[A]);
+            if (low..=high).contains(&p) {
+                let [low_on_plane, high_on_plane] = self.all_faces_on_planes[A];
+                if g <= 0.0 && !low_on_plane {
+                    t = motion.gap_time_below(p - low, -v, ga, t);
+                }
+                if g <= 0.0 || low_on_plane {
+                    covered_low = low;
+                }
+                if g >= 0.0 && !high_on_plane {
+                    t = motion.gap_time_below(high - p, v, ga, t);
+                }
+                if g >= 0.0 || high_on_plane {
+                    covered_high = high;
+                }
+            }
+        }
+        if let Some((lo, hi)) = bounds {
+            if !(lo[A] <= covered_low) {
+                t = motion.gap_time_below(p - lo[A], -v, ga, t);
+            }
+            if !(hi[A] >= covered_high) {
+                t = motion.gap_time_below(hi[A] - p, v, ga, t);
+            }
+        }
+        t
     }
 
     /// A lower bound on the time before any particle starting in the box `at` with velocity in the box
@@ -590,5 +618,57 @@ mod tests {
             zero += usize::from(read_off == 0.0);
         }
         assert!(finite > 15_000 && zero > 500, "{finite} finite bounds, {zero} zero");
+    }
+
+    #[test]
+    fn no_bound_passes_the_time_a_flight_leaves_the_bounds() {
+        // The paper's wall and ground, the bounds around them: faces of the bounds beyond a face of the box
+        // of everything are left to that face, so a flight must still be bounded by the time it leaves.
+        let index = rectangles(&[
+            (Vec3::new(0.0, 1.0, 0.0), Quat::IDENTITY, (2.0, 2.0)),
+            (Vec3::new(0.0, 0.0, 2.0), Quat::from_rotation_x(-std::f32::consts::FRAC_PI_2), (6.0, 4.0)),
+        ]);
+        let (lo, hi) = (DVec3::new(-6.0, -1.0, -1.0), DVec3::new(6.0, 6.0, 6.0));
+        // The first time after 0 that `x0 + v t + g t^2 / 2` reaches `x`, or infinity.
+        let crossing = |x0: f64, v: f64, g: f64, x: f64| {
+            let (a, b, c) = (0.5 * g, v, x0 - x);
+            let roots = if a == 0.0 {
+                vec![-c / b]
+            } else {
+                let disc = b * b - 4.0 * a * c;
+                if disc < 0.0 { vec![] } else { vec![(-b - disc.sqrt()) / (2.0 * a), (-b + disc.sqrt()) / (2.0 * a)] }
+            };
+            roots.into_iter().filter(|&t| t > 0.0).fold(f64::INFINITY, f64::min)
+        };
+        let mut state = 8u64;
+        let mut draw = |lo: f64, hi: f64| {
+            state = crate::rng::mix64(state);
+            lo + (hi - lo) * ((state >> 11) as f64 / (1u64 << 53) as f64)
+        };
+        let mut leaving_first = 0;
+        for k in 0..20_000 {
+            // Anywhere in the bounds, inside the box of everything or not, moving any way.
+            let p = DVec3::new(draw(-5.9, 5.9), draw(-0.9, 5.9), draw(-0.9, 5.9));
+            let v = DVec3::new(draw(-30.0, 30.0), draw(-30.0, 30.0), draw(-30.0, 30.0));
+            let g = if k % 2 == 0 {
+                DVec3::new(0.0, -9.81, 0.0)
+            } else {
+                DVec3::new(draw(-3.0, 3.0), -9.0, draw(-3.0, 3.0))
+            };
+            let foresight = match k % 3 {
+                0 => Foresight::Parabola { dt_s: 0.001 },
+                1 => Foresight::DragFree,
+                _ => Foresight::Dragged,
+            };
+            let leaves = (0..3)
+                .map(|a| crossing(p[a], v[a], g[a], lo[a]).min(crossing(p[a], v[a], g[a], hi[a])))
+                .fold(f64::INFINITY, f64::min);
+            let bound = index.time_to_reach(p, v, g, 0.001, Some((lo, hi)), foresight);
+            assert!(bound <= leaves, "state {k}: p {p} v {v} g {g}: bound {bound} after leaving at {leaves}");
+            // Flights that leave before they could reach any surface: the bounds' faces give their bound.
+            let unbounded = index.time_to_reach(p, v, g, 0.001, None, foresight);
+            leaving_first += usize::from(unbounded > leaves);
+        }
+        assert!(leaving_first > 2_000, "{leaving_first} flights leave the bounds before any other bound");
     }
 }
