@@ -504,6 +504,14 @@ mod tests {
         (0..nu * nv).map(|c| f(c % nu, c / nu)).collect()
     }
 
+    /// Uniform numbers in [0, 1) from a seed.
+    fn uniform(mut state: u64) -> impl FnMut() -> f64 {
+        move || {
+            state = mix64(state);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
     fn all(nu: usize, nv: usize) -> (usize, usize, usize, usize) {
         (0, 0, nu - 1, nv - 1)
     }
@@ -606,11 +614,7 @@ mod tests {
     #[test]
     fn a_scan_of_the_changed_tiles_finds_what_a_scan_of_the_whole_changed_box_finds() {
         use crate::heightfield::Splat;
-        let mut state = 11u64;
-        let mut next = || {
-            state = mix64(state);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut next = uniform(11u64);
         for round in 0..40 {
             // A 100 x 70 layer with gentle waves (no seeds), then lumps deposited here and there.
             let mut hf = Heightfield::new(DVec2::new(1.0, 0.7), 0.01);
@@ -646,11 +650,7 @@ mod tests {
     #[test]
     fn of_the_cells_near_changed_tiles_only_those_standing_above_a_neighbour_are_scanned() {
         use crate::heightfield::Splat;
-        let mut state = 5u64;
-        let mut next = || {
-            state = mix64(state);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut next = uniform(5u64);
         let mut kept_total = 0;
         for round in 0..30 {
             // 61 x 43 cells (rows not a multiple of the vector block), lumps anywhere, edges included.
