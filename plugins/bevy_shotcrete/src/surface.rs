@@ -330,10 +330,12 @@ impl SurfaceIndex {
             }
         }
         if let Some((lo, hi)) = bounds {
-            if !(lo[A] <= covered_low) {
+            // A face left to a covering face only where it surely lies beyond it (a NaN face is bounded).
+            let (low_left, high_left) = (lo[A] <= covered_low, hi[A] >= covered_high);
+            if !low_left {
                 t = motion.gap_time_below(p - lo[A], -v, ga, t);
             }
-            if !(hi[A] >= covered_high) {
+            if !high_left {
                 t = motion.gap_time_below(hi[A] - p, v, ga, t);
             }
         }
