@@ -182,14 +182,15 @@ fn a_flight_longer_than_the_forecast_reaches_is_forecast_again() {
 }
 
 #[test]
-fn the_share_of_a_batch_the_stepping_thread_forecasts_changes_nothing() {
-    // The paper's set-up at full rate: batches of thousands of particles, split between the threads at
-    // fixed shares (none, some, all on the stepping thread) and not at all (no parallel work).
-    let run = |share: Option<f64>, parallel: bool| {
+fn how_a_batch_is_cut_between_the_threads_changes_nothing() {
+    // The paper's set-up at full rate: batches of thousands of particles, cut into chunks of one particle,
+    // a few, the default and the whole batch that the helper and the stepping thread share as it
+    // happens, and not shared at all (no parallel work).
+    let run = |chunk: Option<usize>, parallel: bool| {
         let mut scene = quick(scene("paper.ron"), 0.3, 1.0);
         scene.simulation.parallel = parallel;
         let mut app = bevy_shotcrete::scene::headless_app(&scene);
-        app.world_mut().resource_mut::<Forecast>().share_here_override = share;
+        app.world_mut().resource_mut::<Forecast>().chunk_override = chunk;
         steps(app.world_mut(), scene.simulation.step_count());
         let world = app.world_mut();
         assert!(world.resource::<Forecast>().batches > 10, "forecast in batches");
@@ -199,10 +200,10 @@ fn the_share_of_a_batch_the_stepping_thread_forecasts_changes_nothing() {
         (heightfield_bits(world), world.resource::<MassLedger>().clone(), airborne)
     };
     let reference = run(None, false);
-    for share in [Some(0.0), Some(0.37), Some(1.0), None] {
-        let split = run(share, true);
-        assert!(split.1 == reference.1, "share {share:?}: ledgers differ");
-        assert!(split.2 == reference.2, "share {share:?}: airborne particles differ");
-        assert!(split.0 == reference.0, "share {share:?}: heightfields differ");
+    for chunk in [Some(1), Some(7), None, Some(usize::MAX)] {
+        let split = run(chunk, true);
+        assert!(split.1 == reference.1, "chunks of {chunk:?}: ledgers differ");
+        assert!(split.2 == reference.2, "chunks of {chunk:?}: airborne particles differ");
+        assert!(split.0 == reference.0, "chunks of {chunk:?}: heightfields differ");
     }
 }

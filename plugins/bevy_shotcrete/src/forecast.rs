@@ -23,14 +23,15 @@
 //! # Batches
 //! A new particle is not forecast at once: it waits in a queue until the last step before which it cannot
 //! reach any surface's box or leave the bounds (per axis, at the fastest velocity component toward it plus
-//! gravity: [`SurfaceIndex::clearance_time`], one bound for a step's new particles). Once half that wait
-//! has passed for the first of them, the queue is forecast on another thread while the steps go on, and
-//! scheduled in the step its first particle may meet something. Two batches may be in flight at once
-//! (the other thread goes on to the second instead of waiting); they are scheduled in the order they
-//! started. The stepping thread forecasts the last part of the queue itself meanwhile, a share that
-//! follows which thread is the busier (raised when a batch was not ready in its step, lowered when it
-//! was); its part is scheduled right after the other, so each step's happenings are applied in queue
-//! order whatever the share (tested). Particles shed by cohesion failure, and flights that run past the
+//! gravity: [`SurfaceIndex::clearance_time`], one bound for a step's new particles). Once a third of that
+//! wait has passed for the first of them, the queue is handed to a helper task on another thread while
+//! the steps go on, and scheduled in the step its first particle may meet something. Several batches
+//! may be in flight at once, so the helper goes on to the next instead of waiting for it; they are
+//! scheduled in the order they started. The helper forecasts a batch in chunks of 64 particles; in the
+//! step a batch is due, the stepping thread forecasts the chunks the helper has not reached itself and
+//! waits only for the one the helper is in the middle of. The chunks are put together in queue order,
+//! so each step's happenings are applied in queue order whoever forecast what (tested). Particles shed
+//! by cohesion failure, and flights that run past the
 //! calendar's end ([`MAX_HORIZON_STEPS`]), are forecast at the next step.
 //!
 //! # When it runs
@@ -67,6 +68,8 @@ use crate::particles::{Fate, ParticlePool};
 use crate::rng::ParticleRng;
 use crate::schedule::{SimulationClock, SimulationSettings};
 use crate::surface::SurfaceIndex;
+
+mod sharing;
 
 /// The farthest ahead a forecast reaches, in steps (and at most the lifetime): a flight that goes on past
 /// it is forecast again from there.
@@ -152,19 +155,6 @@ impl Batch {
             Happening::Continue { safe_until_s } => Entry::Continue { safe_until_s },
         };
         self.planned.push(Planned { step: step as u32, id, entry });
-    }
-
-    /// Appends a batch forecast from the same step (the next part of the same queue).
-    fn append(&mut self, other: Batch) {
-        debug_assert!(other.planned.is_empty() || other.first_step == self.first_step);
-        let offset = self.moved.len() as u32;
-        self.planned.extend(other.planned.into_iter().map(|mut p| {
-            if let Entry::Moved { state } = &mut p.entry {
-                *state += offset;
-            }
-            p
-        }));
-        self.moved.extend(other.moved);
     }
 }
 
@@ -252,29 +242,26 @@ pub struct Forecast {
     /// those emitted straight into held records (with their remaining step times).
     held_ids: Vec<u32>,
     emitted: Vec<(u32, f64)>,
-    /// The batches being forecast (at most [`MAX_PENDING`]), oldest first.
+    /// The batches being forecast (at most [`MAX_PENDING`]), oldest first, and the helper task that
+    /// forecasts them on another thread while the steps go on (`sharing`).
     pending: std::collections::VecDeque<Pending>,
+    helper: sharing::Helper,
     /// What the forecasts read (made when forecasting starts).
     scene: Option<ForecastScene>,
     /// The surface index the plans were made against ([`SurfaceIndex::revision`]).
     revision: u64,
-    /// The share of each batch (its last particles) this thread forecasts itself while the other
-    /// thread forecasts the rest: raised when a batch was not ready in its step (the other thread is the
-    /// busier), lowered when it was. Results do not depend on it (the two parts are scheduled one after
-    /// the other, which applies each step's happenings in queue order as one batch would).
-    share_here: f64,
-    /// A fixed share instead (for tests and benchmarks), within [0, 1].
-    pub share_here_override: Option<f64>,
+    /// Particles in each chunk of a batch the two threads share, instead of 64 (for tests and
+    /// benchmarks; at least 1). Results do not depend on it.
+    pub chunk_override: Option<usize>,
 }
 
-/// Batches being forecast at once: a second is started while the first waits to be due, so that the
-/// other thread goes on to it instead of waiting.
-const MAX_PENDING: usize = 2;
+/// Batches being forecast at once: new ones are started while older ones wait to be due, so that the
+/// helper goes on to the next instead of waiting for it.
+const MAX_PENDING: usize = 4;
 
-/// Limits and steps of [`Forecast`]'s share of a batch kept on the stepping thread.
-const SHARE_HERE_MAX: f64 = 0.6;
-const SHARE_HERE_UP: f64 = 0.02;
-const SHARE_HERE_DOWN: f64 = 0.02;
+/// A queue is forecast once this share of the time its first particle can wait has passed: the
+/// batch then has the rest of that wait to be forecast in, and about two are handed over at any time.
+const LAUNCH_SHARE: (u64, u64) = (1, 3);
 
 impl Forecast {
     /// Steps ahead a forecast made now reaches.
@@ -291,6 +278,7 @@ impl Forecast {
         self.urgent.clear();
         self.queue_due = u64::MAX;
         self.pending.clear();
+        self.helper.clear();
         self.scene = None;
         pool.release_held();
         pool.safe_until_s.fill(f64::NEG_INFINITY);
@@ -316,6 +304,7 @@ impl Forecast {
         self.scene = Some(scene);
         self.calendar.clear();
         self.pending.clear();
+        self.helper.clear();
         self.queue.clear();
         self.queue_due = u64::MAX;
         self.queue_since = clock.steps;
@@ -331,13 +320,10 @@ impl Forecast {
         let scene = self.scene.clone().expect("a scene while forecasting");
         let times = self.times.window();
         let jobs: Vec<_> = queue.chunks(FORECAST_CHUNK).map(|chunk| || scene.forecast(times, now, chunk)).collect();
-        let mut batch = Batch::new(now, 0);
-        for part in crate::parallel::run_in_order(jobs, parallel, crate::parallel::MIN_HEAVY_PARALLEL_JOBS) {
-            batch.append(part);
-        }
+        let parts = crate::parallel::run_in_order(jobs, parallel, crate::parallel::MIN_HEAVY_PARALLEL_JOBS);
         self.count(queue.len());
         queue.clear();
-        self.schedule(sorted_by_step(batch));
+        self.schedule(sorted_by_step(now, parts));
     }
 
     fn count(&mut self, particles: usize) {
@@ -351,31 +337,20 @@ impl Forecast {
         }
     }
 
-    /// Waits for the oldest pending batch, if any, and schedules it: the other thread's part, then this
-    /// one's. `on_time`: joined in the step it is due in, when whether it was ready tells which thread is
-    /// the busier.
-    fn join_pending(&mut self, on_time: bool) {
-        if let Some(Pending { batch, here, .. }) = self.pending.pop_front() {
-            let batch = match batch {
-                PendingBatch::Running(task) => {
-                    if on_time {
-                        self.share_here = if task.is_finished() {
-                            (self.share_here - SHARE_HERE_DOWN).max(0.0)
-                        } else {
-                            (self.share_here + SHARE_HERE_UP).min(SHARE_HERE_MAX)
-                        };
-                    }
-                    let (batch, mut queue) = bevy::tasks::block_on(task);
-                    queue.clear();
-                    if queue.capacity() > self.spare_queue.capacity() {
-                        self.spare_queue = queue;
-                    }
-                    batch
+    /// Finishes the oldest pending batch, if any (forecasting here what the helper has not taken, then
+    /// waiting for the helper's chunk, forecasting chunks of the later batches meanwhile), and schedules
+    /// it.
+    fn join_pending(&mut self) {
+        if let Some(Pending { batch, .. }) = self.pending.pop_front() {
+            let helper = &self.helper;
+            let later = self.pending.iter().map(|p| &*p.batch);
+            self.schedule(batch.finish(later, || helper.gone()));
+            if let Some(mut queue) = batch.into_queue() {
+                queue.clear();
+                if queue.capacity() > self.spare_queue.capacity() {
+                    self.spare_queue = queue;
                 }
-                PendingBatch::Done(h) => h,
-            };
-            self.schedule(batch);
-            self.schedule(here);
+            }
         }
     }
 }
@@ -400,34 +375,58 @@ fn queued(pool: &ParticlePool, id: u32, emitted: Option<(u64, f64)>) -> Queued {
     }
 }
 
-/// A batch's happenings by step, each step's in the order given: a counting sort over the steps the
-/// batch spans (at most the calendar's reach), stable like a merge sort but in two passes.
-fn sorted_by_step(mut batch: Batch) -> Batch {
-    let planned = &batch.planned;
-    let Some(first) = planned.iter().map(|p| p.step).min() else { return batch };
-    let last = planned.iter().map(|p| p.step).max().unwrap_or(first);
+/// The happenings of `parts` (batches forecast from step `first_step`, consecutive parts of one queue)
+/// as one batch, by step, each step's in the order of the parts and within a part in the order given: a
+/// counting sort over the steps they span (at most the calendar's reach), stable like a merge sort but in
+/// two passes, reading the parts where they are (no copy of them all first).
+fn sorted_by_step(first_step: u64, parts: Vec<Batch>) -> Batch {
+    debug_assert!(parts.iter().all(|p| p.planned.is_empty() || p.first_step == first_step));
+    let entries = || parts.iter().flat_map(|p| &p.planned);
+    let len: usize = parts.iter().map(|p| p.planned.len()).sum();
+    // Each part's rebound states follow the parts before it: its `Moved` entries shift by their count.
+    let shifted = |mut p: Planned, offset: u32| {
+        if let Entry::Moved { state } = &mut p.entry {
+            *state += offset;
+        }
+        p
+    };
+    let mut moved = Vec::with_capacity(parts.iter().map(|p| p.moved.len()).sum());
+    let Some(first) = entries().map(|p| p.step).min() else {
+        return Batch { first_step, planned: Vec::new(), moved };
+    };
+    let last = entries().map(|p| p.step).max().unwrap_or(first);
     let span = (last - first) as usize + 1;
-    if span > 4 * planned.len() + 64 {
-        // Sparse (a batch of a few far-flung flights): a comparison sort does less.
-        batch.planned.sort_by_key(|p| p.step);
-        return batch;
+    let mut sorted = Vec::with_capacity(len);
+    if span > 4 * len + 64 {
+        // Sparse (a few far-flung flights): a comparison sort does less.
+        for part in &parts {
+            let offset = moved.len() as u32;
+            sorted.extend(part.planned.iter().map(|&p| shifted(p, offset)));
+            moved.extend_from_slice(&part.moved);
+        }
+        sorted.sort_by_key(|p| p.step);
+        return Batch { first_step, planned: sorted, moved };
     }
     let mut start = vec![0usize; span + 1];
-    for p in planned {
+    for p in entries() {
         start[(p.step - first) as usize + 1] += 1;
     }
     for k in 1..=span {
         start[k] += start[k - 1];
     }
     // Every slot is written below: filled with the first entry (stores only) rather than a copy of all.
-    let mut sorted = vec![planned[0]; planned.len()];
-    for &p in planned {
-        let slot = &mut start[(p.step - first) as usize];
-        sorted[*slot] = p;
-        *slot += 1;
+    let fill = *entries().next().expect("a first step, so an entry");
+    sorted.resize(len, fill);
+    for part in &parts {
+        let offset = moved.len() as u32;
+        for &p in &part.planned {
+            let slot = &mut start[(p.step - first) as usize];
+            sorted[*slot] = shifted(p, offset);
+            *slot += 1;
+        }
+        moved.extend_from_slice(&part.moved);
     }
-    batch.planned = sorted;
-    batch
+    Batch { first_step, planned: sorted, moved }
 }
 
 /// Run condition: the step-by-step integration and collision systems run (no forecast holds).
@@ -688,36 +687,22 @@ impl ForecastScene {
     }
 }
 
-/// A batch being forecast: on another thread, or (without parallel work) already done. Either way it is
-/// scheduled in the step its forecast starts in, so the calendar does not depend on threads.
-enum PendingBatch {
-    /// With the queue it forecast, whose memory is used again.
-    Running(bevy::tasks::Task<(Batch, Vec<Queued>)>),
-    Done(Batch),
+/// A batch being forecast, and the step it must be scheduled in: the step its forecast starts in.
+struct Pending {
+    due: u64,
+    batch: std::sync::Arc<sharing::SharedBatch>,
 }
 
-impl std::fmt::Debug for PendingBatch {
+impl std::fmt::Debug for Pending {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            PendingBatch::Running(_) => "PendingBatch::Running",
-            PendingBatch::Done(_) => "PendingBatch::Done",
-        })
+        f.debug_struct("Pending").field("due", &self.due).finish_non_exhaustive()
     }
 }
 
-/// When the pending batch must be scheduled: the step its forecast starts in; and the part of it this
-/// thread forecast (its last particles), scheduled after the rest.
-#[derive(Debug)]
-struct Pending {
-    due: u64,
-    batch: PendingBatch,
-    here: Batch,
-}
-
 /// Queues the particles that arrived in the pool since the last step and forecasts them in batches. New
-/// particles wait until half the time the first of them can wait has passed; then the queue is forecast
-/// on another thread while the steps go on, from the step the first may meet something, and scheduled in
-/// that step. Particles shed by cohesion failure or at the end of a forecast, and a queue that is due,
+/// particles wait until a third of the time the first of them can wait has passed; then the queue is
+/// forecast on another thread while the steps go on (the stepping thread forecasting what is left of it
+/// when it is due, `sharing`), from the step the first may meet something, and scheduled in that step. Particles shed by cohesion failure or at the end of a forecast, and a queue that is due,
 /// are forecast at once, in parallel jobs. Runs in [`crate::ShotcreteSystems::Integrate`] instead of
 /// integration.
 pub fn plan_flights(
@@ -787,8 +772,7 @@ pub fn plan_flights(
     // batch due now brings in those before it too.
     if let Some(last_due) = forecast.pending.iter().rposition(|p| p.due <= now) {
         for _ in 0..=last_due {
-            let on_time = forecast.pending.front().is_some_and(|p| p.due <= now);
-            forecast.join_pending(on_time);
+            forecast.join_pending();
         }
     }
     if forecast.queue.is_empty() {
@@ -798,35 +782,26 @@ pub fn plan_flights(
     if forecast.queue_due <= now {
         // Due now: after the batches before it, so that the calendar keeps the order of the queue.
         while !forecast.pending.is_empty() {
-            forecast.join_pending(false);
+            forecast.join_pending();
         }
         forecast.forecast_now(&mut queue, now, settings.parallel);
         forecast.queue_due = u64::MAX;
     } else if forecast.pending.len() < MAX_PENDING
-        && now >= forecast.queue_since + (forecast.queue_due - forecast.queue_since) / 2
+        && now >= forecast.queue_since + (forecast.queue_due - forecast.queue_since) * LAUNCH_SHARE.0 / LAUNCH_SHARE.1
     {
         let due = forecast.queue_due;
         let scene = forecast.scene.clone().expect("a scene while forecasting");
         let times = forecast.times.window()[(due - now) as usize..].to_vec();
-        let mut batch = std::mem::take(&mut queue);
+        let batch = std::mem::take(&mut queue);
         forecast.count(batch.len());
-        let (pending, here) = if settings.parallel {
-            // The other thread takes the first part; this one forecasts the last itself, now.
-            let share = forecast.share_here_override.unwrap_or(forecast.share_here).clamp(0.0, 1.0);
-            let mine = batch.split_off(batch.len() - (batch.len() as f64 * share).round() as usize);
-            let pool = bevy::tasks::ComputeTaskPool::get_or_init(bevy::tasks::TaskPool::default);
-            let task = pool.spawn(async move { (sorted_by_step(scene.forecast(&times, due, &batch)), batch) });
-            let scene = forecast.scene.as_ref().expect("a scene while forecasting");
-            let here = sorted_by_step(scene.forecast(&forecast.times.window()[(due - now) as usize..], due, &mine));
-            (PendingBatch::Running(task), here)
+        let chunk = forecast.chunk_override.unwrap_or(sharing::SHARED_CHUNK);
+        let batch = std::sync::Arc::new(sharing::SharedBatch::new(scene, times, due, batch, chunk));
+        if settings.parallel {
+            forecast.helper.hand_over(batch.clone());
         } else {
-            let done = sorted_by_step(scene.forecast(&times, due, &batch));
-            // The queue's memory used again, as a finished task hands it back.
-            batch.clear();
-            forecast.spare_queue = batch;
-            (PendingBatch::Done(done), Batch::default())
-        };
-        forecast.pending.push_back(Pending { due, batch: pending, here });
+            batch.work();
+        }
+        forecast.pending.push_back(Pending { due, batch });
         forecast.queue_due = u64::MAX;
         queue = std::mem::take(&mut forecast.spare_queue);
     }
@@ -925,19 +900,39 @@ mod tests {
     #[test]
     fn happenings_are_sorted_by_step_keeping_each_steps_order() {
         let mut state = 7u64;
-        for (n, spread) in [(0usize, 1u32), (1, 1), (500, 40), (500, 100_000), (3000, 16_384)] {
-            let mut batch = Batch::new(1000, n);
+        let cases =
+            [(0usize, 1u32, 1usize), (1, 1, 1), (500, 40, 1), (500, 40, 3), (500, 100_000, 4), (3000, 16_384, 5)];
+        for (n, spread, parts) in cases {
+            // `n` happenings split over `parts` batches, every third a rebound state (numbered within its
+            // part); sorted, each names its own state among all the parts'.
+            let mut batches: Vec<Batch> = (0..parts).map(|_| Batch::new(1000, 0)).collect();
+            let mut expected = Vec::new();
             for k in 0..n {
                 state = crate::rng::mix64(state);
-                batch.planned.push(Planned {
-                    step: (state % spread as u64) as u32,
-                    id: k as u32,
-                    entry: Entry::Rebound { surface: 0 },
-                });
+                let step = (state % spread as u64) as usize;
+                let part = k * parts / n.max(1);
+                let batch = &mut batches[part];
+                let happening = if k % 3 == 0 {
+                    Happening::Moved { position: DVec3::splat(k as f64), velocity: DVec3::ZERO, rng: k as u64 }
+                } else {
+                    Happening::Rebound { surface: k as u32 }
+                };
+                batch.record(step, k as u32, happening);
+                expected.push((step as u32, k as u32, happening));
             }
-            let mut expected = batch.planned.clone();
-            expected.sort_by_key(|p| p.step);
-            assert_eq!(sorted_by_step(batch).planned, expected, "{n} happenings over {spread} steps");
+            expected.sort_by_key(|e| e.0);
+            let sorted = sorted_by_step(1000, batches);
+            assert_eq!(sorted.planned.len(), n);
+            for (p, &(step, id, happening)) in sorted.planned.iter().zip(&expected) {
+                assert_eq!((p.step, p.id), (step, id), "{n} happenings over {spread} steps in {parts} parts");
+                match (p.entry, happening) {
+                    (Entry::Moved { state }, Happening::Moved { position, .. }) => {
+                        assert_eq!(sorted.moved[state as usize].0, position, "the state of happening {id}")
+                    }
+                    (Entry::Rebound { surface }, Happening::Rebound { surface: s }) => assert_eq!(surface, s),
+                    other => panic!("happening {id} changed: {other:?}"),
+                }
+            }
         }
     }
 
@@ -951,10 +946,10 @@ mod tests {
         let mut b = Batch::new(9, 4);
         b.record(3, 5, Happening::Moved { position: state.1, velocity: state.0, rng: 3 });
         b.record(4, 5, Happening::Continue { safe_until_s: 0.25 });
-        a.append(b);
+        let a = sorted_by_step(9, vec![a, b]);
         assert_eq!(a.planned.len(), 4);
         assert_eq!(a.planned[1].entry, Entry::Moved { state: 0 });
-        assert_eq!(a.planned[2].entry, Entry::Moved { state: 1 }, "appended states are renumbered");
+        assert_eq!(a.planned[2].entry, Entry::Moved { state: 1 }, "a later part's states are renumbered");
         assert_eq!(a.moved[0], state);
         assert_eq!(a.moved[1], (state.1, state.0, 3));
         assert_eq!(a.planned[3], Planned { step: 4, id: 5, entry: Entry::Continue { safe_until_s: 0.25 } });
