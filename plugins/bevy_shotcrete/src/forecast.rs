@@ -136,11 +136,14 @@ struct Batch {
     first_step: u64,
     planned: Vec<Planned>,
     moved: Vec<(DVec3, DVec3, u64)>,
+    /// Where in `planned` the `Moved` entries are, in the order of their states, while the batch is a
+    /// part still to be sorted ([`sorted_by_step`] renumbers them; empty once sorted).
+    moved_at: Vec<u32>,
 }
 
 impl Batch {
     fn new(first_step: u64, capacity: usize) -> Self {
-        Self { first_step, planned: Vec::with_capacity(capacity), moved: Vec::new() }
+        Self { first_step, planned: Vec::with_capacity(capacity), moved: Vec::new(), moved_at: Vec::new() }
     }
 
     fn record(&mut self, step: usize, id: u32, happening: Happening) {
@@ -148,6 +151,7 @@ impl Batch {
             Happening::Rebound { surface } => Entry::Rebound { surface },
             Happening::Moved { position, velocity, rng } => {
                 self.moved.push((position, velocity, rng));
+                self.moved_at.push(self.planned.len() as u32);
                 Entry::Moved { state: (self.moved.len() - 1) as u32 }
             }
             Happening::Adhered { surface, uv, front } => Entry::Adhered { surface, uv, front },
@@ -379,54 +383,60 @@ fn queued(pool: &ParticlePool, id: u32, emitted: Option<(u64, f64)>) -> Queued {
 /// as one batch, by step, each step's in the order of the parts and within a part in the order given: a
 /// counting sort over the steps they span (at most the calendar's reach), stable like a merge sort but in
 /// two passes, reading the parts where they are (no copy of them all first).
-fn sorted_by_step(first_step: u64, parts: Vec<Batch>) -> Batch {
+fn sorted_by_step(first_step: u64, mut parts: Vec<Batch>) -> Batch {
     debug_assert!(parts.iter().all(|p| p.planned.is_empty() || p.first_step == first_step));
-    let entries = || parts.iter().flat_map(|p| &p.planned);
     let len: usize = parts.iter().map(|p| p.planned.len()).sum();
-    // Each part's rebound states follow the parts before it: its `Moved` entries shift by their count.
-    let shifted = |mut p: Planned, offset: u32| {
-        if let Entry::Moved { state } = &mut p.entry {
-            *state += offset;
-        }
-        p
-    };
+    // Each part's rebound states follow the parts before it: its `Moved` entries (found where they are,
+    // not by a look at every entry) shift by their count.
     let mut moved = Vec::with_capacity(parts.iter().map(|p| p.moved.len()).sum());
-    let Some(first) = entries().map(|p| p.step).min() else {
-        return Batch { first_step, planned: Vec::new(), moved };
-    };
-    let last = entries().map(|p| p.step).max().unwrap_or(first);
+    for part in &mut parts {
+        let offset = moved.len() as u32;
+        if offset > 0 {
+            for &at in &part.moved_at {
+                if let Entry::Moved { state } = &mut part.planned[at as usize].entry {
+                    *state += offset;
+                }
+            }
+        }
+        moved.append(&mut part.moved);
+    }
+    // The steps spanned (a pass over each part's slice of entries for each end: cheaper, measured, than
+    // one pass for both or a chained iterator).
+    let first = parts.iter().filter_map(|p| p.planned.iter().map(|p| p.step).min()).min().unwrap_or(0);
+    let last = parts.iter().filter_map(|p| p.planned.iter().map(|p| p.step).max()).max().unwrap_or(0);
+    if len == 0 {
+        return Batch { first_step, planned: Vec::new(), moved, moved_at: Vec::new() };
+    }
     let span = (last - first) as usize + 1;
     let mut sorted = Vec::with_capacity(len);
     if span > 4 * len + 64 {
         // Sparse (a few far-flung flights): a comparison sort does less.
         for part in &parts {
-            let offset = moved.len() as u32;
-            sorted.extend(part.planned.iter().map(|&p| shifted(p, offset)));
-            moved.extend_from_slice(&part.moved);
+            sorted.extend_from_slice(&part.planned);
         }
         sorted.sort_by_key(|p| p.step);
-        return Batch { first_step, planned: sorted, moved };
+        return Batch { first_step, planned: sorted, moved, moved_at: Vec::new() };
     }
     let mut start = vec![0usize; span + 1];
-    for p in entries() {
-        start[(p.step - first) as usize + 1] += 1;
+    for part in &parts {
+        for p in &part.planned {
+            start[(p.step - first) as usize + 1] += 1;
+        }
     }
     for k in 1..=span {
         start[k] += start[k - 1];
     }
-    // Every slot is written below: filled with the first entry (stores only) rather than a copy of all.
-    let fill = *entries().next().expect("a first step, so an entry");
+    // Every slot is written below: filled with an entry (stores only) rather than a copy of all.
+    let fill = *parts.iter().find_map(|p| p.planned.first()).expect("an entry");
     sorted.resize(len, fill);
     for part in &parts {
-        let offset = moved.len() as u32;
         for &p in &part.planned {
             let slot = &mut start[(p.step - first) as usize];
-            sorted[*slot] = shifted(p, offset);
+            sorted[*slot] = p;
             *slot += 1;
         }
-        moved.extend_from_slice(&part.moved);
     }
-    Batch { first_step, planned: sorted, moved }
+    Batch { first_step, planned: sorted, moved, moved_at: Vec::new() }
 }
 
 /// Run condition: the step-by-step integration and collision systems run (no forecast holds).
@@ -794,7 +804,9 @@ pub fn plan_flights(
         let times = forecast.times.window()[(due - now) as usize..].to_vec();
         let batch = std::mem::take(&mut queue);
         forecast.count(batch.len());
-        let chunk = forecast.chunk_override.unwrap_or(sharing::SHARED_CHUNK);
+        // Without parallel work nothing is shared: the batch is one chunk.
+        let chunk =
+            forecast.chunk_override.unwrap_or(if settings.parallel { sharing::SHARED_CHUNK } else { usize::MAX });
         let batch = std::sync::Arc::new(sharing::SharedBatch::new(scene, times, due, batch, chunk));
         if settings.parallel {
             forecast.helper.hand_over(batch.clone());
