@@ -28,11 +28,11 @@
 //! the steps go on, and scheduled in the step its first particle may meet something. Several batches
 //! may be in flight at once, so the helper goes on to the next instead of waiting for it; they are
 //! scheduled in the order they started. The helper forecasts a batch in chunks of 64 particles; in the
-//! step a batch is due, the stepping thread forecasts the chunks the helper has not reached itself and
-//! waits only for the one the helper is in the middle of. The chunks are put together in queue order,
-//! so each step's happenings are applied in queue order whoever forecast what (tested). Particles shed
-//! by cohesion failure, and flights that run past the
-//! calendar's end ([`MAX_HORIZON_STEPS`]), are forecast at the next step.
+//! step a batch is due, the stepping thread forecasts the chunks the helper has not reached itself and,
+//! while the helper finishes the one it is in the middle of, chunks of later batches. The chunks are put
+//! together in queue order, so each step's happenings are applied in queue order whoever forecast what
+//! (tested). Particles shed by cohesion failure, and flights that run past the calendar's end
+//! ([`MAX_HORIZON_STEPS`]), are forecast at the next step.
 //!
 //! # When it runs
 //! When [`SimulationSettings::forecast`] is set, the integrator is analytic without drag, free-flight
@@ -712,8 +712,9 @@ impl std::fmt::Debug for Pending {
 /// Queues the particles that arrived in the pool since the last step and forecasts them in batches. New
 /// particles wait until a third of the time the first of them can wait has passed; then the queue is
 /// forecast on another thread while the steps go on (the stepping thread forecasting what is left of it
-/// when it is due, `sharing`), from the step the first may meet something, and scheduled in that step. Particles shed by cohesion failure or at the end of a forecast, and a queue that is due,
-/// are forecast at once, in parallel jobs. Runs in [`crate::ShotcreteSystems::Integrate`] instead of
+/// when it is due, `sharing`), from the step the first may meet something, and scheduled in that step.
+/// Particles shed by cohesion failure or at the end of a forecast, and a queue that is due, are forecast
+/// at once, in parallel jobs. Runs in [`crate::ShotcreteSystems::Integrate`] instead of
 /// integration.
 pub fn plan_flights(
     settings: Res<SimulationSettings>,

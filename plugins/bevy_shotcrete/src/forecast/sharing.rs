@@ -227,6 +227,13 @@ impl Helper {
     }
 }
 
+impl Drop for Helper {
+    /// A helper task outliving its app (it runs on a shared pool) stops once the batch it is in is done.
+    fn drop(&mut self) {
+        self.clear();
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
