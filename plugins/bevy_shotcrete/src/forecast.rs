@@ -804,7 +804,8 @@ pub fn plan_flights(
         let scene = forecast.scene.clone().expect("a scene while forecasting");
         let times = forecast.times.window()[(due - now) as usize..].to_vec();
         let batch = std::mem::take(&mut queue);
-        forecast.count(batch.len());
+        let launched = batch.len();
+        forecast.count(launched);
         // Without parallel work nothing is shared: the batch is one chunk.
         let chunk =
             forecast.chunk_override.unwrap_or(if settings.parallel { sharing::SHARED_CHUNK } else { usize::MAX });
@@ -817,6 +818,10 @@ pub fn plan_flights(
         forecast.pending.push_back(Pending { due, batch });
         forecast.queue_due = u64::MAX;
         queue = std::mem::take(&mut forecast.spare_queue);
+        // Room for a queue like this one at once: the memory of a batch still held by the helper does not
+        // come back, and a queue grown by doubling copied every entry again and again (4 % of all the
+        // instructions of `paper.ron` on two threads, measured).
+        queue.reserve(launched + launched / 4);
     }
     forecast.queue = queue;
 }
