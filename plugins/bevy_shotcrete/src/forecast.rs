@@ -263,8 +263,9 @@ pub struct Forecast {
 /// helper goes on to the next instead of waiting for it.
 const MAX_PENDING: usize = 4;
 
-/// A queue is forecast once this share of the time its first particle can wait has passed: the
-/// batch then has the rest of that wait to be forecast in, and about two are handed over at any time.
+/// With parallel work, a queue is forecast once this share of the time its first particle can wait has
+/// passed: the batch then has the rest of that wait to be forecast in, and about two are handed over at
+/// any time (without, half the wait).
 const LAUNCH_SHARE: (u64, u64) = (1, 3);
 
 impl Forecast {
@@ -790,6 +791,8 @@ pub fn plan_flights(
         return;
     }
     let mut queue = std::mem::take(&mut forecast.queue);
+    // Without parallel work no helper needs the next batch early: fewer, larger batches cost less.
+    let launch = if settings.parallel { LAUNCH_SHARE } else { (1, 2) };
     if forecast.queue_due <= now {
         // Due now: after the batches before it, so that the calendar keeps the order of the queue.
         while !forecast.pending.is_empty() {
@@ -798,7 +801,7 @@ pub fn plan_flights(
         forecast.forecast_now(&mut queue, now, settings.parallel);
         forecast.queue_due = u64::MAX;
     } else if forecast.pending.len() < MAX_PENDING
-        && now >= forecast.queue_since + (forecast.queue_due - forecast.queue_since) * LAUNCH_SHARE.0 / LAUNCH_SHARE.1
+        && now >= forecast.queue_since + (forecast.queue_due - forecast.queue_since) * launch.0 / launch.1
     {
         let due = forecast.queue_due;
         let scene = forecast.scene.clone().expect("a scene while forecasting");
