@@ -236,9 +236,9 @@ pub struct Forecast {
     queue: Vec<Queued>,
     queue_due: u64,
     queue_since: u64,
-    /// A queue's memory handed back by a finished batch (or by one forecast on this thread, without
-    /// parallel work), for the next queue: writing into memory the other core had last read, freshly
-    /// allocated, stalled the queueing (measured); without parallel work a fresh queue grew by copying.
+    /// A queue's memory handed back by a joined batch that no other thread holds any more, for the next
+    /// queue: writing into memory the other core had last read, freshly allocated, stalled the queueing
+    /// (measured); a fresh queue grew by copying (now it is given room at once, `plan_flights`).
     spare_queue: Vec<Queued>,
     /// Particles to forecast at the next step, on their own.
     urgent: Vec<Queued>,
