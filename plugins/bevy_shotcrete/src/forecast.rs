@@ -248,7 +248,7 @@ pub struct Forecast {
     emitted: Vec<(u32, f64)>,
     /// The batches being forecast (at most [`MAX_PENDING`]), oldest first, and the helper task that
     /// forecasts them on another thread while the steps go on (`sharing`).
-    pending: std::collections::VecDeque<Pending>,
+    pending: std::collections::VecDeque<std::sync::Arc<sharing::SharedBatch>>,
     helper: sharing::Helper,
     /// What the forecasts read (made when forecasting starts).
     scene: Option<ForecastScene>,
@@ -346,9 +346,9 @@ impl Forecast {
     /// waiting for the helper's chunk, forecasting chunks of the later batches meanwhile), and schedules
     /// it.
     fn join_pending(&mut self) {
-        if let Some(Pending { batch, .. }) = self.pending.pop_front() {
+        if let Some(batch) = self.pending.pop_front() {
             let helper = &self.helper;
-            let later = self.pending.iter().map(|p| &*p.batch);
+            let later = self.pending.iter().map(|b| &**b);
             self.schedule(batch.finish(later, || helper.gone()));
             if let Some(mut queue) = batch.into_queue() {
                 queue.clear();
@@ -698,18 +698,6 @@ impl ForecastScene {
     }
 }
 
-/// A batch being forecast, and the step it must be scheduled in: the step its forecast starts in.
-struct Pending {
-    due: u64,
-    batch: std::sync::Arc<sharing::SharedBatch>,
-}
-
-impl std::fmt::Debug for Pending {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Pending").field("due", &self.due).finish_non_exhaustive()
-    }
-}
-
 /// Queues the particles that arrived in the pool since the last step and forecasts them in batches. New
 /// particles wait until a third of the time the first of them can wait has passed; then the queue is
 /// forecast on another thread while the steps go on (the stepping thread forecasting what is left of it
@@ -782,7 +770,7 @@ pub fn plan_flights(
     forecast.urgent = urgent;
     // Batches are joined in the order they were started, so that the calendar keeps the queue's order: a
     // batch due now brings in those before it too.
-    if let Some(last_due) = forecast.pending.iter().rposition(|p| p.due <= now) {
+    if let Some(last_due) = forecast.pending.iter().rposition(|b| b.due() <= now) {
         for _ in 0..=last_due {
             forecast.join_pending();
         }
@@ -818,7 +806,7 @@ pub fn plan_flights(
         } else {
             batch.work();
         }
-        forecast.pending.push_back(Pending { due, batch });
+        forecast.pending.push_back(batch);
         forecast.queue_due = u64::MAX;
         queue = std::mem::take(&mut forecast.spare_queue);
         // Room for a queue like this one at once: the memory of a batch still held by the helper does not

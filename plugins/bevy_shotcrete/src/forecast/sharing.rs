@@ -73,6 +73,11 @@ impl SharedBatch {
         }
     }
 
+    /// The step the batch must be scheduled in: the step its forecast starts in.
+    pub(super) fn due(&self) -> u64 {
+        self.due
+    }
+
     fn chunk_count(&self) -> usize {
         self.queue.len().div_ceil(self.chunk)
     }
@@ -126,6 +131,9 @@ impl SharedBatch {
         later: impl Iterator<Item = &'a SharedBatch> + Clone,
         helper_gone: impl Fn() -> bool,
     ) -> Batch {
+        if self.queue.is_empty() {
+            return Batch::new(self.due, 0);
+        }
         self.work();
         let start = std::time::Instant::now();
         loop {
@@ -133,9 +141,6 @@ impl SharedBatch {
                 && let Some(whole) = lock(&self.parts).whole.take()
             {
                 return whole;
-            }
-            if self.queue.is_empty() {
-                return Batch::new(self.due, 0);
             }
             if helper_gone() {
                 // Every chunk is claimed; any still missing (and not being put together) was dropped.
@@ -162,6 +167,15 @@ impl SharedBatch {
     /// The queue's memory, for the next queue, if no other thread holds the batch any more.
     pub(super) fn into_queue(self: Arc<Self>) -> Option<Vec<Queued>> {
         Arc::try_unwrap(self).ok().map(|batch| batch.queue)
+    }
+}
+
+impl std::fmt::Debug for SharedBatch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SharedBatch")
+            .field("due", &self.due)
+            .field("particles", &self.queue.len())
+            .finish_non_exhaustive()
     }
 }
 
