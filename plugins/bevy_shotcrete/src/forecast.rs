@@ -328,7 +328,7 @@ impl Forecast {
         let parts = crate::parallel::run_in_order(jobs, parallel, crate::parallel::MIN_HEAVY_PARALLEL_JOBS);
         self.count(queue.len());
         queue.clear();
-        self.schedule(sorted_by_step(now, parts));
+        self.schedule(scene.merge(now, parts));
     }
 
     fn count(&mut self, particles: usize) {
@@ -384,13 +384,13 @@ fn queued(pool: &ParticlePool, id: u32, emitted: Option<(u64, f64)>) -> Queued {
 /// as one batch, by step, each step's in the order of the parts and within a part in the order given: a
 /// counting sort over the steps they span (at most the calendar's reach), stable like a merge sort but in
 /// two passes, reading the parts where they are (no copy of them all first).
-fn sorted_by_step(first_step: u64, mut parts: Vec<Batch>) -> Batch {
+fn sorted_by_step(first_step: u64, parts: &mut [Batch]) -> Batch {
     debug_assert!(parts.iter().all(|p| p.planned.is_empty() || p.first_step == first_step));
     let len: usize = parts.iter().map(|p| p.planned.len()).sum();
     // Each part's rebound states follow the parts before it: its `Moved` entries (found where they are,
     // not by a look at every entry) shift by their count.
     let mut moved = Vec::with_capacity(parts.iter().map(|p| p.moved.len()).sum());
-    for part in &mut parts {
+    for part in parts.iter_mut() {
         let offset = moved.len() as u32;
         if offset > 0 {
             for &at in &part.moved_at {
@@ -412,14 +412,14 @@ fn sorted_by_step(first_step: u64, mut parts: Vec<Batch>) -> Batch {
     let mut sorted = Vec::with_capacity(len);
     if span > 4 * len + 64 {
         // Sparse (a few far-flung flights): a comparison sort does less.
-        for part in &parts {
+        for part in parts.iter() {
             sorted.extend_from_slice(&part.planned);
         }
         sorted.sort_by_key(|p| p.step);
         return Batch { first_step, planned: sorted, moved, moved_at: Vec::new() };
     }
     let mut start = vec![0usize; span + 1];
-    for part in &parts {
+    for part in parts.iter() {
         for p in &part.planned {
             start[(p.step - first) as usize + 1] += 1;
         }
@@ -430,7 +430,7 @@ fn sorted_by_step(first_step: u64, mut parts: Vec<Batch>) -> Batch {
     // Every slot is written below: filled with an entry (stores only) rather than a copy of all.
     let fill = *parts.iter().find_map(|p| p.planned.first()).expect("an entry");
     sorted.resize(len, fill);
-    for part in &parts {
+    for part in parts.iter() {
         for &p in &part.planned {
             let slot = &mut start[(p.step - first) as usize];
             sorted[*slot] = p;
@@ -666,6 +666,25 @@ struct ForecastScene {
     bounds: Option<(DVec3, DVec3)>,
     max_age_s: f64,
     dt_s: f64,
+    /// Buffers of parts whose happenings are merged into their batch, for the parts to come (shared by
+    /// the clones of a scene: the threads forecasting its batches).
+    spare_parts: std::sync::Arc<SpareParts>,
+}
+
+/// Parts' buffers kept for reuse. Each chunk's part was allocated on one thread and freed, once merged,
+/// often on the other, and its moved states' vectors grew from nothing in every chunk: 3.7 % of the
+/// samples of a `paper.ron` run were in the allocator, 1.4 % with the buffers kept.
+#[derive(Debug, Default)]
+struct SpareParts(std::sync::Mutex<Vec<Batch>>);
+
+/// The most part buffers kept (beyond the chunks of a few batches in flight, a part is freed).
+const MAX_SPARE_PARTS: usize = 256;
+
+impl SpareParts {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Vec<Batch>> {
+        // Each update is one push or pop: a panic elsewhere leaves the list as it was.
+        self.0.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
 }
 
 impl ForecastScene {
@@ -677,6 +696,7 @@ impl ForecastScene {
             bounds: settings.bounds_box(),
             max_age_s: settings.max_lifetime_s,
             dt_s: settings.dt_s,
+            spare_parts: Default::default(),
         }
     }
 
@@ -685,7 +705,7 @@ impl ForecastScene {
     fn forecast(&self, times: &[f64], from: u64, queue: &[Queued]) -> Batch {
         let ctx =
             ForecastContext::new(self.flight, &self.index, self.limits, self.bounds, self.max_age_s, self.dt_s, times);
-        let mut out = Batch::new(from, queue.len() * 2);
+        let mut out = self.part(from, queue.len() * 2);
         for q in queue {
             let mut flyer = q.flyer;
             if q.emitted_in != Some(from) {
@@ -695,6 +715,35 @@ impl ForecastScene {
             forecast_flight(&ctx, flyer, |k, happening| out.record(k, id, happening));
         }
         out
+    }
+
+    /// An empty part starting at step `first_step` with room for `capacity` happenings: a kept buffer if
+    /// there is one.
+    fn part(&self, first_step: u64, capacity: usize) -> Batch {
+        let spare = self.spare_parts.lock().pop();
+        match spare {
+            Some(mut part) => {
+                part.first_step = first_step;
+                part.planned.reserve(capacity);
+                part
+            }
+            None => Batch::new(first_step, capacity),
+        }
+    }
+
+    /// The happenings of `parts` as one batch, by step ([`sorted_by_step`]); the parts' buffers are kept
+    /// for the parts to come.
+    fn merge(&self, first_step: u64, mut parts: Vec<Batch>) -> Batch {
+        let whole = sorted_by_step(first_step, &mut parts);
+        let mut spare = self.spare_parts.lock();
+        let room = MAX_SPARE_PARTS.saturating_sub(spare.len());
+        // (The sort has moved each part's rebound states out already.)
+        for mut part in parts.into_iter().take(room) {
+            part.planned.clear();
+            part.moved_at.clear();
+            spare.push(part);
+        }
+        whole
     }
 }
 
@@ -930,7 +979,7 @@ mod tests {
                 expected.push((step as u32, k as u32, happening));
             }
             expected.sort_by_key(|e| e.0);
-            let sorted = sorted_by_step(1000, batches);
+            let sorted = sorted_by_step(1000, &mut batches);
             assert_eq!(sorted.planned.len(), n);
             for (p, &(step, id, happening)) in sorted.planned.iter().zip(&expected) {
                 assert_eq!((p.step, p.id), (step, id), "{n} happenings over {spread} steps in {parts} parts");
@@ -946,6 +995,40 @@ mod tests {
     }
 
     #[test]
+    fn parts_built_in_kept_buffers_merge_as_fresh_ones_do() {
+        let scene =
+            ForecastScene::new(&SimulationSettings::default(), DVec3::new(0.0, -9.81, 0.0), &SurfaceIndex::default());
+        // Parts of `n` happenings from step `first`, every third a rebound state, made by `new`.
+        let parts = |first: u64, n: usize, seed: u64, new: &dyn Fn(u64) -> Batch| -> Vec<Batch> {
+            let mut state = seed;
+            let mut parts: Vec<Batch> = (0..4).map(|_| new(first)).collect();
+            for k in 0..n {
+                state = crate::rng::mix64(state);
+                let step = (state % 40) as usize;
+                let happening = if k % 3 == 0 {
+                    Happening::Moved { position: DVec3::splat(k as f64), velocity: DVec3::X, rng: state }
+                } else {
+                    Happening::Adhered { surface: k as u32, uv: DVec2::splat(0.5), front: k % 2 == 0 }
+                };
+                parts[k * 4 / n].record(step, k as u32, happening);
+            }
+            parts
+        };
+        // Buffers left full by an earlier batch from another step, then a batch in them.
+        let earlier = scene.merge(500, parts(500, 900, 3, &|first| scene.part(first, 8)));
+        assert_eq!(earlier.planned.len(), 900);
+        assert_eq!(scene.spare_parts.lock().len(), 4, "the parts' buffers are kept");
+        let kept = scene.merge(7, parts(7, 300, 11, &|first| scene.part(first, 8)));
+        let fresh = sorted_by_step(7, &mut parts(7, 300, 11, &|first| Batch::new(first, 8)));
+        assert_eq!(kept, fresh);
+        assert!(kept.moved.len() == 100 && kept.first_step == 7);
+        // No more buffers are kept than the limit.
+        let many: Vec<Batch> = (0..MAX_SPARE_PARTS + 10).map(|_| Batch::new(0, 1)).collect();
+        scene.merge(0, many);
+        assert_eq!(scene.spare_parts.lock().len(), MAX_SPARE_PARTS);
+    }
+
+    #[test]
     fn the_calendar_keeps_a_happening_in_32_bytes_and_a_rebound_state_aside() {
         assert!(std::mem::size_of::<Planned>() <= 32, "{} bytes", std::mem::size_of::<Planned>());
         let state = (DVec3::new(1.0, 2.0, 3.0), DVec3::new(-4.0, 5.0, -6.0), 77);
@@ -955,7 +1038,7 @@ mod tests {
         let mut b = Batch::new(9, 4);
         b.record(3, 5, Happening::Moved { position: state.1, velocity: state.0, rng: 3 });
         b.record(4, 5, Happening::Continue { safe_until_s: 0.25 });
-        let a = sorted_by_step(9, vec![a, b]);
+        let a = sorted_by_step(9, &mut [a, b]);
         assert_eq!(a.planned.len(), 4);
         assert_eq!(a.planned[1].entry, Entry::Moved { state: 0 });
         assert_eq!(a.planned[2].entry, Entry::Moved { state: 1 }, "a later part's states are renumbered");

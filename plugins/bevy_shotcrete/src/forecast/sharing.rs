@@ -18,7 +18,7 @@ use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 
 use bevy::tasks::{ComputeTaskPool, Task, TaskPool};
 
-use super::{Batch, ForecastScene, Queued, sorted_by_step};
+use super::{Batch, ForecastScene, Queued};
 
 /// Particles in a chunk of a shared batch: small enough that waiting for the helper's chunk is short,
 /// large enough that claiming and storing a chunk costs nothing beside its forecast.
@@ -117,7 +117,7 @@ impl SharedBatch {
             }
             std::mem::take(&mut parts.chunks)
         };
-        let whole = sorted_by_step(self.due, chunks.into_iter().flatten().collect());
+        let whole = self.scene.merge(self.due, chunks.into_iter().flatten().collect());
         lock(&self.parts).whole = Some(whole);
         self.complete.store(true, Ordering::Release);
     }
@@ -286,7 +286,7 @@ mod tests {
 
     fn shared(n: usize, chunk: usize) -> (SharedBatch, Batch) {
         let (scene, times, queue) = scene_and_queue(n);
-        let alone = sorted_by_step(0, vec![scene.forecast(&times, 0, &queue)]);
+        let alone = crate::forecast::sorted_by_step(0, &mut [scene.forecast(&times, 0, &queue)]);
         (SharedBatch::new(scene, times, 0, queue, chunk), alone)
     }
 
