@@ -18,6 +18,12 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+/// mimalloc rather than the system allocator: it backs its memory with transparent huge pages, and the
+/// simulation's random reads over heightfields, particle records and calendars miss the TLB far less
+/// (`paper.ron` 3 % faster, 9 % slower with `MIMALLOC_ALLOW_THP=0`; peak RSS 87 MB against 26 MB).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// The bundled default scene.
 pub const DEFAULT_SCENE: &str = "scenes/wall.ron";
 
