@@ -397,7 +397,7 @@ fn memory_is_bounded_by_the_pool() {
     let pool = app.world().resource::<ParticlePool>();
     assert!(pool.airborne_len() <= capacity);
     assert!(pool.airborne_len() > capacity / 2, "{} airborne", pool.airborne_len());
-    assert_eq!(pool.position.capacity(), capacity, "the pool never grows past its capacity");
+    assert!(pool.position.capacity() <= capacity, "the pool never grows past its capacity");
     // The forecast holds particles out of the arrays in a ring of records at most half full.
     assert!(pool.held_len() > 0, "the forecast held none");
     assert!(pool.held_records_capacity() <= 2 * capacity, "{} held records", pool.held_records_capacity());

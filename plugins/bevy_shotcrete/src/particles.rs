@@ -128,24 +128,25 @@ pub struct ParticlePool {
 }
 
 impl ParticlePool {
+    /// An empty pool for at most `capacity` particles (its arrays grow as they fill).
     pub fn with_capacity(capacity: usize) -> Self {
         Self {
             capacity,
-            position: Vec::with_capacity(capacity),
-            velocity: Vec::with_capacity(capacity),
-            mass: Vec::with_capacity(capacity),
-            birth_s: Vec::with_capacity(capacity),
-            rng: Vec::with_capacity(capacity),
-            fate: Vec::with_capacity(capacity),
-            safe_until_s: Vec::with_capacity(capacity),
-            anchor_time_s: Vec::with_capacity(capacity),
-            end_position: Vec::with_capacity(capacity),
-            end_velocity: Vec::with_capacity(capacity),
+            position: Vec::new(),
+            velocity: Vec::new(),
+            mass: Vec::new(),
+            birth_s: Vec::new(),
+            rng: Vec::new(),
+            fate: Vec::new(),
+            safe_until_s: Vec::new(),
+            anchor_time_s: Vec::new(),
+            end_position: Vec::new(),
+            end_velocity: Vec::new(),
             first_new: 0,
             new_step_time: Vec::new(),
             retiring: Vec::new(),
             candidates: Vec::new(),
-            id: Vec::with_capacity(capacity),
+            id: Vec::new(),
             slot_of: Vec::new(),
             free_ids: Vec::new(),
             held: Vec::new(),
@@ -170,10 +171,23 @@ impl ParticlePool {
         self.capacity
     }
 
-    /// Changes the capacity; it never drops below the particles already airborne.
+    /// Changes the capacity; it never drops below the particles already airborne. The arrays grow as
+    /// they fill ([`ParticlePool::push_all`]), never past it.
     pub fn set_capacity(&mut self, capacity: usize) {
         self.capacity = capacity.max(self.airborne_len());
-        let extra = self.capacity - self.airborne_len();
+    }
+
+    /// Room in the arrays for `n` more particles: twice what they held, or what they need, up to the
+    /// capacity. (Reserving the whole capacity up front touched tens of megabytes in the first step, the
+    /// allocator backing them with huge pages, that a forecast scene, which holds its particles out of the
+    /// arrays, never uses.)
+    fn make_room(&mut self, n: usize) {
+        let need = self.len() + n;
+        let room = self.position.capacity();
+        if need <= room {
+            return;
+        }
+        let extra = need.max((2 * room).min(self.capacity)) - self.len();
         for v in [&mut self.position, &mut self.velocity, &mut self.end_position, &mut self.end_velocity] {
             v.reserve_exact(extra);
         }
@@ -230,6 +244,7 @@ impl ParticlePool {
     /// is filled in one pass.
     pub fn push_all(&mut self, particles: &[NewParticle]) -> usize {
         let particles = &particles[..particles.len().min(self.free())];
+        self.make_room(particles.len());
         let first = self.len();
         self.position.extend(particles.iter().map(|p| p.position));
         self.velocity.extend(particles.iter().map(|p| p.velocity));
@@ -817,6 +832,29 @@ mod tests {
                 assert_eq!((at_once.end_position[k], at_once.end_velocity[k]), (p.position, p.velocity));
             }
         }
+    }
+
+    #[test]
+    fn the_arrays_grow_as_they_fill_and_never_past_the_capacity() {
+        let capacity = 1000;
+        let mut pool = ParticlePool::with_capacity(capacity);
+        assert_eq!(pool.position.capacity(), 0, "nothing is taken before a particle comes");
+        let (mut grown, mut last) = (0, 0);
+        for step in 0..40 {
+            let batch: Vec<NewParticle> = (0..37).map(|i| particle((step * 37 + i) as f64)).collect();
+            let before = pool.len();
+            assert_eq!(pool.push_all(&batch), batch.len().min(capacity - before));
+            let room = pool.position.capacity();
+            assert!(pool.len() <= room && room <= capacity, "step {step}: {} in room for {room}", pool.len());
+            assert!(room <= (2 * pool.len()).max(37), "step {step}: room for {room}, {} held", pool.len());
+            for other in [pool.velocity.capacity(), pool.mass.capacity(), pool.fate.capacity(), pool.id.capacity()] {
+                assert!(other >= pool.len() && other <= capacity);
+            }
+            grown += usize::from(room != last);
+            last = room;
+        }
+        assert_eq!(pool.len(), capacity);
+        assert!(grown <= 7, "the arrays grew {grown} times");
     }
 
     #[test]
