@@ -31,8 +31,9 @@
 //! step a batch is due, the stepping thread forecasts the chunks the helper has not reached itself and,
 //! while the helper finishes the one it is in the middle of, chunks of later batches. The chunks are put
 //! together in queue order, so each step's happenings are applied in queue order whoever forecast what
-//! (tested). Particles shed by cohesion failure, and flights that run past the calendar's end
-//! ([`MAX_HORIZON_STEPS`]), are forecast at the next step.
+//! (tested). The chunks' buffers are kept for later chunks rather than freed (allocated on one thread and
+//! freed on the other, they cost a few per cent of a run). Particles shed by cohesion failure, and flights
+//! that run past the calendar's end ([`MAX_HORIZON_STEPS`]), are forecast at the next step.
 //!
 //! # When it runs
 //! When [`SimulationSettings::forecast`] is set, the integrator is analytic without drag, free-flight

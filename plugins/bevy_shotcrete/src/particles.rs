@@ -1,8 +1,9 @@
 //! The particle pool: every airborne particle of the simulation, in structure-of-arrays form.
 //!
-//! Particles are not entities. The pool holds one array per attribute, all the same length, in a fixed
-//! capacity allocated once. A particle's index is its slot for the current step only: retirement compacts
-//! the arrays in order, so the arrangement (and with it every result) depends on nothing but the seed.
+//! Particles are not entities. The pool holds one array per attribute, all the same length, for at most a
+//! fixed capacity of particles (the arrays grow by doubling as they fill, never past it). A particle's
+//! index is its slot for the current step only: retirement compacts the arrays in order, so the
+//! arrangement (and with it every result) depends on nothing but the seed.
 //!
 //! While [`crate::forecast`] holds (a scene whose flights are worked out ahead), the particles it has
 //! forecast leave the arrays for [`HeldParticle`] records, one per particle, named by a held identity:
