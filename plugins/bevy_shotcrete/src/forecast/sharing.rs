@@ -28,6 +28,14 @@ pub(super) const SHARED_CHUNK: usize = 64;
 /// round (the helper may have lost its own core to another process).
 const SPIN_BEFORE_YIELD: std::time::Duration = std::time::Duration::from_micros(200);
 
+/// How long the stepping thread waits for the helper's chunk before it forecasts that chunk as well: a
+/// chunk takes about 50 µs, so by then the helper has most likely lost its core (to another process, or
+/// on this VM to the hypervisor: the stepping thread yielded 2 000 to 60 000 times a `paper.ron` run
+/// waiting for it, counted). Whichever result comes first is kept; both are the same bits. With a busy
+/// loop on one core, `paper.ron` ran 1.24 times as fast with this as without (8 pairs); 100 µs did less
+/// (0.948 of 200 µs).
+const TAKE_OVER_AFTER: std::time::Duration = std::time::Duration::from_micros(200);
+
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     // A panic elsewhere leaves the data as consistent as before it (each update is one assignment).
     m.lock().unwrap_or_else(PoisonError::into_inner)
@@ -125,7 +133,7 @@ impl SharedBatch {
     /// The whole batch, sorted by step, once every chunk is forecast: the chunks left forecast here, then
     /// a wait for the helper's, spent forecasting chunks of the `later` batches while they have any left.
     /// `helper_gone` tells whether the helper has stopped; should it have stopped in the middle of a
-    /// chunk (a panic), that chunk is forecast here.
+    /// chunk (a panic), or be on it for longer than [`TAKE_OVER_AFTER`], that chunk is forecast here.
     pub(super) fn finish<'a>(
         &self,
         later: impl Iterator<Item = &'a SharedBatch> + Clone,
@@ -144,16 +152,18 @@ impl SharedBatch {
             }
             if helper_gone() {
                 // Every chunk is claimed; any still missing (and not being put together) was dropped.
-                let missing = {
-                    let parts = lock(&self.parts);
-                    parts.whole.is_none().then(|| parts.chunks.iter().position(Option::is_none)).flatten()
-                };
-                if let Some(k) = missing {
+                if let Some(k) = self.missing_chunk() {
                     self.forecast_chunk(k);
                 }
                 continue;
             }
             if later.clone().any(SharedBatch::work_one) {
+                continue;
+            }
+            if start.elapsed() >= TAKE_OVER_AFTER
+                && let Some(k) = self.missing_chunk()
+            {
+                self.forecast_chunk(k);
                 continue;
             }
             if start.elapsed() < SPIN_BEFORE_YIELD {
@@ -162,6 +172,12 @@ impl SharedBatch {
                 std::thread::yield_now();
             }
         }
+    }
+
+    /// A chunk claimed but not yet stored (while the batch is not being put together).
+    fn missing_chunk(&self) -> Option<usize> {
+        let parts = lock(&self.parts);
+        parts.whole.is_none().then(|| parts.chunks.iter().position(Option::is_none)).flatten()
     }
 
     /// The queue's memory, for the next queue, if no other thread holds the batch any more.
@@ -314,6 +330,22 @@ mod tests {
         let whole = receive.recv_timeout(std::time::Duration::from_secs(10)).expect("the batch is finished");
         assert!(alone.planned.len() >= 300, "every particle retires or goes on");
         assert!(whole == alone, "the batch is what one forecast of the whole queue gives");
+    }
+
+    #[test]
+    fn a_chunk_the_helper_is_stuck_in_is_forecast_by_the_stepping_thread_too() {
+        let (batch, alone) = shared(300, 64);
+        // The helper claimed the first chunk and lost its core before finishing it.
+        assert_eq!(batch.next.fetch_add(1, Ordering::Relaxed), 0);
+        let batch = Arc::new(batch);
+        let (send, receive) = std::sync::mpsc::channel();
+        let stepping = batch.clone();
+        std::thread::spawn(move || send.send(stepping.finish(std::iter::empty(), || false)));
+        let whole = receive.recv_timeout(std::time::Duration::from_secs(10)).expect("the batch is finished");
+        assert!(whole == alone, "the batch is what one forecast of the whole queue gives");
+        // The helper's chunk, finished at last, changes nothing.
+        batch.forecast_chunk(0);
+        assert!(lock(&batch.parts).whole.is_none(), "nothing is put together again");
     }
 
     #[test]
