@@ -29,7 +29,8 @@
 //! may be in flight at once, so the helper goes on to the next instead of waiting for it; they are
 //! scheduled in the order they started. The helper forecasts a batch in chunks of 64 particles; in the
 //! step a batch is due, the stepping thread forecasts the chunks the helper has not reached itself and,
-//! while the helper finishes the one it is in the middle of, chunks of later batches. The chunks are put
+//! while the helper finishes the one it is in the middle of, chunks of later batches (and that chunk too,
+//! should the helper take over 200 µs on it: its core is taken). The chunks are put
 //! together in queue order, so each step's happenings are applied in queue order whoever forecast what
 //! (tested). The chunks' buffers are kept for later chunks rather than freed (allocated on one thread and
 //! freed on the other, they cost a few per cent of a run). Particles shed by cohesion failure, and flights
