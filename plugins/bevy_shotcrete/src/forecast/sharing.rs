@@ -318,30 +318,31 @@ mod tests {
         true
     }
 
-    #[test]
-    fn a_chunk_dropped_by_a_helper_that_stopped_is_forecast_by_the_stepping_thread() {
+    /// A batch of 300 particles whose first chunk a helper claimed and never stored, finished on another
+    /// thread (told whether the helper is gone) within ten seconds; and the batch forecast in one piece.
+    fn finished_without_the_first_chunk(helper_gone: bool) -> (Arc<SharedBatch>, Batch, Batch) {
         let (batch, alone) = shared(300, 64);
-        // A helper claimed the first chunk and stopped (a panic) before storing it.
         assert_eq!(batch.next.fetch_add(1, Ordering::Relaxed), 0);
         let batch = Arc::new(batch);
         let (send, receive) = std::sync::mpsc::channel();
         let stepping = batch.clone();
-        std::thread::spawn(move || send.send(stepping.finish(std::iter::empty(), || true)));
+        std::thread::spawn(move || send.send(stepping.finish(std::iter::empty(), move || helper_gone)));
         let whole = receive.recv_timeout(std::time::Duration::from_secs(10)).expect("the batch is finished");
+        (batch, whole, alone)
+    }
+
+    #[test]
+    fn a_chunk_dropped_by_a_helper_that_stopped_is_forecast_by_the_stepping_thread() {
+        // A helper claimed the first chunk and stopped (a panic) before storing it.
+        let (_, whole, alone) = finished_without_the_first_chunk(true);
         assert!(alone.planned.len() >= 300, "every particle retires or goes on");
         assert!(whole == alone, "the batch is what one forecast of the whole queue gives");
     }
 
     #[test]
     fn a_chunk_the_helper_is_stuck_in_is_forecast_by_the_stepping_thread_too() {
-        let (batch, alone) = shared(300, 64);
         // The helper claimed the first chunk and lost its core before finishing it.
-        assert_eq!(batch.next.fetch_add(1, Ordering::Relaxed), 0);
-        let batch = Arc::new(batch);
-        let (send, receive) = std::sync::mpsc::channel();
-        let stepping = batch.clone();
-        std::thread::spawn(move || send.send(stepping.finish(std::iter::empty(), || false)));
-        let whole = receive.recv_timeout(std::time::Duration::from_secs(10)).expect("the batch is finished");
+        let (batch, whole, alone) = finished_without_the_first_chunk(false);
         assert!(whole == alone, "the batch is what one forecast of the whole queue gives");
         // The helper's chunk, finished at last, changes nothing.
         batch.forecast_chunk(0);
