@@ -684,8 +684,7 @@ const MAX_SPARE_PARTS: usize = 256;
 
 impl SpareParts {
     fn lock(&self) -> std::sync::MutexGuard<'_, Vec<Batch>> {
-        // Each update is one push or pop: a panic elsewhere leaves the list as it was.
-        self.0.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+        sharing::lock(&self.0)
     }
 }
 

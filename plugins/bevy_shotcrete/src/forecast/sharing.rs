@@ -36,8 +36,9 @@ const SPIN_BEFORE_YIELD: std::time::Duration = std::time::Duration::from_micros(
 /// (0.948 of 200 µs).
 const TAKE_OVER_AFTER: std::time::Duration = std::time::Duration::from_micros(200);
 
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    // A panic elsewhere leaves the data as consistent as before it (each update is one assignment).
+pub(super) fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    // A panic elsewhere leaves the data as consistent as before it (each update is one assignment, push
+    // or pop).
     m.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
