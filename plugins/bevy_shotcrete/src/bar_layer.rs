@@ -7,8 +7,9 @@
 //! so a binary search over the bars' sorted positions names the few (usually none) it can meet. A particle
 //! crossing a mesh between its bars costs two such look-ups instead of a walk down the tree.
 //!
-//! Used only where the flight is known to be the exact parabola ([`Foresight::Parabola`]); every bar
-//! stays in the tree for the segment tests and the other bounds.
+//! Used only where the flight is known to be the exact parabola
+//! ([`Foresight::Parabola`](crate::broad_phase::Foresight::Parabola)); every bar stays in the tree for the
+//! segment tests and the other bounds.
 
 use bevy::math::DVec3;
 

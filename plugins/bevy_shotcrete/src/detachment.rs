@@ -3,7 +3,7 @@
 //! # The criterion (the reference paper's, after Austin, Goodier & Robins 2005)
 //! A cell `c` *seeds* a failure when it stands more than `h_max(c)` above one of its 4-neighbours within the
 //! grid: `h(c) - h(n) > h_max(c)`. (The grid's edge is not a free edge: cells are compared only with cells of
-//! the grid.) `h_max` comes from the surface material's [`Cohesion`](crate::material::Cohesion): it runs
+//! the grid.) `h_max` comes from the surface material's [`Cohesion`]: it runs
 //! from the overhead value, where the deposit side's normal points along gravity, to the wall value where it
 //! is horizontal, and grows without bound toward a floor; on a cylinder it is taken per column of cells, from
 //! the normal at the column's angle. With the setting accelerator on, it is multiplied by
