@@ -4,7 +4,9 @@
 //! claiming one chunk at a time; when a batch is due, the stepping thread claims and forecasts the
 //! chunks still unclaimed itself. While the helper finishes the chunk it is in the middle of, the
 //! stepping thread forecasts chunks of later batches, and spins once none is left (a chunk takes tens of
-//! microseconds; parking and being woken costs about as much on these machines).
+//! microseconds; parking and being woken costs about as much on these machines). A helper still on its
+//! chunk after [`TAKE_OVER_AFTER`] has most likely lost its core: the stepping thread forecasts that
+//! chunk as well, and the result stored first is kept.
 //! Whichever thread finishes a batch's last chunk puts the chunks' happenings together in chunk order
 //! and sorts them by step, so a batch is the same bits whoever forecast which chunk (tested).
 //!
