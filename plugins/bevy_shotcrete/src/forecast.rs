@@ -17,8 +17,8 @@
 //!
 //! Why: a particle is then worked on once, in one piece of code with its state in registers, instead of
 //! being visited step after step, and the particles of many steps make parallel jobs large enough to pay
-//! for handing them to other threads. Jobs have a fixed size and their results are merged in queue order,
-//! so the results are the same bits on any number of threads.
+//! for handing them to other threads. Jobs have a fixed size and their results go into the calendar in
+//! queue order, so the results are the same bits on any number of threads.
 //!
 //! # Batches
 //! A new particle is not forecast at once: it waits in a queue until the last step before which it cannot
@@ -30,9 +30,9 @@
 //! scheduled in the order they started. The helper forecasts a batch in chunks of 64 particles; in the
 //! step a batch is due, the stepping thread forecasts the chunks the helper has not reached itself and,
 //! while the helper finishes the one it is in the middle of, chunks of later batches (and that chunk too,
-//! should the helper take over 200 µs on it: its core is taken). The chunks are put
-//! together in queue order, so each step's happenings are applied in queue order whoever forecast what
-//! (tested). The chunks' buffers are kept for later chunks rather than freed (allocated on one thread and
+//! should the helper take over 200 µs on it: its core is taken). The chunks go into
+//! the calendar, a bucket for each step ([`calendar`]), in queue order, so each step's happenings are
+//! applied in queue order whoever forecast what (tested). The chunks' buffers are kept for later chunks rather than freed (allocated on one thread and
 //! freed on the other, they cost a few per cent of a run). Particles shed by cohesion failure, and flights
 //! that run past the calendar's end ([`MAX_HORIZON_STEPS`]), are forecast at the next step.
 //!
@@ -71,6 +71,7 @@ use crate::rng::ParticleRng;
 use crate::schedule::{SimulationClock, SimulationSettings};
 use crate::surface::SurfaceIndex;
 
+mod calendar;
 mod sharing;
 
 /// The farthest ahead a forecast reaches, in steps (and at most the lifetime): a flight that goes on past
@@ -97,8 +98,9 @@ pub enum Happening {
     Continue { safe_until_s: f64 },
 }
 
-/// A happening as the calendar keeps it (24 bytes, 32 with its step and particle): a rebounding
-/// particle's new state is kept aside, in [`Batch::moved`].
+/// A happening as a forecast part and the calendar keep it (24 bytes, 32 with its step and particle): a
+/// rebounding particle's new state is kept aside, in [`Batch::moved`] (and in the calendar, in its step's
+/// bucket).
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Entry {
     Rebound {
@@ -130,22 +132,19 @@ struct Planned {
     entry: Entry,
 }
 
-/// What a forecast produced: its happenings (sorted by step once the batch is complete) and the states
-/// particles rebound into.
+/// What the forecast of some particles produced (a part of a batch): their happenings, particle by
+/// particle, and the states particles rebound into.
 #[derive(Debug, Default, PartialEq)]
 struct Batch {
     /// The step `Planned::step` counts from.
     first_step: u64,
     planned: Vec<Planned>,
-    moved: Vec<(DVec3, DVec3, u64)>,
-    /// Where in `planned` the `Moved` entries are, in the order of their states, while the batch is a
-    /// part still to be sorted ([`sorted_by_step`] renumbers them; empty once sorted).
-    moved_at: Vec<u32>,
+    moved: Vec<calendar::Moved>,
 }
 
 impl Batch {
     fn new(first_step: u64, capacity: usize) -> Self {
-        Self { first_step, planned: Vec::with_capacity(capacity), moved: Vec::new(), moved_at: Vec::new() }
+        Self { first_step, planned: Vec::with_capacity(capacity), moved: Vec::new() }
     }
 
     fn record(&mut self, step: usize, id: u32, happening: Happening) {
@@ -153,7 +152,6 @@ impl Batch {
             Happening::Rebound { surface } => Entry::Rebound { surface },
             Happening::Moved { position, velocity, rng } => {
                 self.moved.push((position, velocity, rng));
-                self.moved_at.push(self.planned.len() as u32);
                 Entry::Moved { state: (self.moved.len() - 1) as u32 }
             }
             Happening::Adhered { surface, uv, front } => Entry::Adhered { surface, uv, front },
@@ -209,14 +207,6 @@ impl StepTimes {
     }
 }
 
-/// One batch's happenings, sorted by step (in queue order within a step), and how far they have been
-/// applied.
-#[derive(Debug, Default)]
-struct Scheduled {
-    batch: Batch,
-    next: usize,
-}
-
 /// The forecast's state: the happenings of the coming steps, batch by batch, and the particles not yet
 /// forecast.
 #[derive(Resource, Debug, Default)]
@@ -226,9 +216,9 @@ pub struct Forecast {
     /// Particles forecast, and in how many batches (a particle forecast again counts again).
     pub forecasts: u64,
     pub batches: u64,
-    /// The batches' happenings, in the order they were forecast (which is the order they are applied in
-    /// within a step).
-    calendar: Vec<Scheduled>,
+    /// The coming steps' happenings, each step's in the order they were forecast (which is the order they
+    /// are applied in).
+    calendar: calendar::Calendar,
     /// Start times of the steps from the current one on, one more than the forecast reaches.
     times: StepTimes,
     /// The step the clock is at (that `times` starts with).
@@ -309,6 +299,9 @@ impl Forecast {
         self.base_step = clock.steps;
         self.revision = scene.index.revision;
         self.scene = Some(scene);
+        if self.calendar.reach() < horizon as u64 {
+            self.calendar = calendar::Calendar::new(horizon);
+        }
         self.calendar.clear();
         self.pending.clear();
         self.helper.clear();
@@ -330,7 +323,7 @@ impl Forecast {
         let parts = crate::parallel::run_in_order(jobs, parallel, crate::parallel::MIN_HEAVY_PARALLEL_JOBS);
         self.count(queue.len());
         queue.clear();
-        self.schedule(scene.merge(now, parts));
+        self.schedule(parts);
     }
 
     fn count(&mut self, particles: usize) {
@@ -338,15 +331,20 @@ impl Forecast {
         self.batches += 1;
     }
 
-    fn schedule(&mut self, batch: Batch) {
-        if !batch.planned.is_empty() {
-            self.calendar.push(Scheduled { batch, next: 0 });
+    /// Adds a batch's parts (in queue order) to the calendar; their buffers are kept for the parts to
+    /// come.
+    fn schedule(&mut self, mut parts: Vec<Batch>) {
+        for part in &mut parts {
+            self.calendar.add(self.base_step, part);
+        }
+        if let Some(scene) = &self.scene {
+            scene.recycle(parts);
         }
     }
 
     /// Finishes the oldest pending batch, if any (forecasting here what the helper has not taken, then
-    /// waiting for the helper's chunk, forecasting chunks of the later batches meanwhile), and schedules
-    /// it.
+    /// waiting for the helper's chunk, forecasting chunks of the later batches meanwhile), and adds it to
+    /// the calendar.
     fn join_pending(&mut self) {
         if let Some(batch) = self.pending.pop_front() {
             let helper = &self.helper;
@@ -380,66 +378,6 @@ fn queued(pool: &ParticlePool, id: u32, emitted: Option<(u64, f64)>) -> Queued {
         },
         emitted_in: emitted.map(|(step, _)| step),
     }
-}
-
-/// The happenings of `parts` (batches forecast from step `first_step`, consecutive parts of one queue)
-/// as one batch, by step, each step's in the order of the parts and within a part in the order given: a
-/// counting sort over the steps they span (at most the calendar's reach), stable like a merge sort but in
-/// two passes, reading the parts where they are (no copy of them all first).
-fn sorted_by_step(first_step: u64, parts: &mut [Batch]) -> Batch {
-    debug_assert!(parts.iter().all(|p| p.planned.is_empty() || p.first_step == first_step));
-    let len: usize = parts.iter().map(|p| p.planned.len()).sum();
-    // Each part's rebound states follow the parts before it: its `Moved` entries (found where they are,
-    // not by a look at every entry) shift by their count.
-    let mut moved = Vec::with_capacity(parts.iter().map(|p| p.moved.len()).sum());
-    for part in parts.iter_mut() {
-        let offset = moved.len() as u32;
-        if offset > 0 {
-            for &at in &part.moved_at {
-                if let Entry::Moved { state } = &mut part.planned[at as usize].entry {
-                    *state += offset;
-                }
-            }
-        }
-        moved.append(&mut part.moved);
-    }
-    // The steps spanned (a pass over each part's slice of entries for each end: cheaper, measured, than
-    // one pass for both or a chained iterator).
-    let first = parts.iter().filter_map(|p| p.planned.iter().map(|p| p.step).min()).min().unwrap_or(0);
-    let last = parts.iter().filter_map(|p| p.planned.iter().map(|p| p.step).max()).max().unwrap_or(0);
-    if len == 0 {
-        return Batch { first_step, planned: Vec::new(), moved, moved_at: Vec::new() };
-    }
-    let span = (last - first) as usize + 1;
-    let mut sorted = Vec::with_capacity(len);
-    if span > 4 * len + 64 {
-        // Sparse (a few far-flung flights): a comparison sort does less.
-        for part in parts.iter() {
-            sorted.extend_from_slice(&part.planned);
-        }
-        sorted.sort_by_key(|p| p.step);
-        return Batch { first_step, planned: sorted, moved, moved_at: Vec::new() };
-    }
-    let mut start = vec![0usize; span + 1];
-    for part in parts.iter() {
-        for p in &part.planned {
-            start[(p.step - first) as usize + 1] += 1;
-        }
-    }
-    for k in 1..=span {
-        start[k] += start[k - 1];
-    }
-    // Every slot is written below: filled with an entry (stores only) rather than a copy of all.
-    let fill = *parts.iter().find_map(|p| p.planned.first()).expect("an entry");
-    sorted.resize(len, fill);
-    for part in parts.iter() {
-        for &p in &part.planned {
-            let slot = &mut start[(p.step - first) as usize];
-            sorted[*slot] = p;
-            *slot += 1;
-        }
-    }
-    Batch { first_step, planned: sorted, moved, moved_at: Vec::new() }
 }
 
 /// Run condition: the step-by-step integration and collision systems run (no forecast holds).
@@ -668,12 +606,12 @@ struct ForecastScene {
     bounds: Option<(DVec3, DVec3)>,
     max_age_s: f64,
     dt_s: f64,
-    /// Buffers of parts whose happenings are merged into their batch, for the parts to come (shared by
+    /// Buffers of parts whose happenings are in the calendar, for the parts to come (shared by
     /// the clones of a scene: the threads forecasting its batches).
     spare_parts: std::sync::Arc<SpareParts>,
 }
 
-/// Parts' buffers kept for reuse. Each chunk's part was allocated on one thread and freed, once merged,
+/// Parts' buffers kept for reuse. Each chunk's part was allocated on one thread and freed, once applied,
 /// often on the other, and its moved states' vectors grew from nothing in every chunk: 3.7 % of the
 /// samples of a `paper.ron` run were in the allocator, 1.4 % with the buffers kept.
 #[derive(Debug, Default)]
@@ -732,19 +670,15 @@ impl ForecastScene {
         }
     }
 
-    /// The happenings of `parts` as one batch, by step ([`sorted_by_step`]); the parts' buffers are kept
-    /// for the parts to come.
-    fn merge(&self, first_step: u64, mut parts: Vec<Batch>) -> Batch {
-        let whole = sorted_by_step(first_step, &mut parts);
+    /// Keeps the buffers of `parts` (their happenings added to the calendar) for the parts to come.
+    fn recycle(&self, parts: Vec<Batch>) {
         let mut spare = self.spare_parts.lock();
         let room = MAX_SPARE_PARTS.saturating_sub(spare.len());
-        // (The sort has moved each part's rebound states out already.)
         for mut part in parts.into_iter().take(room) {
             part.planned.clear();
-            part.moved_at.clear();
+            part.moved.clear();
             spare.push(part);
         }
-        whole
     }
 }
 
@@ -883,58 +817,46 @@ pub fn apply_forecast(
     pending.rebounds.resize(index.surfaces.len(), 0);
     let now = clock.steps;
     let t_end = clock.time_s + settings.dt_s;
-    for scheduled in &mut forecast.calendar {
-        let batch = &scheduled.batch;
-        // None is ever late (tested); should one be, it is applied now rather than lost.
-        debug_assert!(batch.planned.get(scheduled.next).is_none_or(|p| batch.first_step + p.step as u64 >= now));
-        let Some(due) = now.checked_sub(batch.first_step) else { continue };
-        let start = scheduled.next;
-        // This step's happenings (a scan, not a binary search: they are applied next anyway, whereas the
-        // probes of a search over the whole batch would each miss the cache).
-        let end = start + batch.planned[start..].iter().take_while(|p| p.step as u64 <= due).count();
-        let ahead = crate::particles::PREFETCH_AHEAD;
-        for k in start..end {
-            let planned = batch.planned[k];
-            // The held particles' records lie anywhere in memory: each is asked for some happenings
-            // ahead, so that the misses overlap.
-            if k + ahead < end {
-                pool.prefetch_held(batch.planned[k + ahead].id);
+    let step = forecast.calendar.take(now);
+    let ahead = crate::particles::PREFETCH_AHEAD;
+    for (k, &(id, entry)) in step.happenings.iter().enumerate() {
+        // The held particles' records lie anywhere in memory: each is asked for some happenings ahead,
+        // so that the misses overlap.
+        if let Some(&(next, _)) = step.happenings.get(k + ahead) {
+            pool.prefetch_held(next);
+        }
+        match entry {
+            Entry::Rebound { surface } => {
+                pending.rebounds[surface as usize] += 1;
+                ledger.rebound_events += 1;
             }
-            scheduled.next += 1;
-            let id = planned.id;
-            match planned.entry {
-                Entry::Rebound { surface } => {
-                    pending.rebounds[surface as usize] += 1;
-                    ledger.rebound_events += 1;
-                }
-                Entry::Moved { state } => {
-                    let (position, velocity, rng) = batch.moved[state as usize];
-                    let held = pool.held_mut(id);
-                    (held.position, held.velocity, held.anchor_time_s, held.rng) = (position, velocity, t_end, rng);
-                }
-                Entry::Adhered { surface, uv, front } => {
-                    let mass_kg = pool.retire_held(id);
-                    pending.deposits.push(Deposit { surface, uv, mass_kg, front });
-                }
-                Entry::Retired { fate, non_finite } => {
-                    ledger.faults.particles_non_finite += u64::from(non_finite);
-                    let mass_kg = pool.retire_held(id);
-                    ledger.count_escape(fate, mass_kg);
-                }
-                Entry::Continue { safe_until_s } => {
-                    pool.held_mut(id).safe_until_s = safe_until_s;
-                    forecast.urgent.push(queued(pool, id, None));
-                }
+            Entry::Moved { state } => {
+                let (position, velocity, rng) = step.moved[state as usize];
+                let held = pool.held_mut(id);
+                (held.position, held.velocity, held.anchor_time_s, held.rng) = (position, velocity, t_end, rng);
+            }
+            Entry::Adhered { surface, uv, front } => {
+                let mass_kg = pool.retire_held(id);
+                pending.deposits.push(Deposit { surface, uv, mass_kg, front });
+            }
+            Entry::Retired { fate, non_finite } => {
+                ledger.faults.particles_non_finite += u64::from(non_finite);
+                let mass_kg = pool.retire_held(id);
+                ledger.count_escape(fate, mass_kg);
+            }
+            Entry::Continue { safe_until_s } => {
+                pool.held_mut(id).safe_until_s = safe_until_s;
+                forecast.urgent.push(queued(pool, id, None));
             }
         }
     }
-    forecast.calendar.retain(|s| s.next < s.batch.planned.len());
+    forecast.calendar.recycle(step);
     forecast.times.advance(settings.dt_s);
     forecast.base_step += 1;
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
 
     #[test]
@@ -957,46 +879,7 @@ mod tests {
     }
 
     #[test]
-    fn happenings_are_sorted_by_step_keeping_each_steps_order() {
-        let mut state = 7u64;
-        let cases =
-            [(0usize, 1u32, 1usize), (1, 1, 1), (500, 40, 1), (500, 40, 3), (500, 100_000, 4), (3000, 16_384, 5)];
-        for (n, spread, parts) in cases {
-            // `n` happenings split over `parts` batches, every third a rebound state (numbered within its
-            // part); sorted, each names its own state among all the parts'.
-            let mut batches: Vec<Batch> = (0..parts).map(|_| Batch::new(1000, 0)).collect();
-            let mut expected = Vec::new();
-            for k in 0..n {
-                state = crate::rng::mix64(state);
-                let step = (state % spread as u64) as usize;
-                let part = k * parts / n.max(1);
-                let batch = &mut batches[part];
-                let happening = if k % 3 == 0 {
-                    Happening::Moved { position: DVec3::splat(k as f64), velocity: DVec3::ZERO, rng: k as u64 }
-                } else {
-                    Happening::Rebound { surface: k as u32 }
-                };
-                batch.record(step, k as u32, happening);
-                expected.push((step as u32, k as u32, happening));
-            }
-            expected.sort_by_key(|e| e.0);
-            let sorted = sorted_by_step(1000, &mut batches);
-            assert_eq!(sorted.planned.len(), n);
-            for (p, &(step, id, happening)) in sorted.planned.iter().zip(&expected) {
-                assert_eq!((p.step, p.id), (step, id), "{n} happenings over {spread} steps in {parts} parts");
-                match (p.entry, happening) {
-                    (Entry::Moved { state }, Happening::Moved { position, .. }) => {
-                        assert_eq!(sorted.moved[state as usize].0, position, "the state of happening {id}")
-                    }
-                    (Entry::Rebound { surface }, Happening::Rebound { surface: s }) => assert_eq!(surface, s),
-                    other => panic!("happening {id} changed: {other:?}"),
-                }
-            }
-        }
-    }
-
-    #[test]
-    fn parts_built_in_kept_buffers_merge_as_fresh_ones_do() {
+    fn parts_built_in_kept_buffers_add_to_the_calendar_as_fresh_ones_do() {
         let scene =
             ForecastScene::new(&SimulationSettings::default(), DVec3::new(0.0, -9.81, 0.0), &SurfaceIndex::default());
         // Parts of `n` happenings from step `first`, every third a rebound state, made by `new`.
@@ -1015,37 +898,45 @@ mod tests {
             }
             parts
         };
-        // Buffers left full by an earlier batch from another step, then a batch in them.
-        let earlier = scene.merge(500, parts(500, 900, 3, &|first| scene.part(first, 8)));
-        assert_eq!(earlier.planned.len(), 900);
+        // Every step's happenings of `parts`, added at step `now`.
+        let steps = |now: u64, parts: &mut Vec<Batch>| -> Vec<calendar::Bucket> {
+            let mut calendar = calendar::Calendar::new(64);
+            for part in parts.iter_mut() {
+                calendar.add(now, part);
+            }
+            (now..now + 41).map(|step| calendar.take(step)).collect()
+        };
+        // Buffers left full by an earlier batch from another step (not added anywhere), then a batch in
+        // them.
+        scene.recycle(parts(500, 900, 3, &|first| scene.part(first, 8)));
         assert_eq!(scene.spare_parts.lock().len(), 4, "the parts' buffers are kept");
-        let kept = scene.merge(7, parts(7, 300, 11, &|first| scene.part(first, 8)));
-        let fresh = sorted_by_step(7, &mut parts(7, 300, 11, &|first| Batch::new(first, 8)));
+        let mut kept = parts(7, 300, 11, &|first| scene.part(first, 8));
+        assert!(kept.iter().all(|p| p.first_step == 7));
+        let mut fresh = parts(7, 300, 11, &|first| Batch::new(first, 8));
         assert_eq!(kept, fresh);
-        assert!(kept.moved.len() == 100 && kept.first_step == 7);
+        assert_eq!(steps(7, &mut kept), steps(7, &mut fresh));
         // No more buffers are kept than the limit.
         let many: Vec<Batch> = (0..MAX_SPARE_PARTS + 10).map(|_| Batch::new(0, 1)).collect();
-        scene.merge(0, many);
+        scene.recycle(many);
         assert_eq!(scene.spare_parts.lock().len(), MAX_SPARE_PARTS);
     }
 
-    #[test]
-    fn the_calendar_keeps_a_happening_in_32_bytes_and_a_rebound_state_aside() {
-        assert!(std::mem::size_of::<Planned>() <= 32, "{} bytes", std::mem::size_of::<Planned>());
-        let state = (DVec3::new(1.0, 2.0, 3.0), DVec3::new(-4.0, 5.0, -6.0), 77);
-        let mut a = Batch::new(9, 4);
-        a.record(0, 1, Happening::Rebound { surface: 2 });
-        a.record(1, 1, Happening::Moved { position: state.0, velocity: state.1, rng: state.2 });
-        let mut b = Batch::new(9, 4);
-        b.record(3, 5, Happening::Moved { position: state.1, velocity: state.0, rng: 3 });
-        b.record(4, 5, Happening::Continue { safe_until_s: 0.25 });
-        let a = sorted_by_step(9, &mut [a, b]);
-        assert_eq!(a.planned.len(), 4);
-        assert_eq!(a.planned[1].entry, Entry::Moved { state: 0 });
-        assert_eq!(a.planned[2].entry, Entry::Moved { state: 1 }, "a later part's states are renumbered");
-        assert_eq!(a.moved[0], state);
-        assert_eq!(a.moved[1], (state.1, state.0, 3));
-        assert_eq!(a.planned[3], Planned { step: 4, id: 5, entry: Entry::Continue { safe_until_s: 0.25 } });
+    /// `parts` as one part, their rebound states renumbered (what one forecast of their queues together
+    /// gives).
+    pub(crate) fn joined(parts: Vec<Batch>) -> Batch {
+        let mut whole = Batch::new(parts.first().map_or(0, |p| p.first_step), 0);
+        for part in parts {
+            assert_eq!(part.first_step, whole.first_step);
+            let offset = whole.moved.len() as u32;
+            whole.planned.extend(part.planned.into_iter().map(|mut p| {
+                if let Entry::Moved { state } = &mut p.entry {
+                    *state += offset;
+                }
+                p
+            }));
+            whole.moved.extend(part.moved);
+        }
+        whole
     }
 
     #[test]

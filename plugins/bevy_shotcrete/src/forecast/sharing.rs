@@ -7,8 +7,10 @@
 //! microseconds; parking and being woken costs about as much on these machines). A helper still on its
 //! chunk after [`TAKE_OVER_AFTER`] has most likely lost its core: the stepping thread forecasts that
 //! chunk as well, and the result stored first is kept.
-//! Whichever thread finishes a batch's last chunk puts the chunks' happenings together in chunk order
-//! and sorts them by step, so a batch is the same bits whoever forecast which chunk (tested).
+//! The stepping thread takes the chunks, in chunk order, into the calendar ([`super::calendar`]), so a
+//! step applies the same happenings in the same order whoever forecast which chunk (tested). (Until the
+//! calendar kept a bucket per step, whichever thread finished the last chunk sorted the batch by step,
+//! and the stepping thread waited for the helper's sort: 11 ms of a 0.18 s `paper.ron` run.)
 //!
 //! This replaced a fixed split of each batch with a share tuned by whether the batch was ready when
 //! due: the helper stood idle from finishing one batch until the next was started, and the stepping
@@ -54,17 +56,15 @@ pub(super) struct SharedBatch {
     /// The next chunk to claim (past the last: none left).
     next: AtomicUsize,
     parts: Mutex<Parts>,
-    /// Set once `Parts::whole` holds the batch.
+    /// Set once every chunk is forecast.
     complete: AtomicBool,
 }
 
 #[derive(Default)]
 struct Parts {
-    /// Each chunk's happenings once forecast, and how many are.
+    /// Each chunk's happenings once forecast (taken out, all of them, by `finish`), and how many are.
     chunks: Vec<Option<Batch>>,
     finished: usize,
-    /// The chunks put together and sorted by step.
-    whole: Option<Batch>,
 }
 
 impl SharedBatch {
@@ -116,45 +116,40 @@ impl SharedBatch {
     fn forecast_chunk(&self, k: usize) {
         let end = ((k + 1) * self.chunk).min(self.queue.len());
         let part = self.scene.forecast(&self.times, self.due, &self.queue[k * self.chunk..end]);
-        let chunks = {
-            let mut parts = lock(&self.parts);
-            if parts.chunks.get(k).is_none_or(Option::is_some) {
-                return;
-            }
-            parts.chunks[k] = Some(part);
-            parts.finished += 1;
-            if parts.finished < parts.chunks.len() {
-                return;
-            }
-            std::mem::take(&mut parts.chunks)
-        };
-        let whole = self.scene.merge(self.due, chunks.into_iter().flatten().collect());
-        lock(&self.parts).whole = Some(whole);
-        self.complete.store(true, Ordering::Release);
+        let mut parts = lock(&self.parts);
+        // Stored first, kept (a chunk taken over is forecast twice; gone once the batch is finished).
+        if parts.chunks.get(k).is_none_or(Option::is_some) {
+            return;
+        }
+        parts.chunks[k] = Some(part);
+        parts.finished += 1;
+        if parts.finished == parts.chunks.len() {
+            self.complete.store(true, Ordering::Release);
+        }
     }
 
-    /// The whole batch, sorted by step, once every chunk is forecast: the chunks left forecast here, then
-    /// a wait for the helper's, spent forecasting chunks of the `later` batches while they have any left.
-    /// `helper_gone` tells whether the helper has stopped; should it have stopped in the middle of a
-    /// chunk (a panic), or be on it for longer than [`TAKE_OVER_AFTER`], that chunk is forecast here.
+    /// The batch's parts, chunk by chunk in queue order, once every chunk is forecast: the chunks left
+    /// forecast here, then a wait for the helper's, spent forecasting chunks of the `later` batches while
+    /// they have any left. `helper_gone` tells whether the helper has stopped; should it have stopped in
+    /// the middle of a chunk (a panic), or be on it for longer than [`TAKE_OVER_AFTER`], that chunk is
+    /// forecast here.
     pub(super) fn finish<'a>(
         &self,
         later: impl Iterator<Item = &'a SharedBatch> + Clone,
         helper_gone: impl Fn() -> bool,
-    ) -> Batch {
+    ) -> Vec<Batch> {
         if self.queue.is_empty() {
-            return Batch::new(self.due, 0);
+            return Vec::new();
         }
         self.work();
         let start = std::time::Instant::now();
         loop {
-            if self.complete.load(Ordering::Acquire)
-                && let Some(whole) = lock(&self.parts).whole.take()
-            {
-                return whole;
+            if self.complete.load(Ordering::Acquire) {
+                let chunks = std::mem::take(&mut lock(&self.parts).chunks);
+                return chunks.into_iter().flatten().collect();
             }
             if helper_gone() {
-                // Every chunk is claimed; any still missing (and not being put together) was dropped.
+                // Every chunk is claimed; any still missing was dropped.
                 if let Some(k) = self.missing_chunk() {
                     self.forecast_chunk(k);
                 }
@@ -177,10 +172,9 @@ impl SharedBatch {
         }
     }
 
-    /// A chunk claimed but not yet stored (while the batch is not being put together).
+    /// A chunk claimed but not yet stored.
     fn missing_chunk(&self) -> Option<usize> {
-        let parts = lock(&self.parts);
-        parts.whole.is_none().then(|| parts.chunks.iter().position(Option::is_none)).flatten()
+        lock(&self.parts).chunks.iter().position(Option::is_none)
     }
 
     /// The queue's memory, for the next queue, if no other thread holds the batch any more.
@@ -271,6 +265,7 @@ impl Drop for Helper {
 mod tests {
     use super::*;
     use crate::forecast::Flyer;
+    use crate::forecast::tests::joined;
     use crate::schedule::{Bounds, SimulationSettings};
     use crate::surface::SurfaceIndex;
     use bevy::math::DVec3;
@@ -305,7 +300,7 @@ mod tests {
 
     fn shared(n: usize, chunk: usize) -> (SharedBatch, Batch) {
         let (scene, times, queue) = scene_and_queue(n);
-        let alone = crate::forecast::sorted_by_step(0, &mut [scene.forecast(&times, 0, &queue)]);
+        let alone = scene.forecast(&times, 0, &queue);
         (SharedBatch::new(scene, times, 0, queue, chunk), alone)
     }
 
@@ -331,7 +326,7 @@ mod tests {
         let stepping = batch.clone();
         std::thread::spawn(move || send.send(stepping.finish(std::iter::empty(), move || helper_gone)));
         let whole = receive.recv_timeout(std::time::Duration::from_secs(10)).expect("the batch is finished");
-        (batch, whole, alone)
+        (batch, joined(whole), alone)
     }
 
     #[test]
@@ -349,7 +344,8 @@ mod tests {
         assert!(whole == alone, "the batch is what one forecast of the whole queue gives");
         // The helper's chunk, finished at last, changes nothing.
         batch.forecast_chunk(0);
-        assert!(lock(&batch.parts).whole.is_none(), "nothing is put together again");
+        let parts = lock(&batch.parts);
+        assert!(parts.chunks.is_empty() && parts.finished == 5, "nothing is stored again");
     }
 
     #[test]
@@ -367,8 +363,8 @@ mod tests {
             (stepping.join().expect("the stepping thread finishes"), claimed)
         });
         assert!(claimed, "the waiting thread took the later batch's chunks");
-        assert!(whole == alone, "the batch is what one forecast of the whole queue gives");
-        let later_whole = later.finish(std::iter::empty(), || false);
+        assert!(joined(whole) == alone, "the batch is what one forecast of the whole queue gives");
+        let later_whole = joined(later.finish(std::iter::empty(), || false));
         assert!(later_whole == later_alone, "the later batch too, forecast by the waiting thread");
     }
 
@@ -381,7 +377,7 @@ mod tests {
             helper.hand_over(batch.clone());
             // Wait for the helper to take every chunk, then finish (nothing left to forecast here).
             assert!(within_seconds(|| batch.next.load(Ordering::Relaxed) >= batch.chunk_count()), "taken");
-            let whole = batch.finish(std::iter::empty(), || helper.gone());
+            let whole = joined(batch.finish(std::iter::empty(), || helper.gone()));
             assert!(whole == alone, "chunks of {chunk}: the same batch");
         }
     }
