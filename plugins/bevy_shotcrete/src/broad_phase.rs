@@ -129,7 +129,8 @@ impl CylinderTree {
     /// Calls `f` with every cylinder whose box overlaps `seg`.
     #[inline]
     pub fn for_each_overlap(&self, seg: &Aabb, mut f: impl FnMut(&CylinderEntry)) {
-        if self.nodes.is_empty() {
+        // Most segments miss the root's box: that is settled before the walk's stack is set up.
+        if self.nodes.first().is_none_or(|root| !root.aabb().overlaps(seg)) {
             return;
         }
         let mut stack = [0u32; 64];

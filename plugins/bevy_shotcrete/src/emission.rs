@@ -339,6 +339,7 @@ impl<'a> EmissionSampler<'a> {
     }
 
     /// Draws a spray direction in the nozzle's local frame (axis -Z).
+    #[inline]
     pub fn direction(&self, rng: &mut impl RngCore) -> DVec3 {
         let (cos_theta, sin_theta) = match self.nozzle.cone {
             ConeDistribution::Uniform => {

@@ -73,6 +73,16 @@ impl Flight {
     /// Position and velocity after `tau` seconds from (`p`, `v`).
     #[inline]
     pub fn advance(&self, p: DVec3, v: DVec3, tau: f64) -> (DVec3, DVec3) {
+        // The parabola, where most flights are worked out, without a call (the other flights' code kept
+        // out of line made the whole too large for the compiler to inline into the segment tests).
+        if let (Integrator::Analytic, Drag::None) = (self.integrator, self.drag) {
+            return ballistic(self.gravity, p, v, tau);
+        }
+        self.advance_otherwise(p, v, tau)
+    }
+
+    #[inline(never)]
+    fn advance_otherwise(&self, p: DVec3, v: DVec3, tau: f64) -> (DVec3, DVec3) {
         match self.integrator {
             Integrator::ExplicitEuler => {
                 let a = self.acceleration(v);
