@@ -31,7 +31,7 @@
 //! step a batch is due, the stepping thread forecasts the chunks the helper has not reached itself and,
 //! while the helper finishes the one it is in the middle of, chunks of later batches (and that chunk too,
 //! should the helper take over 200 µs on it: its core is taken). The chunks go into
-//! the calendar, a bucket for each step ([`calendar`]), in queue order, so each step's happenings are
+//! the calendar, a bucket for each step (`forecast/calendar.rs`), in queue order, so each step's happenings are
 //! applied in queue order whoever forecast what (tested). The chunks' buffers are kept for later chunks rather than freed (allocated on one thread and
 //! freed on the other, they cost a few per cent of a run). Particles shed by cohesion failure, and flights
 //! that run past the calendar's end ([`MAX_HORIZON_STEPS`]), are forecast at the next step.
