@@ -23,18 +23,18 @@
 //! # Batches
 //! A new particle is not forecast at once: it waits in a queue until the last step before which it cannot
 //! reach any surface's box or leave the bounds (per axis, at the fastest velocity component toward it plus
-//! gravity: [`SurfaceIndex::clearance_time`], one bound for a step's new particles). Once a third of that
-//! wait has passed for the first of them, the queue is handed to a helper task on another thread while
-//! the steps go on, and scheduled in the step its first particle may meet something. Several batches
-//! may be in flight at once, so the helper goes on to the next instead of waiting for it; they are
-//! scheduled in the order they started. The helper forecasts a batch in chunks of 64 particles; in the
-//! step a batch is due, the stepping thread forecasts the chunks the helper has not reached itself and,
-//! while the helper finishes the one it is in the middle of, chunks of later batches (and that chunk too,
-//! should the helper take over 200 µs on it: its core is taken). The chunks go into
-//! the calendar, a bucket for each step (`forecast/calendar.rs`), in queue order, so each step's happenings are
-//! applied in queue order whoever forecast what (tested). The chunks' buffers are kept for later chunks rather than freed (allocated on one thread and
-//! freed on the other, they cost a few per cent of a run). Particles shed by cohesion failure, and flights
-//! that run past the calendar's end ([`MAX_HORIZON_STEPS`]), are forecast at the next step.
+//! gravity: [`SurfaceIndex::clearance_time`], one bound for a step's new particles). Once a third of that wait
+//! has passed for the first of them, the queue is handed to a helper task on another thread while the steps go
+//! on, and scheduled in the step its first particle may meet something. Several batches may be in flight at
+//! once, so the helper goes on to the next instead of waiting for it; they are scheduled in the order they
+//! started. The helper forecasts a batch in chunks of 64 particles; in the step a batch is due, the stepping
+//! thread forecasts the chunks the helper has not reached itself and, while the helper finishes the one it is
+//! in the middle of, chunks of later batches (and that chunk too, should the helper take over 200 µs on it:
+//! its core is taken). The chunks go into the calendar, a bucket for each step (`forecast/calendar.rs`), in
+//! queue order, so each step's happenings are applied in queue order whoever forecast what (tested). The
+//! chunks' buffers are kept for later chunks rather than freed (allocated on one thread and freed on the
+//! other, they cost a few per cent of a run). Particles shed by cohesion failure, and flights that run past
+//! the calendar's end ([`MAX_HORIZON_STEPS`]), are forecast at the next step.
 //!
 //! # When it runs
 //! When [`SimulationSettings::forecast`] is set, the integrator is analytic without drag, free-flight
