@@ -207,8 +207,8 @@ impl StepTimes {
     }
 }
 
-/// The forecast's state: the happenings of the coming steps, batch by batch, and the particles not yet
-/// forecast.
+/// The forecast's state: the happenings of the coming steps, step by step, the batches being forecast, and
+/// the particles not yet forecast.
 #[derive(Resource, Debug, Default)]
 pub struct Forecast {
     /// Whether plans hold this step (the scene qualified, see the module docs).
