@@ -855,8 +855,27 @@ pub fn apply_forecast(
     forecast.base_step += 1;
 }
 
+/// `parts` as one part, their rebound states renumbered (what one forecast of their queues together
+/// gives).
 #[cfg(test)]
-pub(super) mod tests {
+fn joined(parts: Vec<Batch>) -> Batch {
+    let mut whole = Batch::new(parts.first().map_or(0, |p| p.first_step), 0);
+    for part in parts {
+        assert_eq!(part.first_step, whole.first_step);
+        let offset = whole.moved.len() as u32;
+        whole.planned.extend(part.planned.into_iter().map(|mut p| {
+            if let Entry::Moved { state } = &mut p.entry {
+                *state += offset;
+            }
+            p
+        }));
+        whole.moved.extend(part.moved);
+    }
+    whole
+}
+
+#[cfg(test)]
+mod tests {
     use super::*;
 
     #[test]
@@ -919,24 +938,6 @@ pub(super) mod tests {
         let many: Vec<Batch> = (0..MAX_SPARE_PARTS + 10).map(|_| Batch::new(0, 1)).collect();
         scene.recycle(many);
         assert_eq!(scene.spare_parts.lock().len(), MAX_SPARE_PARTS);
-    }
-
-    /// `parts` as one part, their rebound states renumbered (what one forecast of their queues together
-    /// gives).
-    pub(crate) fn joined(parts: Vec<Batch>) -> Batch {
-        let mut whole = Batch::new(parts.first().map_or(0, |p| p.first_step), 0);
-        for part in parts {
-            assert_eq!(part.first_step, whole.first_step);
-            let offset = whole.moved.len() as u32;
-            whole.planned.extend(part.planned.into_iter().map(|mut p| {
-                if let Entry::Moved { state } = &mut p.entry {
-                    *state += offset;
-                }
-                p
-            }));
-            whole.moved.extend(part.moved);
-        }
-        whole
     }
 
     #[test]

@@ -265,7 +265,7 @@ impl Drop for Helper {
 mod tests {
     use super::*;
     use crate::forecast::Flyer;
-    use crate::forecast::tests::joined;
+    use crate::forecast::joined;
     use crate::schedule::{Bounds, SimulationSettings};
     use crate::surface::SurfaceIndex;
     use bevy::math::DVec3;
