@@ -20,7 +20,8 @@ use clap::{Parser, Subcommand};
 
 /// mimalloc rather than the system allocator: it backs its memory with transparent huge pages, and the
 /// simulation's random reads over heightfields, particle records and calendars miss the TLB far less
-/// (`paper.ron` 3 % faster, 9 % slower with `MIMALLOC_ALLOW_THP=0`; peak RSS 87 MB against 26 MB).
+/// (`paper.ron` 3 % faster, 9 % slower with `MIMALLOC_ALLOW_THP=0`). The price is resident memory: the
+/// 10-million-particle run peaks at 40-42 MB against 19 MB with the system allocator.
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 

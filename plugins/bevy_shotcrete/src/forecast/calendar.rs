@@ -74,13 +74,9 @@ impl Calendar {
 
     /// Drops every happening (their buffers are kept for the near buckets).
     pub(super) fn clear(&mut self) {
-        for bucket in &mut self.buckets {
-            if bucket.happenings.capacity() > 0 && self.spare.len() < NEAR_STEPS as usize {
-                bucket.clear();
-                self.spare.push(std::mem::take(bucket));
-            } else {
-                *bucket = Bucket::default();
-            }
+        for k in 0..self.buckets.len() {
+            let bucket = std::mem::take(&mut self.buckets[k]);
+            self.recycle(bucket);
         }
     }
 
