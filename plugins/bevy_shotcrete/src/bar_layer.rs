@@ -7,13 +7,18 @@
 //! so a binary search over the bars' sorted positions names the few (usually none) it can meet. A particle
 //! crossing a mesh between its bars costs two such look-ups instead of a walk down the tree.
 //!
-//! Used only where the flight is known to be the exact parabola
+//! The bound is used only where the flight is known to be the exact parabola
 //! ([`Foresight::Parabola`](crate::broad_phase::Foresight::Parabola)); every bar stays in the tree for the
-//! segment tests and the other bounds.
+//! other bounds.
+//!
+//! A layer also answers the segment test's broad phase ([`BarLayer::for_each_overlap`]): its bars' boxes
+//! sorted along the world axis they spread over, the boxes a step's segment overlaps are two binary
+//! searches away, where the tree's walk visits a dozen nodes for a segment crossing a mesh.
 
 use bevy::math::DVec3;
 
 use crate::broad_phase::{CylinderEntry, FreeFlight, first_window};
+use crate::geometry::Aabb;
 
 /// A layer holds at least this many bars; fewer stay in the tree.
 const MIN_BARS: usize = 3;
@@ -128,6 +133,61 @@ pub struct BarLayer {
     inv_spacing: Option<f64>,
     /// The index of the last bar, `positions.len() - 1`, as a float (converted once).
     last_bar: f64,
+    /// The bars' boxes, for the segment test.
+    sweep: BarSweep,
+}
+
+/// A layer's bars sorted by the low end of their boxes along the world axis the boxes spread over most.
+/// A box overlapping a segment's box starts at or below the segment's high end and, no box being longer
+/// than `reach` on that axis, at or above its low end less `reach`: two binary searches name a few bars,
+/// and their boxes are then tested as the tree tests them, so that the same bars pass.
+#[derive(Clone, Debug, PartialEq)]
+struct BarSweep {
+    axis: usize,
+    /// The boxes' low ends along `axis`, ascending, and the bars in that order.
+    lows: Vec<f64>,
+    bars: Vec<CylinderEntry>,
+    /// Twice the longest box along `axis` (a margin for the rounding of the search's low end).
+    reach: f64,
+    /// The box around them all.
+    bounds: Aabb,
+}
+
+impl BarSweep {
+    fn new(bars: &[CylinderEntry]) -> Self {
+        let bounds = bars.iter().fold(Aabb { min: DVec3::INFINITY, max: DVec3::NEG_INFINITY }, |a, e| Aabb {
+            min: a.min.min(e.aabb.min),
+            max: a.max.max(e.aabb.max),
+        });
+        let centre = |e: &CylinderEntry, k: usize| 0.5 * (e.aabb.min[k] + e.aabb.max[k]);
+        let spread = |k: usize| {
+            let (lo, hi) = bars
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), e| (lo.min(centre(e, k)), hi.max(centre(e, k))));
+            hi - lo
+        };
+        let axis = (0..3).max_by(|&a, &b| spread(a).total_cmp(&spread(b))).unwrap_or(0);
+        let mut bars = bars.to_vec();
+        bars.sort_by(|a, b| a.aabb.min[axis].total_cmp(&b.aabb.min[axis]).then(a.surface.cmp(&b.surface)));
+        let longest = bars.iter().map(|e| e.aabb.max[axis] - e.aabb.min[axis]).fold(0.0, f64::max);
+        Self { axis, lows: bars.iter().map(|e| e.aabb.min[axis]).collect(), bars, reach: 2.0 * longest, bounds }
+    }
+
+    #[inline]
+    fn for_each_overlap(&self, seg: &Aabb, mut f: impl FnMut(&CylinderEntry)) {
+        if !self.bounds.overlaps(seg) {
+            return;
+        }
+        let k = self.axis;
+        let (lo, hi) = (seg.min[k] - self.reach, seg.max[k]);
+        let first = self.lows.partition_point(|&x| x < lo);
+        let last = self.lows.partition_point(|&x| x <= hi).max(first);
+        for e in &self.bars[first..last] {
+            if e.aabb.overlaps(seg) {
+                f(e);
+            }
+        }
+    }
 }
 
 impl BarLayer {
@@ -216,11 +276,19 @@ impl BarLayer {
             positions,
             inv_spacing,
             last_bar: (n - 1) as f64,
+            sweep: BarSweep::new(bars),
         })
     }
 
     pub fn bar_count(&self) -> usize {
         self.positions.len()
+    }
+
+    /// Calls `f` with every bar of the layer whose box overlaps `seg` (the bars the tree's
+    /// [`crate::broad_phase::CylinderTree::for_each_overlap`] names, in another order).
+    #[inline]
+    pub fn for_each_overlap(&self, seg: &Aabb, f: impl FnMut(&CylinderEntry)) {
+        self.sweep.for_each_overlap(seg, f);
     }
 
     /// A lower bound on the time before the parabola of `motion` (which must carry a chord margin,
@@ -546,6 +614,62 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn the_layers_name_the_bars_whose_boxes_a_segment_overlaps_as_the_tree_does() {
+        use rand::{Rng, SeedableRng};
+        let square = paper_mesh();
+        let tilted = grid_index(
+            Pose { translation: (0.3, 1.0, 0.0), rotation_deg: (30.0, 20.0, 0.0), look_at: None },
+            (1.2, 1.2),
+            (0.1, 0.12),
+            0.016,
+        );
+        // The square mesh with three loose bars across it, each its own way: they stay in the tree.
+        let mut mixed = paper_mesh();
+        for (k, rotation_deg) in [(0.0, 0.0, 45.0), (30.0, 0.0, 10.0), (90.0, 0.0, 0.0)].into_iter().enumerate() {
+            let pose = Pose { translation: (0.1 * k as f64, 1.0, 0.06), rotation_deg, look_at: None };
+            let surface = SpraySurface {
+                shape: crate::geometry::SurfaceShape::Cylinder { radius_m: 0.01, length_m: 1.0, arc_deg: (0.0, 360.0) },
+                material: MaterialPreset::WetMix.material(),
+                cell_size_m: 0.01,
+            };
+            let global = GlobalTransform::from(pose.transform());
+            mixed.surfaces.push(SurfaceIndex::entry(Entity::from_raw_u32(100 + k as u32).unwrap(), &surface, &global));
+        }
+        mixed.refresh_broad_phase();
+        assert!(!mixed.unlayered_tree.is_empty());
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let centres = [DVec3::new(0.0, 1.0, 0.05), DVec3::new(0.3, 1.0, 0.0), DVec3::new(0.0, 1.0, 0.05)];
+        for (index, centre) in [&square, &tilted, &mixed].into_iter().zip(centres) {
+            assert_eq!(index.bar_layers.len(), 2);
+            let (mut named, mut segments) = (0, 0);
+            for k in 0..20_000 {
+                // Segments of a step or a few around the mesh, some along its plane, some far longer.
+                let length = [0.03, 0.3, 3.0][k % 3];
+                let p0 = centre
+                    + DVec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-0.1..0.1));
+                let d =
+                    DVec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+                let seg = Aabb::of_segment(p0, p0 + d * length);
+                let mut by_tree = Vec::new();
+                index.cylinder_tree.for_each_overlap(&seg, |e| by_tree.push(e.surface));
+                let mut by_layers = Vec::new();
+                index.for_each_cylinder_overlap(&seg, |e| by_layers.push(e.surface));
+                by_tree.sort_unstable();
+                by_layers.sort_unstable();
+                assert_eq!(by_layers, by_tree, "segment box {seg:?}");
+                named += by_tree.len();
+                segments += usize::from(!by_tree.is_empty());
+            }
+            // Most segments near the mesh overlap a bar's box; the long ones overlap many.
+            assert!(segments > 5_000 && named > 3 * segments, "{segments} segments named {named} bars");
+        }
+        // A box of no usable numbers names nothing either way.
+        let broken = Aabb { min: DVec3::NAN, max: DVec3::new(0.0, 1.0, 0.05) };
+        square.cylinder_tree.for_each_overlap(&broken, |e| panic!("the tree named bar {}", e.surface));
+        square.for_each_cylinder_overlap(&broken, |e| panic!("a layer named bar {}", e.surface));
     }
 
     #[test]

@@ -76,7 +76,7 @@ pub fn earliest_hit(index: &SurfaceIndex, p0: DVec3, p1: DVec3) -> Option<(u32, 
         }
     }
     if !index.cylinder_tree.is_empty() {
-        index.cylinder_tree.for_each_overlap(&Aabb::of_segment(p0, p1), |e| {
+        index.for_each_cylinder_overlap(&Aabb::of_segment(p0, p1), |e| {
             if let Some(hit) = index.surfaces[e.surface as usize].shape.intersect(p0, p1) {
                 consider(e.surface, hit);
             }
@@ -101,7 +101,7 @@ pub fn end_point_hit(index: &SurfaceIndex, p0: DVec3, p1: DVec3) -> Option<(u32,
         consider(k);
     }
     if !index.cylinder_tree.is_empty() {
-        index.cylinder_tree.for_each_overlap(&Aabb::of_segment(p0, p1), |e| consider(e.surface));
+        index.for_each_cylinder_overlap(&Aabb::of_segment(p0, p1), |e| consider(e.surface));
     }
     best
 }

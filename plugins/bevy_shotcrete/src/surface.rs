@@ -194,6 +194,21 @@ impl SurfaceIndex {
         !self.overlaps_obstacle(&b) && (self.cylinder_tree.is_empty() || !self.cylinder_tree.any_overlap(&b))
     }
 
+    /// Calls `f` with every cylinder whose box overlaps `seg`: the bars of each layer by its sorted
+    /// boxes ([`BarLayer::for_each_overlap`]), the others by their tree (the cylinders, and the order
+    /// aside, that [`CylinderTree::for_each_overlap`] of them all names).
+    #[inline]
+    pub fn for_each_cylinder_overlap(&self, seg: &Aabb, mut f: impl FnMut(&CylinderEntry)) {
+        // Most segments are nowhere near a cylinder: the box around them all settles that first.
+        if self.cylinder_tree.bounds().is_none_or(|all| !all.overlaps(seg)) {
+            return;
+        }
+        for layer in &self.bar_layers {
+            layer.for_each_overlap(seg, &mut f);
+        }
+        self.unlayered_tree.for_each_overlap(seg, &mut f);
+    }
+
     #[inline]
     fn overlaps_obstacle(&self, b: &Aabb) -> bool {
         self.obstacle_all.is_some_and(|all| all.overlaps(b)) && self.obstacle_reach.iter().any(|r| r.overlaps(b))
