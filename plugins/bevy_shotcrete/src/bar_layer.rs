@@ -17,7 +17,7 @@
 
 use bevy::math::DVec3;
 
-use crate::broad_phase::{CylinderEntry, FreeFlight, first_window};
+use crate::broad_phase::{CylinderEntry, FreeFlight, first_window, greater, lesser};
 use crate::geometry::Aabb;
 
 /// A layer holds at least this many bars; fewer stay in the tree.
@@ -77,7 +77,7 @@ impl Coordinate {
             return (lo <= 0.0 && hi >= 0.0).then_some((t, f64::INFINITY));
         }
         let (t0, t1) = if self.b > 0.0 { (lo / self.b, hi / self.b) } else { (hi / self.b, lo / self.b) };
-        (t <= t1).then_some((t.max(t0), t1))
+        (t <= t1).then_some((greater(t, t0), t1))
     }
 
     /// Bounds on the value over `[t0, t1]` (`t1` finite): the ends, widened by the most a parabola can
@@ -85,7 +85,9 @@ impl Coordinate {
     fn span(&self, t0: f64, t1: f64) -> (f64, f64) {
         let (x0, x1) = (self.at(t0), self.at(t1));
         let bow = 0.125 * self.c.abs() * (t1 - t0) * (t1 - t0);
-        (x0.min(x1) - bow, x0.max(x1) + bow)
+        // A NaN `x0` (from an overflow) makes both ends NaN, which the caller rejects as it rejects
+        // infinite ends; a NaN `x1` leaves the range to `x0`, as `f64::min` and `max` would.
+        (lesser(x0, x1) - bow, greater(x0, x1) + bow)
     }
 }
 
@@ -336,7 +338,7 @@ impl BarLayer {
             // skipped).
             from = t1 + f64::EPSILON * t1 + f64::MIN_POSITIVE;
         }
-        best.min(from)
+        lesser(best, from)
     }
 
     /// The bound given by one window `(t0, t1)` in the slab: `Ok` with the best so far if later windows
@@ -366,15 +368,15 @@ impl BarLayer {
         let (c_lo, c_hi) = c.span(t0, t1);
         if !(s_lo.is_finite() && s_hi.is_finite() && c_lo.is_finite() && c_hi.is_finite()) {
             // Overflow over an enormous window: no answer but the window's start.
-            return Err(best.min(t0));
+            return Err(lesser(best, t0));
         }
         if s_hi >= -h && s_lo <= h {
             let (first, last) = self.bars_between(c_lo - r, c_hi + r);
             if last.saturating_sub(first) > 4 {
-                return Err(best.min(t0));
+                return Err(lesser(best, t0));
             }
             for &x in &self.positions[first..last] {
-                best = best.min(self.bar_entry(d, c, s, x, (r, h), (t0, t1)));
+                best = lesser(best, self.bar_entry(d, c, s, x, (r, h), (t0, t1)));
             }
         }
         Ok(best)

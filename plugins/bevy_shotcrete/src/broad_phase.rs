@@ -239,6 +239,20 @@ impl CylinderTree {
     }
 }
 
+/// `a.min(b)` for an `a` that is not NaN: `b` where it is smaller, else `a` (`b` NaN included, as
+/// `f64::min` has it). One instruction, where `f64::min` takes five to hand back whichever operand is
+/// not NaN; for the free-flight bounds' running minima, none of which is ever NaN.
+#[inline(always)]
+pub(crate) fn lesser(a: f64, b: f64) -> f64 {
+    if b < a { b } else { a }
+}
+
+/// `a.max(b)` for an `a` that is not NaN, as [`lesser`] is `min`.
+#[inline(always)]
+pub(crate) fn greater(a: f64, b: f64) -> f64 {
+    if b > a { b } else { a }
+}
+
 /// Smallest `t >= 0` with `a t^2 / 2 + b t >= d` (`a >= 0`; `b` may be negative): how soon a gap `d` can
 /// close at initial closing speed `b` and closing acceleration at most `a`. Infinite when it never can.
 #[inline]
@@ -345,7 +359,7 @@ impl FreeFlight {
     /// `min(t, gap_time(d, toward, a))`, the time worked out only when it is the smaller.
     #[inline]
     pub fn gap_time_below(&self, d: f64, toward: f64, a: f64, t: f64) -> f64 {
-        if self.can_close_within(d, toward, a, t) { t.min(self.gap_time(d, toward, a)) } else { t }
+        if self.can_close_within(d, toward, a, t) { lesser(t, self.gap_time(d, toward, a)) } else { t }
     }
 
     /// Whether the particle may be inside `b` within time `t` (`box_time(b) <= t`).
@@ -562,6 +576,17 @@ mod tests {
             }],
         };
         tree.time_to_enter(motion, dt, f64::INFINITY, 0.0)
+    }
+
+    #[test]
+    fn lesser_and_greater_are_min_and_max_wherever_the_first_is_a_number() {
+        let values = [f64::NEG_INFINITY, -2.5, -0.0, 0.0, 1e-300, 3.0, f64::INFINITY, f64::NAN];
+        for a in values.into_iter().filter(|a| !a.is_nan()) {
+            for b in values {
+                assert_eq!(lesser(a, b), a.min(b), "lesser({a}, {b})");
+                assert_eq!(greater(a, b), a.max(b), "greater({a}, {b})");
+            }
+        }
     }
 
     #[test]

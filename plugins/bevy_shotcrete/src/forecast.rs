@@ -60,7 +60,7 @@
 use bevy::ecs::prelude::*;
 use bevy::math::{DVec2, DVec3};
 
-use crate::broad_phase::Foresight;
+use crate::broad_phase::{Foresight, lesser};
 use crate::collision::{Contact, ContactLimits, Deposit, PendingDeposits, resolve_step};
 use crate::geometry::Aabb;
 use crate::integrator::{Drag, Flight, Gravity, Integrator, ballistic};
@@ -491,7 +491,8 @@ fn wake_step(times: &[f64], from: usize, safe: f64, dt: f64) -> usize {
     let horizon = times.len() - 1;
     let estimate = (safe - times[from + 1]) / dt;
     let mut k = if estimate.is_finite() && estimate < horizon as f64 {
-        (from + 1 + estimate.max(0.0) as usize).min(horizon)
+        // (A negative estimate casts to 0.)
+        (from + 1 + estimate as usize).min(horizon)
     } else {
         horizon
     };
@@ -520,7 +521,7 @@ pub fn forecast_flight(ctx: &ForecastContext, flyer: Flyer, mut record: impl FnM
     if flyer.fresh {
         // As integration bounds a new particle: from where it leaves the nozzle.
         let reach = index.time_to_reach_from(motion.from(position, velocity), dt, bounds);
-        safe_until_s = birth_s + reach.min(max_age_s);
+        safe_until_s = birth_s + lesser(reach, max_age_s);
     }
     let horizon = times.len() - 1;
     let mut k = 0;
@@ -531,7 +532,7 @@ pub fn forecast_flight(ctx: &ForecastContext, flyer: Flyer, mut record: impl FnM
             k = wake_step(times, k, safe_until_s, dt);
             continue;
         }
-        let since = (t_start - anchor_s).max(0.0);
+        let since = t_start - anchor_s;
         let (p0, v0) = if since > 0.0 { ballistic(g, position, velocity, since) } else { (position, velocity) };
         let (tau, (p1, v1)) = match first_step_time.take() {
             Some(tau) => (tau, flight.advance(position, velocity, tau)),
@@ -570,7 +571,7 @@ pub fn forecast_flight(ctx: &ForecastContext, flyer: Flyer, mut record: impl FnM
         let age = t_end - birth_s;
         if step.adhered.is_none() {
             let reach = index.time_to_reach_from(motion.from(step.position, step.velocity), dt, bounds);
-            safe_until_s = t_end + reach.min(max_age_s - age);
+            safe_until_s = t_end + lesser(reach, max_age_s - age);
         }
         let retired = |fate, non_finite| Happening::Retired { fate, non_finite };
         let end = match step.adhered {

@@ -310,7 +310,9 @@ impl SurfaceIndex {
         } else {
             t = self.cylinder_tree.time_to_enter(&motion, dt, t, dt);
         }
-        (t * (1.0 - 1e-6)).max(0.0)
+        // (Not below zero; never NaN, as `f64::max` has it, in one comparison.)
+        let t = t * (1.0 - 1e-6);
+        if t > 0.0 { t } else { 0.0 }
     }
 
     /// The bounds' faces and the faces of the box of everything `all` square to axis `A`, for
