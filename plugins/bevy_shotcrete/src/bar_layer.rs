@@ -434,6 +434,191 @@ impl BarLayer {
     }
 }
 
+/// Two layers of one mesh whose normals lie along the same world axis, gravity square to it (a mesh
+/// standing upright, as a wall's reinforcement does). A particle crossing the mesh is inside both layers'
+/// slabs over one short window of time, and over that window its position along the other two world axes
+/// spans a short range: where no bar of either layer lies within reach of those ranges, neither layer can
+/// be entered, and one window and two spans settle both layers (each layer alone works out its own window
+/// and spans). Where a bar may be in reach, the layers' own bounds are taken. Only evenly spaced layers
+/// of world axes are paired (a grid's, up to rounding), so that each is read in world coordinates.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BarGrid {
+    /// The two layers, as indices into the list they were paired from.
+    pub layers: [usize; 2],
+    /// The world axis of the normals.
+    normal: usize,
+    /// Both slabs along that axis (each bar's radius and slack out from its plane), before the chord's sag.
+    low: f64,
+    high: f64,
+    /// The two world axes square to the normal.
+    plane_axes: [usize; 2],
+    /// Each layer as the look-up reads it.
+    rows: [GridRow; 2],
+}
+
+/// One layer of a [`BarGrid`] in world coordinates.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct GridRow {
+    /// Which of the grid's `plane_axes` runs across the bars (the other runs along them).
+    across: usize,
+    /// The bars' centre along their axis, and the lowest bar's position across, in world coordinates.
+    centre: f64,
+    first_bar: f64,
+    inv_spacing: f64,
+    last_bar: f64,
+    radius: f64,
+    half_length: f64,
+    slack: f64,
+}
+
+impl GridRow {
+    /// The row of `layer` (with world axes `frame`), if it is evenly spaced.
+    fn of(layer: &BarLayer, frame: WorldFrame, plane_axes: [usize; 2]) -> Option<Self> {
+        let inv_spacing = layer.inv_spacing?;
+        let [_, (across_axis, across_sign), (_, along_sign)] = frame;
+        let n = layer.positions.len();
+        // `sign * x` of the layer read in world coordinates: flipped where the sign is negative (exactly).
+        let first_bar = if across_sign > 0.0 { layer.positions[0] } else { -layer.positions[n - 1] };
+        Some(GridRow {
+            across: usize::from(across_axis == plane_axes[1]),
+            centre: along_sign * layer.centre,
+            first_bar,
+            inv_spacing,
+            last_bar: layer.last_bar,
+            radius: layer.radius,
+            half_length: layer.half_length,
+            slack: layer.slack,
+        })
+    }
+
+    /// Whether any bar lies in `[lo, hi]` across (widened by the slack): where
+    /// [`BarLayer::bars_between`] names any, this says so (from the ideal positions, as that does).
+    #[inline]
+    fn any_bar_between(&self, lo: f64, hi: f64) -> bool {
+        let (a, b) = (
+            (lo - self.slack - self.first_bar) * self.inv_spacing,
+            (hi + self.slack - self.first_bar) * self.inv_spacing,
+        );
+        // An index k with a <= k <= b among 0..=last_bar: the floor of the highest candidate is one.
+        let (a, b) = (greater(a, 0.0), lesser(b, self.last_bar));
+        b >= 0.0 && a <= self.last_bar && a <= b as i64 as f64
+    }
+}
+
+/// A margin for rounding where [`BarGrid`] compares in world coordinates what a layer compares in its own
+/// (`sign * x - offset`): far above the rounding of either, far below anything a bound could notice.
+fn grid_margin(x: f64) -> f64 {
+    1e-9 * (1.0 + x.abs())
+}
+
+/// A layer's three axes as world axes and signs, if they all are.
+type WorldFrame = [(usize, f64); 3];
+
+impl BarGrid {
+    /// Pairs up evenly spaced layers whose axes are all world axes and whose normals lie along the same
+    /// one (each layer with the first later one it pairs with). Layers left over are bounded alone.
+    pub fn pair(layers: &[BarLayer]) -> (Vec<BarGrid>, Vec<usize>) {
+        let world = |l: &BarLayer| -> Option<WorldFrame> {
+            match l.axes {
+                [LayerAxis::World(n, ns), LayerAxis::World(c, cs), LayerAxis::World(a, als)]
+                    if l.inv_spacing.is_some() =>
+                {
+                    Some([(n, ns), (c, cs), (a, als)])
+                }
+                _ => None,
+            }
+        };
+        let frames: Vec<Option<WorldFrame>> = layers.iter().map(world).collect();
+        let mut taken = vec![false; layers.len()];
+        let (mut grids, mut lone) = (Vec::new(), Vec::new());
+        for i in 0..layers.len() {
+            if taken[i] {
+                continue;
+            }
+            taken[i] = true;
+            let Some(fi) = frames[i] else {
+                lone.push(i);
+                continue;
+            };
+            let Some(j) = (i + 1..layers.len()).find(|&j| !taken[j] && frames[j].is_some_and(|fj| fj[0].0 == fi[0].0))
+            else {
+                lone.push(i);
+                continue;
+            };
+            taken[j] = true;
+            let fj = frames[j].expect("paired with a world frame");
+            // Each slab in world coordinates along the normal's axis: `sign * x` within the plane's reach.
+            let slab = |l: &BarLayer, sign: f64| {
+                let (lo, hi) = (l.plane - l.radius - l.slack, l.plane + l.radius + l.slack);
+                if sign > 0.0 { (lo, hi) } else { (-hi, -lo) }
+            };
+            let (a, b) = (slab(&layers[i], fi[0].1), slab(&layers[j], fj[0].1));
+            let normal = fi[0].0;
+            let plane_axes = [(normal + 1) % 3, (normal + 2) % 3];
+            let rows = [GridRow::of(&layers[i], fi, plane_axes), GridRow::of(&layers[j], fj, plane_axes)];
+            let [Some(first), Some(second)] = rows else { unreachable!("only evenly spaced layers have frames") };
+            grids.push(BarGrid {
+                layers: [i, j],
+                normal,
+                low: a.0.min(b.0),
+                high: a.1.max(b.1),
+                plane_axes,
+                rows: [first, second],
+            });
+        }
+        (grids, lone)
+    }
+
+    /// Whether no bar of either layer can be entered before `best` by the parabola of `motion` (finite,
+    /// with a chord margin); `false` where that is not settled here (the layers' own bounds then decide).
+    /// Where it is `true`, each layer's [`BarLayer::time_to_enter_finite`] returns `best`.
+    #[inline]
+    pub(crate) fn misses(&self, motion: &FreeFlight, best: f64) -> bool {
+        let k = self.normal;
+        let (a, b) = (motion.p[k], motion.v[k]);
+        if motion.g[k] != 0.0 || b == 0.0 {
+            return false;
+        }
+        let m = motion.chord_sag_m;
+        let (low, high) = (self.low - m - grid_margin(self.low), self.high + m + grid_margin(self.high));
+        let (t_low, t_high) = ((low - a) / b, (high - a) / b);
+        let (t0, t1) = if b > 0.0 { (t_low, t_high) } else { (t_high, t_low) };
+        if t1 < 0.0 {
+            // The slabs lie behind: no window ahead.
+            return true;
+        }
+        let t0 = greater(t0, 0.0);
+        if t0 >= best {
+            return true;
+        }
+        if !t1.is_finite() {
+            return false;
+        }
+        // Spans of the two world coordinates the layers read across and along their bars, widened for
+        // rounding.
+        let spans = self.plane_axes.map(|axis| {
+            let (lo, hi) = Coordinate { a: motion.p[axis], b: motion.v[axis], c: motion.g[axis] }.span(t0, t1);
+            let margin = grid_margin(greater(lo.abs(), hi.abs()));
+            (lo - margin, hi + margin)
+        });
+        if !spans.iter().all(|(lo, hi)| lo.is_finite() && hi.is_finite()) {
+            return false;
+        }
+        for row in &self.rows {
+            let ((c_lo, c_hi), (s_lo, s_hi)) = (spans[row.across], spans[1 - row.across]);
+            let lm = m + row.slack;
+            let (r, h) = (row.radius + lm, row.half_length + lm);
+            if s_hi - row.centre < -h || s_lo - row.centre > h {
+                continue;
+            }
+            if row.any_bar_between(c_lo - r, c_hi + r) {
+                return false;
+            }
+        }
+        true
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -672,6 +857,69 @@ mod tests {
         let broken = Aabb { min: DVec3::NAN, max: DVec3::new(0.0, 1.0, 0.05) };
         square.cylinder_tree.for_each_overlap(&broken, |e| panic!("the tree named bar {}", e.surface));
         square.for_each_cylinder_overlap(&broken, |e| panic!("a layer named bar {}", e.surface));
+    }
+
+    #[test]
+    fn a_grid_settles_both_layers_only_where_neither_could_lower_the_bound() {
+        let g = DVec3::new(0.0, -9.81, 0.0);
+        // The paper's mesh; the same mesh turned to face the other way (its layers' normals and across
+        // axes flipped); one sparse and thick, with a wall bound to undercut.
+        let facing = |deg: f64| Pose { translation: (0.2, 1.0, 0.05), rotation_deg: (0.0, deg, 0.0), look_at: None };
+        let grids = [
+            paper_mesh(),
+            grid_index(facing(180.0), (1.8, 1.8), (0.15, 0.15), 0.012),
+            grid_index(facing(0.0), (1.2, 1.0), (0.3, 0.25), 0.03),
+        ];
+        for (n, index) in grids.iter().enumerate() {
+            assert_eq!(index.bar_grids.len(), 1, "mesh {n}");
+            assert!(index.lone_layers.is_empty(), "mesh {n}");
+            let grid = &index.bar_grids[0];
+            let (mut settled, mut crossing) = (0, 0);
+            for (p, v) in sprays(6000, DVec3::new(0.1, 1.0, 0.8), DVec3::new(0.1, 1.0, 0.0), 0.5, 5 + n as u64) {
+                let motion = FreeFlight::new(p, v, g, Foresight::Parabola { dt_s: 1e-3 });
+                // Bounds from elsewhere to undercut: none, the wall behind the mesh, and one before it.
+                for best in [f64::INFINITY, (p.z + 0.001) / -v.z, 0.5 * (p.z - 0.1) / -v.z] {
+                    let best = if best > 0.0 { best } else { f64::INFINITY };
+                    if grid.misses(&motion, best) {
+                        settled += 1;
+                        for &k in &grid.layers {
+                            let layer = &index.bar_layers[k];
+                            assert_eq!(
+                                layer.time_to_enter_finite(&motion, best),
+                                best,
+                                "mesh {n}, layer {k}, p {p}, v {v}"
+                            );
+                        }
+                    }
+                    crossing += usize::from(v.z < 0.0 && best == f64::INFINITY);
+                }
+            }
+            // Most particles thread the mesh between its bars: the grid settles them.
+            assert!(settled * 2 > crossing, "mesh {n}: {settled} settled of {crossing} crossing");
+        }
+        // Gravity along the normal (a mesh lying flat), and a tilted mesh: left to the layers.
+        let flat = grid_index(
+            Pose { translation: (0.0, 0.5, 0.0), rotation_deg: (90.0, 0.0, 0.0), look_at: None },
+            (1.0, 1.0),
+            (0.1, 0.1),
+            0.012,
+        );
+        assert_eq!(flat.bar_grids.len(), 1);
+        let motion = FreeFlight::new(
+            DVec3::new(0.03, 1.0, 0.02),
+            DVec3::new(0.0, -5.0, 0.0),
+            g,
+            Foresight::Parabola { dt_s: 1e-3 },
+        );
+        assert!(!flat.bar_grids[0].misses(&motion, f64::INFINITY));
+        let tilted = grid_index(
+            Pose { translation: (0.3, 1.0, 0.0), rotation_deg: (30.0, 20.0, 0.0), look_at: None },
+            (1.2, 1.2),
+            (0.1, 0.12),
+            0.016,
+        );
+        assert!(tilted.bar_grids.is_empty());
+        assert_eq!(tilted.lone_layers, vec![0, 1]);
     }
 
     #[test]

@@ -10,7 +10,7 @@ use bevy::ecs::prelude::*;
 use bevy::math::DVec3;
 use bevy::transform::components::{GlobalTransform, Transform};
 
-use crate::bar_layer::BarLayer;
+use crate::bar_layer::{BarGrid, BarLayer};
 use crate::broad_phase::{CylinderEntry, CylinderTree};
 use crate::geometry::{Aabb, Frame, PlacedShape, SurfaceShape};
 use crate::heightfield::{Heightfield, grid_size};
@@ -110,6 +110,10 @@ pub struct SurfaceIndex {
     /// and a tree of the others.
     pub bar_layers: Vec<BarLayer>,
     pub unlayered_tree: CylinderTree,
+    /// The layers paired into grids ([`BarGrid`]: one look-up for both layers of a mesh crossed between
+    /// its bars), and those bounded alone, as indices into `bar_layers`.
+    pub(crate) bar_grids: Vec<BarGrid>,
+    pub(crate) lone_layers: Vec<usize>,
     /// Boxes the obstacles stay inside ([`crate::obstacle::ObstacleSet::reach`]).
     pub obstacle_reach: Vec<Aabb>,
     /// One box around all of them: the cheap test before the per-box ones, and the free-flight bound.
@@ -301,8 +305,15 @@ impl SurfaceIndex {
         }
         // A bound under one step means a test next step, however small: the search stops there.
         if motion.chord_margin.is_some() {
-            for layer in &self.bar_layers {
-                t = layer.time_to_enter_finite(&motion, t);
+            for grid in &self.bar_grids {
+                if !grid.misses(&motion, t) {
+                    for &k in &grid.layers {
+                        t = self.bar_layers[k].time_to_enter_finite(&motion, t);
+                    }
+                }
+            }
+            for &k in &self.lone_layers {
+                t = self.bar_layers[k].time_to_enter_finite(&motion, t);
             }
             if !self.unlayered_tree.is_empty() {
                 t = self.unlayered_tree.time_to_enter(&motion, dt, t, dt);
@@ -455,6 +466,7 @@ impl SurfaceIndex {
             self.clearance_shells.extend(cylinders.iter().map(|c| (c.aabb, c.origin, c.axis, c.radius)));
         }
         let (layers, rest) = BarLayer::group(cylinders.clone());
+        (self.bar_grids, self.lone_layers) = BarGrid::pair(&layers);
         self.bar_layers = layers;
         self.unlayered_tree = CylinderTree::new(rest);
         self.cylinder_tree = CylinderTree::new(cylinders);
