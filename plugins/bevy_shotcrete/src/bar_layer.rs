@@ -569,15 +569,17 @@ impl BarGrid {
         (grids, lone)
     }
 
-    /// Whether no bar of either layer can be entered before `best` by the parabola of `motion` (finite,
-    /// with a chord margin); `false` where that is not settled here (the layers' own bounds then decide).
-    /// Where it is `true`, each layer's [`BarLayer::time_to_enter_finite`] returns `best`.
+    /// Which of the two layers may be entered before `best` by the parabola of `motion` (finite, with a
+    /// chord margin), as bits (`1 << i` for `layers[i]`): each layer left out would return `best` from its
+    /// own [`BarLayer::time_to_enter_finite`]. Both where that is not settled here (gravity along the
+    /// normal, a flight along the planes, spans that overflow).
     #[inline]
-    pub(crate) fn misses(&self, motion: &FreeFlight, best: f64) -> bool {
+    pub(crate) fn in_reach(&self, motion: &FreeFlight, best: f64) -> u8 {
+        const BOTH: u8 = 0b11;
         let k = self.normal;
         let (a, b) = (motion.p[k], motion.v[k]);
         if motion.g[k] != 0.0 || b == 0.0 {
-            return false;
+            return BOTH;
         }
         let m = motion.chord_sag_m;
         let (low, high) = (self.low - m - grid_margin(self.low), self.high + m + grid_margin(self.high));
@@ -585,14 +587,14 @@ impl BarGrid {
         let (t0, t1) = if b > 0.0 { (t_low, t_high) } else { (t_high, t_low) };
         if t1 < 0.0 {
             // The slabs lie behind: no window ahead.
-            return true;
+            return 0;
         }
         let t0 = greater(t0, 0.0);
         if t0 >= best {
-            return true;
+            return 0;
         }
         if !t1.is_finite() {
-            return false;
+            return BOTH;
         }
         // Spans of the two world coordinates the layers read across and along their bars, widened for
         // rounding.
@@ -602,20 +604,19 @@ impl BarGrid {
             (lo - margin, hi + margin)
         });
         if !spans.iter().all(|(lo, hi)| lo.is_finite() && hi.is_finite()) {
-            return false;
+            return BOTH;
         }
-        for row in &self.rows {
+        let mut reach = 0;
+        for (bit, row) in self.rows.iter().enumerate() {
             let ((c_lo, c_hi), (s_lo, s_hi)) = (spans[row.across], spans[1 - row.across]);
             let lm = m + row.slack;
             let (r, h) = (row.radius + lm, row.half_length + lm);
-            if s_hi - row.centre < -h || s_lo - row.centre > h {
-                continue;
-            }
-            if row.any_bar_between(c_lo - r, c_hi + r) {
-                return false;
+            let along = s_hi - row.centre >= -h && s_lo - row.centre <= h;
+            if along && row.any_bar_between(c_lo - r, c_hi + r) {
+                reach |= 1 << bit;
             }
         }
-        true
+        reach
     }
 }
 
@@ -874,27 +875,34 @@ mod tests {
             assert_eq!(index.bar_grids.len(), 1, "mesh {n}");
             assert!(index.lone_layers.is_empty(), "mesh {n}");
             let grid = &index.bar_grids[0];
-            let (mut settled, mut crossing) = (0, 0);
+            let (mut settled, mut crossing, mut one) = (0, 0, 0);
             for (p, v) in sprays(6000, DVec3::new(0.1, 1.0, 0.8), DVec3::new(0.1, 1.0, 0.0), 0.5, 5 + n as u64) {
                 let motion = FreeFlight::new(p, v, g, Foresight::Parabola { dt_s: 1e-3 });
                 // Bounds from elsewhere to undercut: none, the wall behind the mesh, and one before it.
                 for best in [f64::INFINITY, (p.z + 0.001) / -v.z, 0.5 * (p.z - 0.1) / -v.z] {
                     let best = if best > 0.0 { best } else { f64::INFINITY };
-                    if grid.misses(&motion, best) {
-                        settled += 1;
-                        for &k in &grid.layers {
+                    let reach = grid.in_reach(&motion, best);
+                    for (bit, &k) in grid.layers.iter().enumerate() {
+                        if reach & (1 << bit) == 0 {
                             let layer = &index.bar_layers[k];
-                            assert_eq!(
-                                layer.time_to_enter_finite(&motion, best),
-                                best,
-                                "mesh {n}, layer {k}, p {p}, v {v}"
-                            );
+                            let bound = layer.time_to_enter_finite(&motion, best);
+                            assert_eq!(bound, best, "mesh {n}, layer {k}, p {p}, v {v}");
                         }
                     }
-                    crossing += usize::from(v.z < 0.0 && best == f64::INFINITY);
+                    if v.z < 0.0 && best == f64::INFINITY {
+                        crossing += 1;
+                        settled += usize::from(reach == 0);
+                        one += usize::from(reach.count_ones() == 1);
+                    }
                 }
             }
-            // Most particles thread the mesh between its bars: the grid settles them.
+            // Most particles thread the mesh between its bars: the grid settles them; of the others most
+            // come near a bar of one layer only, and only that layer is asked.
+            assert!(
+                one * 2 > crossing - settled,
+                "mesh {n}: {one} near one layer of {} not settled",
+                crossing - settled
+            );
             assert!(settled * 2 > crossing, "mesh {n}: {settled} settled of {crossing} crossing");
         }
         // Gravity along the normal (a mesh lying flat), and a tilted mesh: left to the layers.
@@ -911,7 +919,7 @@ mod tests {
             g,
             Foresight::Parabola { dt_s: 1e-3 },
         );
-        assert!(!flat.bar_grids[0].misses(&motion, f64::INFINITY));
+        assert_eq!(flat.bar_grids[0].in_reach(&motion, f64::INFINITY), 0b11);
         let tilted = grid_index(
             Pose { translation: (0.3, 1.0, 0.0), rotation_deg: (30.0, 20.0, 0.0), look_at: None },
             (1.2, 1.2),

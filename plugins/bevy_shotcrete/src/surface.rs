@@ -306,8 +306,9 @@ impl SurfaceIndex {
         // A bound under one step means a test next step, however small: the search stops there.
         if motion.chord_margin.is_some() {
             for grid in &self.bar_grids {
-                if !grid.misses(&motion, t) {
-                    for &k in &grid.layers {
+                let reach = grid.in_reach(&motion, t);
+                for (bit, &k) in grid.layers.iter().enumerate() {
+                    if reach & (1 << bit) != 0 {
                         t = self.bar_layers[k].time_to_enter_finite(&motion, t);
                     }
                 }
