@@ -598,6 +598,22 @@ pub fn forecast_flight(ctx: &ForecastContext, flyer: Flyer, mut record: impl FnM
     record(horizon - 1, Happening::Continue { safe_until_s });
 }
 
+/// Forecasts each of `queue` into `out` (see [`ForecastScene::forecast`]). Out of line, with the index
+/// as an argument of its own: the compiler may then take it that nothing the loop writes changes the
+/// index, and keeps what it reads of it across the steps instead of loading it again in every step.
+#[inline(never)]
+fn fly_all(index: &SurfaceIndex, ctx: &ForecastContext, from: u64, queue: &[Queued], out: &mut Batch) {
+    let ctx = ForecastContext { index, ..*ctx };
+    for q in queue {
+        let mut flyer = q.flyer;
+        if q.emitted_in != Some(from) {
+            flyer.first_step_time_s = None;
+        }
+        let id = q.id;
+        forecast_flight(&ctx, flyer, |k, happening| out.record(k, id, happening));
+    }
+}
+
 /// What a batch's forecast reads, owned, so that it can run on another thread while the steps go on.
 #[derive(Clone, Debug)]
 struct ForecastScene {
@@ -646,14 +662,7 @@ impl ForecastScene {
         let ctx =
             ForecastContext::new(self.flight, &self.index, self.limits, self.bounds, self.max_age_s, self.dt_s, times);
         let mut out = self.part(from, queue.len() * 2);
-        for q in queue {
-            let mut flyer = q.flyer;
-            if q.emitted_in != Some(from) {
-                flyer.first_step_time_s = None;
-            }
-            let id = q.id;
-            forecast_flight(&ctx, flyer, |k, happening| out.record(k, id, happening));
-        }
+        fly_all(&self.index, &ctx, from, queue, &mut out);
         out
     }
 
