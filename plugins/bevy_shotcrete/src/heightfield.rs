@@ -196,8 +196,9 @@ impl Heightfield {
                 let x = uv.x / self.du - 0.5;
                 let y = uv.y / self.dv - 0.5;
                 let (x0, y0) = (floor(x), floor(y));
-                let clamp_i = |k: f64| (k.max(0.0) as usize).min(self.nu - 1);
-                let clamp_j = |k: f64| (k.max(0.0) as usize).min(self.nv - 1);
+                // (The cast takes anything below zero to zero, as `cell_of`'s does.)
+                let clamp_i = |k: f64| (k as usize).min(self.nu - 1);
+                let clamp_j = |k: f64| (k as usize).min(self.nv - 1);
                 Placement {
                     nearest: cj * self.nu + ci,
                     cells: (clamp_i(x0), clamp_j(y0), clamp_i(x0 + 1.0), clamp_j(y0 + 1.0)),
