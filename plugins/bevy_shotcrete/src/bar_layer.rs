@@ -598,11 +598,13 @@ impl BarGrid {
         }
         // Spans of the two world coordinates the layers read across and along their bars, widened for
         // rounding.
-        let spans = self.plane_axes.map(|axis| {
+        let span = |axis: usize| {
             let (lo, hi) = Coordinate { a: motion.p[axis], b: motion.v[axis], c: motion.g[axis] }.span(t0, t1);
             let margin = grid_margin(greater(lo.abs(), hi.abs()));
             (lo - margin, hi + margin)
-        });
+        };
+        // (Two calls rather than the array's `map`, which the compiler left out of line.)
+        let spans = [span(self.plane_axes[0]), span(self.plane_axes[1])];
         if !spans.iter().all(|(lo, hi)| lo.is_finite() && hi.is_finite()) {
             return BOTH;
         }

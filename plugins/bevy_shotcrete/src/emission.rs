@@ -338,8 +338,9 @@ impl<'a> EmissionSampler<'a> {
         Self { nozzle, half, one_minus_cos_half: 1.0 - half.cos(), radius: 0.5 * nozzle.aperture_diameter_m }
     }
 
-    /// Draws a spray direction in the nozzle's local frame (axis -Z).
-    #[inline]
+    /// Draws a spray direction in the nozzle's local frame (axis -Z). Always inline: out of line (as the
+    /// compiler left it with `#[inline]` alone in some builds) the random state goes through memory.
+    #[inline(always)]
     pub fn direction(&self, rng: &mut impl RngCore) -> DVec3 {
         let (cos_theta, sin_theta) = match self.nozzle.cone {
             ConeDistribution::Uniform => {
