@@ -228,6 +228,10 @@ pub struct Forecast {
     queue: Vec<Queued>,
     queue_due: u64,
     queue_since: u64,
+    /// A queue's memory handed back by a joined batch that no other thread holds any more, for the next
+    /// queue: writing into memory the other core had last read, freshly allocated, stalled the queueing
+    /// (measured); a fresh queue grew by copying (now it is given room at once, `plan_flights`).
+    spare_queue: Vec<Queued>,
     /// Particles to forecast at the next step, on their own.
     urgent: Vec<Queued>,
     /// Scratch: the held identities of the particles taken out of the pool's arrays this step, and of
@@ -346,6 +350,12 @@ impl Forecast {
             let helper = &self.helper;
             let later = self.pending.iter().map(|b| &**b);
             self.schedule(batch.finish(later, || helper.gone()));
+            if let Some(mut queue) = batch.into_queue() {
+                queue.clear();
+                if queue.capacity() > self.spare_queue.capacity() {
+                    self.spare_queue = queue;
+                }
+            }
         }
     }
 }
@@ -616,17 +626,7 @@ struct ForecastScene {
     /// Buffers of parts whose happenings are in the calendar, for the parts to come (shared by
     /// the clones of a scene: the threads forecasting its batches).
     spare_parts: std::sync::Arc<SpareParts>,
-    /// Queues' and step times' buffers of batches dropped (by whichever thread held them last), for the
-    /// batches to come.
-    spare_batches: std::sync::Arc<SpareBatchBuffers>,
 }
-
-/// A dropped batch's buffers: its queue's and its step times'.
-#[derive(Debug, Default)]
-struct SpareBatchBuffers(std::sync::Mutex<(Vec<Vec<Queued>>, Vec<Vec<f64>>)>);
-
-/// The most queues and step times kept (one for each batch in flight, and one more).
-const MAX_SPARE_BATCHES: usize = MAX_PENDING + 1;
 
 /// Parts' buffers kept for reuse. Each chunk's part was allocated on one thread and freed, once applied,
 /// often on the other, and its moved states' vectors grew from nothing in every chunk: 3.7 % of the
@@ -653,7 +653,6 @@ impl ForecastScene {
             max_age_s: settings.max_lifetime_s,
             dt_s: settings.dt_s,
             spare_parts: Default::default(),
-            spare_batches: Default::default(),
         }
     }
 
@@ -678,25 +677,6 @@ impl ForecastScene {
                 part
             }
             None => Batch::new(first_step, capacity),
-        }
-    }
-
-    /// An empty queue and step times for a batch: kept buffers if there are any.
-    fn batch_buffers(&self) -> (Vec<Queued>, Vec<f64>) {
-        let mut spare = sharing::lock(&self.spare_batches.0);
-        (spare.0.pop().unwrap_or_default(), spare.1.pop().unwrap_or_default())
-    }
-
-    /// Keeps a dropped batch's queue and step times for the batches to come.
-    fn keep_batch_buffers(&self, mut queue: Vec<Queued>, mut times: Vec<f64>) {
-        let mut spare = sharing::lock(&self.spare_batches.0);
-        if spare.0.len() < MAX_SPARE_BATCHES && queue.capacity() > 0 {
-            queue.clear();
-            spare.0.push(queue);
-        }
-        if spare.1.len() < MAX_SPARE_BATCHES && times.capacity() > 0 {
-            times.clear();
-            spare.1.push(times);
         }
     }
 
@@ -807,11 +787,7 @@ pub fn plan_flights(
     {
         let due = forecast.queue_due;
         let scene = forecast.scene.clone().expect("a scene while forecasting");
-        // The queue and step times go in buffers of batches dropped before (on either thread), whose
-        // memory is in use already: fresh memory is zeroed by the kernel as it is first touched, and a
-        // queue grown by doubling copies every entry again and again.
-        let (next_queue, mut times) = scene.batch_buffers();
-        times.extend_from_slice(&forecast.times.window()[(due - now) as usize..]);
+        let times = forecast.times.window()[(due - now) as usize..].to_vec();
         let batch = std::mem::take(&mut queue);
         let launched = batch.len();
         forecast.count(launched);
@@ -826,9 +802,10 @@ pub fn plan_flights(
         }
         forecast.pending.push_back(batch);
         forecast.queue_due = u64::MAX;
-        queue = next_queue;
-        // Room for a queue like this one at once (a queue grown by doubling copied every entry again and
-        // again: 4 % of all the instructions of `paper.ron` on two threads, measured).
+        queue = std::mem::take(&mut forecast.spare_queue);
+        // Room for a queue like this one at once: the memory of a batch still held by the helper does not
+        // come back, and a queue grown by doubling copied every entry again and again (4 % of all the
+        // instructions of `paper.ron` on two threads, measured).
         queue.reserve(launched + launched / 4);
     }
     forecast.queue = queue;
@@ -928,39 +905,6 @@ mod tests {
             times.advance(dt);
             clock += dt;
         }
-    }
-
-    #[test]
-    fn a_dropped_batch_leaves_its_queue_and_step_times_to_the_next_batches() {
-        let scene =
-            ForecastScene::new(&SimulationSettings::default(), DVec3::new(0.0, -9.81, 0.0), &SurfaceIndex::default());
-        let (queue, times) = scene.batch_buffers();
-        assert_eq!((queue.capacity(), times.capacity()), (0, 0), "nothing kept yet");
-        let flyer = Flyer {
-            position: DVec3::ZERO,
-            velocity: DVec3::X,
-            anchor_s: 0.0,
-            rng: 1,
-            birth_s: 0.0,
-            safe_until_s: 0.0,
-            first_step_time_s: None,
-            fresh: false,
-        };
-        let queue = vec![Queued { id: 3, flyer, emitted_in: None }; 500];
-        // Held by two threads; the last to let go hands the buffers back, emptied.
-        let batch = std::sync::Arc::new(sharing::SharedBatch::new(scene.clone(), vec![0.0; 300], 0, queue, 64));
-        let other = batch.clone();
-        drop(batch);
-        assert_eq!(scene.batch_buffers().0.capacity(), 0, "still held");
-        drop(other);
-        let (queue, times) = scene.batch_buffers();
-        assert!(queue.is_empty() && queue.capacity() >= 500, "queue of {} kept", queue.capacity());
-        assert!(times.is_empty() && times.capacity() >= 300, "times of {} kept", times.capacity());
-        // No more are kept than one for each batch in flight and one more.
-        for _ in 0..MAX_SPARE_BATCHES + 3 {
-            scene.keep_batch_buffers(Vec::with_capacity(10), Vec::with_capacity(10));
-        }
-        assert_eq!(sharing::lock(&scene.spare_batches.0).0.len(), MAX_SPARE_BATCHES);
     }
 
     #[test]

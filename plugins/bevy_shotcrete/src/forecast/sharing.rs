@@ -176,12 +176,10 @@ impl SharedBatch {
     fn missing_chunk(&self) -> Option<usize> {
         lock(&self.parts).chunks.iter().position(Option::is_none)
     }
-}
 
-/// Whichever thread drops a batch last hands its queue's and step times' buffers to the scene's spares.
-impl Drop for SharedBatch {
-    fn drop(&mut self) {
-        self.scene.keep_batch_buffers(std::mem::take(&mut self.queue), std::mem::take(&mut self.times));
+    /// The queue's memory, for the next queue, if no other thread holds the batch any more.
+    pub(super) fn into_queue(self: Arc<Self>) -> Option<Vec<Queued>> {
+        Arc::try_unwrap(self).ok().map(|batch| batch.queue)
     }
 }
 
