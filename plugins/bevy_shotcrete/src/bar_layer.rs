@@ -17,7 +17,7 @@
 
 use bevy::math::DVec3;
 
-use crate::broad_phase::{CylinderEntry, FreeFlight, first_window, greater, lesser};
+use crate::broad_phase::{CylinderEntry, FreeFlight, first_window, greater, lesser, union};
 use crate::geometry::Aabb;
 
 /// A layer holds at least this many bars; fewer stay in the tree.
@@ -157,10 +157,7 @@ struct BarSweep {
 
 impl BarSweep {
     fn new(bars: &[CylinderEntry]) -> Self {
-        let bounds = bars.iter().fold(Aabb { min: DVec3::INFINITY, max: DVec3::NEG_INFINITY }, |a, e| Aabb {
-            min: a.min.min(e.aabb.min),
-            max: a.max.max(e.aabb.max),
-        });
+        let bounds = union(bars.iter().map(|e| e.aabb));
         let centre = |e: &CylinderEntry, k: usize| 0.5 * (e.aabb.min[k] + e.aabb.max[k]);
         let spread = |k: usize| {
             let (lo, hi) = bars
@@ -555,8 +552,13 @@ impl BarGrid {
             let (a, b) = (slab(&layers[i], fi[0].1), slab(&layers[j], fj[0].1));
             let normal = fi[0].0;
             let plane_axes = [(normal + 1) % 3, (normal + 2) % 3];
-            let rows = [GridRow::of(&layers[i], fi, plane_axes), GridRow::of(&layers[j], fj, plane_axes)];
-            let [Some(first), Some(second)] = rows else { unreachable!("only evenly spaced layers have frames") };
+            // (Both are evenly spaced, so both have rows.)
+            let (Some(first), Some(second)) =
+                (GridRow::of(&layers[i], fi, plane_axes), GridRow::of(&layers[j], fj, plane_axes))
+            else {
+                lone.extend([i, j]);
+                continue;
+            };
             grids.push(BarGrid {
                 layers: [i, j],
                 normal,

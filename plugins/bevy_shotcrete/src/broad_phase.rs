@@ -51,7 +51,8 @@ pub struct CylinderTree {
 
 const LEAF_SIZE: usize = 2;
 
-fn union(boxes: impl Iterator<Item = Aabb>) -> Aabb {
+/// The box around `boxes` (an empty box, inside out, for none).
+pub(crate) fn union(boxes: impl Iterator<Item = Aabb>) -> Aabb {
     boxes.fold(Aabb { min: DVec3::INFINITY, max: DVec3::NEG_INFINITY }, |a, b| Aabb {
         min: a.min.min(b.min),
         max: a.max.max(b.max),

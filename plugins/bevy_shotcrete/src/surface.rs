@@ -235,7 +235,8 @@ impl SurfaceIndex {
     ///   surfaces while early retirement is on (leaving it is when a particle may become unreachable);
     /// - each cylinder: the later of entering its box and covering the distance to its wall at full speed
     ///   ([`crate::broad_phase::CylinderTree::time_to_enter`]); with the exact parabola, bars in layers
-    ///   (a rebar grid's two) by the layer's look-up instead ([`BarLayer::time_to_enter`]);
+    ///   (a rebar grid's two) by the layer's look-up instead ([`BarLayer::time_to_enter`]), and an upright
+    ///   mesh's two layers first by one look-up for both ([`BarGrid`]);
     /// - obstacles: entering the box around them all, or near it (within 0.5 m and with at most 64 boxes)
     ///   the soonest of entering each box.
     ///
