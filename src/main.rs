@@ -10,6 +10,7 @@
 
 #[cfg(feature = "editor")]
 mod editor;
+mod heap;
 mod runner;
 mod sweep;
 

@@ -112,10 +112,12 @@ pub fn build_app(scene: &Scene, scene_path: &Path, quiet: bool) -> Result<bevy::
     Ok(app)
 }
 
-/// Simulates the scene to its duration; returns the app and the wall time of the steps.
+/// Simulates the scene to its duration; returns the app and the wall time of the steps (after the heap is
+/// warmed up for them, [`crate::heap`]).
 fn simulate(mut app: bevy::app::App, scene: &Scene, progress: Option<&ProgressBar>) -> (bevy::app::App, f64) {
     let total = scene.simulation.step_count();
     let chunk = 50;
+    crate::heap::warm_up(crate::heap::warm_up_bytes(scene));
     let start = Instant::now();
     let mut done = 0;
     while done < total && !INTERRUPTED.load(Ordering::SeqCst) {
