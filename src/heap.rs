@@ -65,8 +65,9 @@ mod tests {
 
     /// After the warm-up, the steps' allocations take memory already resident: writing 20 MiB in vectors
     /// of 64 KiB to 4 MiB (the sizes of a run's records, queues and heightfields) faults four pages at
-    /// most; with no warm-up it faults ten 2 MiB pages or thousands of small ones. (It fails if the
-    /// blocks freed went back to the system, as one block of the whole size does.) The sizes are checked
+    /// most; with no warm-up it faulted 22 (2 MiB pages; with 4 KiB pages it would be thousands), and 12
+    /// with the blocks left unwritten or warmed as one block of the whole size, which goes back to the
+    /// system when freed. The sizes are checked
     /// in the same test: the heap is the process's, and a test ending on another thread meanwhile lets
     /// mimalloc purge what was freed (seen: 6 runs in 30 faulted all 12 pages).
     #[test]
