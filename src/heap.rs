@@ -10,7 +10,8 @@
 //!
 //! [`warm_up`] writes to blocks of heap and frees them before the clock starts. mimalloc keeps freed
 //! blocks of this size in its arena, still resident, for its purge delay (1 s by default), and hands them
-//! out again to the steps' allocations, so these fault no more (0-3 faults left in `paper.ron`'s steps).
+//! out again to the steps' allocations, so most of these fault no more (`paper.ron`'s steps: 1-7 faults,
+//! median 3, in 10 runs, against 12-16 without).
 //! Memory the steps do not take is returned to the system after that delay, or sooner when a thread
 //! ends (none does during a run: the task pools' threads last as long as the app). With another
 //! allocator the warm-up may be returned at once and do nothing; it never changes a result.
@@ -28,6 +29,11 @@ pub fn warm_up_bytes(scene: &Scene) -> usize {
     let rate: f64 = scene.nozzles.iter().map(|n| n.nozzle.rate_per_s).filter(|r| r.is_finite() && *r > 0.0).sum();
     let estimate = (24 << 20) as f64 + 64.0 * rate;
     (estimate as usize).min(128 << 20)
+}
+
+/// Warms up the heap for `scene`'s steps ([`warm_up_bytes`], [`warm_up`]).
+pub fn warm_up_for(scene: &Scene) {
+    warm_up(warm_up_bytes(scene));
 }
 
 /// Writes to `bytes` of heap in [`BLOCK_BYTES`] blocks, then frees them (see the module docs).

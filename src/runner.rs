@@ -117,7 +117,7 @@ pub fn build_app(scene: &Scene, scene_path: &Path, quiet: bool) -> Result<bevy::
 fn simulate(mut app: bevy::app::App, scene: &Scene, progress: Option<&ProgressBar>) -> (bevy::app::App, f64) {
     let total = scene.simulation.step_count();
     let chunk = 50;
-    crate::heap::warm_up(crate::heap::warm_up_bytes(scene));
+    crate::heap::warm_up_for(scene);
     let start = Instant::now();
     let mut done = 0;
     while done < total && !INTERRUPTED.load(Ordering::SeqCst) {
