@@ -11,6 +11,7 @@
 #[cfg(feature = "editor")]
 mod editor;
 mod heap;
+mod machine;
 mod runner;
 mod sweep;
 
@@ -66,7 +67,8 @@ enum Command {
         #[arg(long, short)]
         quiet: bool,
     },
-    /// Time a scene's simulation: prints the real-time factor of each repeat and the median.
+    /// Time a scene's simulation: prints the real-time factor of each repeat, beside a reference workload
+    /// that tells how fast the machine ran, and the median.
     Bench {
         #[arg(default_value = DEFAULT_SCENE)]
         scene: PathBuf,

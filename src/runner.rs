@@ -193,25 +193,70 @@ fn say(line: std::fmt::Arguments) {
     let _ = writeln!(std::io::stdout().lock(), "{line}");
 }
 
+/// Times `repeat` runs of a scene, each beside the machine's reference workload ([`crate::machine`]):
+/// prints each run's real-time factor and the reference's time around it, then the median and how the
+/// figures split between the machine at its usual speed and slowed.
 pub fn bench(scene_path: &Path, repeat: u32, overrides: &Overrides) -> Result<(), RunError> {
     let scene = load(scene_path, overrides)?;
-    let mut factors = Vec::new();
+    let mut drift = crate::machine::Drift::default();
+    let mut before = crate::machine::reference_ms();
     for k in 0..repeat.max(1) {
         let app = build_app(&scene, scene_path, k > 0)?;
         let (mut app, wall) = simulate(app, &scene, None);
         let report = RunReport::from_world(app.world_mut(), &scene_path.display().to_string(), wall);
+        drop(app);
+        let after = crate::machine::reference_ms();
+        let reference = 0.5 * (before + after);
+        before = after;
         say(format_args!(
-            "run {}: {:.3} s simulated in {:.3} s: {:.1}x real time, {} particles ({:.0} particles/s of wall time)",
+            "run {}: {:.3} s simulated in {:.3} s: {:.1}x real time, {} particles ({:.0} particles/s of wall time); \
+             machine reference {:.1} ms",
             k + 1,
             report.sim_time_s,
             wall,
             report.realtime_factor,
             report.emitted.particles,
-            report.emitted.particles as f64 / wall
+            report.emitted.particles as f64 / wall,
+            reference,
         ));
-        factors.push(report.realtime_factor);
+        drift.push(report.realtime_factor, reference);
     }
-    factors.sort_by(f64::total_cmp);
-    say(format_args!("median real-time factor: {:.1}x ({})", factors[factors.len() / 2], scene_path.display()));
+    let factors: Vec<f64> = drift.runs.iter().map(|&(f, _)| f).collect();
+    let median = |v: &[f64]| crate::machine::median(v).unwrap_or(f64::NAN);
+    say(format_args!("median real-time factor: {:.1}x ({})", median(&factors), scene_path.display()));
+    say(format_args!("{}", drift_summary(&drift)));
     Ok(())
+}
+
+/// The lines of a benchmark's summary on the machine's speed ([`bench`]).
+fn drift_summary(drift: &crate::machine::Drift) -> String {
+    use crate::machine::{USUAL_SPEED_SLACK, median};
+    let references = drift.runs.iter().map(|&(_, r)| r);
+    let slowest = references.fold(f64::NEG_INFINITY, f64::max);
+    let mut out = format!("machine reference: quickest {:.1} ms, slowest {:.1} ms", drift.quickest_ms(), slowest);
+    if let Some(r) = drift.correlation() {
+        out += &format!(" (correlation with the real-time factors {r:.2})");
+    }
+    let (usual, slow) = drift.split();
+    let part = |name: &str, v: &[f64]| match median(v) {
+        Some(m) => format!(
+            "{name}: {} run{}, median {m:.1}x, lowest {:.1}x",
+            v.len(),
+            if v.len() == 1 { "" } else { "s" },
+            v.iter().copied().fold(f64::INFINITY, f64::min)
+        ),
+        None => format!("{name}: no runs"),
+    };
+    out += &format!(
+        "\n{}; {}",
+        part(
+            &format!(
+                "machine at its usual speed (reference within {:.0} % of the quickest)",
+                USUAL_SPEED_SLACK * 100.0
+            ),
+            &usual
+        ),
+        part("slowed", &slow)
+    );
+    out
 }
