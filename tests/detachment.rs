@@ -197,3 +197,25 @@ fn a_wall_turned_into_a_ceiling_by_gravity_lets_its_layer_fall() {
     steps(app.world_mut(), 30);
     assert!(app.world().resource::<MassLedger>().detachment_events > 0, "overhead, the layer falls");
 }
+
+#[test]
+fn a_criterion_that_shrinks_is_checked_over_the_whole_layer_not_only_where_it_changed() {
+    // As above, but the spraying stops and everything lands before gravity turns: from then on nothing
+    // is deposited and nothing is cut, so no cell is marked for the scans. Only a scan of the whole layer,
+    // as a criterion that shrank calls for, finds that it now fails.
+    let mut scene = scene("overspray.ron");
+    let c = Cohesion { h_max_wall_m: 1.0, h_max_overhead_m: 0.002, hardening_per_s: 0.0 };
+    scene.materials.insert("wet_mix".into(), wet_mix_with(Some(c), None));
+    scene.nozzles[0].nozzle.active_s = Some((0.0, 0.4));
+    let mut app = bevy_shotcrete::scene::headless_app(&scene);
+    steps(app.world_mut(), 1000);
+    let world = app.world_mut();
+    assert_eq!(world.resource::<ParticlePool>().len(), 0, "everything has landed");
+    let thickest =
+        world.query::<&Heightfield>().iter(world).flat_map(|h| h.thickness.iter().copied()).fold(0.0, f64::max);
+    assert!(thickest > 0.004, "a layer of {thickest} m: too thin to tell overhead from wall");
+    assert_eq!(world.resource::<MassLedger>().detachment_events, 0, "a wall holds it");
+    world.resource_mut::<Gravity>().0 = bevy::math::DVec3::new(0.0, 0.0, 9.81);
+    steps(app.world_mut(), 30);
+    assert!(app.world().resource::<MassLedger>().detachment_events > 0, "overhead, the layer falls");
+}

@@ -24,16 +24,18 @@
 //! failure the paper describes.
 //!
 //! # Cost
-//! Deposition records which tiles of 16 x 16 cells changed since the last scan
-//! ([`Heightfield::dirty_tiles`]); a scan, every `detachment_interval_s` of simulated time, looks for seeds
-//! only within one cell of those tiles, and not at all in a tile whose highest cell stands no more than
-//! h_max above the lowest of its neighbours (two vectorised passes instead of the per-cell test).
+//! A scan, every `detachment_interval_s` of simulated time, looks for seeds only among the cells marked
+//! since the last one ([`Heightfield::is_marked`]): the cells deposits raised, and the cells of each cut
+//! and their neighbours. Only those can have come to stand above a neighbour ([`SeedFill::rows_to_scan`]
+//! says why), so the scan finds every failure a scan of the whole grid would, in the same order
+//! (tested over many scans with their cuts), at a cost that follows the deposits rather than the area
+//! they are scattered over.
 
 use bevy::ecs::prelude::*;
 use bevy::math::{DVec2, DVec3};
 
 use crate::geometry::{CONTACT_OFFSET, PlacedShape};
-use crate::heightfield::{DIRTY_TILE, Heightfield};
+use crate::heightfield::Heightfield;
 use crate::integrator::Gravity;
 use crate::ledger::MassLedger;
 use crate::material::Cohesion;
@@ -69,8 +71,6 @@ pub struct SeedFill {
     marks: Vec<u32>,
     generation: u32,
     stack: Vec<usize>,
-    /// Tiles of the dirty box to look in (scratch of [`SeedFill::rows_to_scan`]).
-    tiles: Vec<bool>,
     rows: Vec<(usize, usize, usize)>,
     /// h_max per column as last worked out, and what it was worked out from (the index's revision,
     /// which changes whenever a surface moves, the side the layer is on, gravity and the criterion).
@@ -80,85 +80,66 @@ pub struct SeedFill {
 
 impl SeedFill {
     /// The row pieces (`(j, i0, i1)`, row-major, for [`SeedFill::find_in_rows`]) a scan of `hf` must look
-    /// for seeds in: the cells within one cell of a tile changed since the last scan (a cell can only have
-    /// started to seed if it or a neighbour changed), less the tiles where no cell can seed because the
-    /// highest of those cells stands no more than the lowest criterion of their columns (`h_max_col`)
-    /// above the lowest of their neighbours, and within the rest only the cells that stand more than
-    /// their column's `h_max_col` above a 4-neighbour. Those two tests hold only while h_max cannot
-    /// shrink (`h_max_only_grows`, no negative hardening); without it, every cell near a changed tile.
+    /// for seeds in. With `everywhere`, the whole grid. Otherwise the cells marked since the last scan
+    /// ([`Heightfield::is_marked`]) that stand more than their column's `h_max_col` above one of their
+    /// 4-neighbours. That is every cell that can seed, as long as no cell's criterion has shrunk since the
+    /// last scan (it is at least `h_max_col`, and grows with hardening):
+    /// - a cell seeds when it stands more than its criterion above a neighbour;
+    /// - a scan leaves no seed behind (each is cut down to its region's level, which no neighbour lies
+    ///   below, or left marked when its mass cannot be re-emitted);
+    /// - a cell can only come to stand above a neighbour by rising (a deposit, which marks it) or by the
+    ///   neighbour being cut down (a cut marks its cells' neighbours).
+    ///
     /// Empty when nothing need be scanned.
     pub fn rows_to_scan(
         &mut self,
         hf: &Heightfield,
         h_max_col: &[f64],
-        h_max_only_grows: bool,
+        everywhere: bool,
     ) -> Vec<(usize, usize, usize)> {
         let mut rows = std::mem::take(&mut self.rows);
         rows.clear();
-        let Some((i0, j0, i1, j1)) = hf.dirty else { return rows };
-        let (nu, nv, h, t) = (hf.nu, hf.nv, &hf.thickness, DIRTY_TILE);
-        let (ti0, tj0, ti1, tj1) = (i0 / t, j0 / t, i1.min(nu - 1) / t, j1.min(nv - 1) / t);
-        let width = ti1 - ti0 + 1;
-        self.tiles.clear();
-        self.tiles.resize(width * (tj1 - tj0 + 1), false);
-        // A tile grown by `g` cells, clamped to the grid: `(i0, i1, j0, j1)`.
-        let grown = |ti: usize, tj: usize, g: usize| {
-            (
-                (ti * t).saturating_sub(g),
-                ((ti + 1) * t - 1 + g).min(nu - 1),
-                (tj * t).saturating_sub(g),
-                ((tj + 1) * t - 1 + g).min(nv - 1),
-            )
-        };
-        let fold = |(a0, a1, b0, b1): (usize, usize, usize, usize), init: f64, f: fn(&[f64], f64) -> f64| {
-            (b0..=b1).fold(init, |acc, j| f(&h[j * nu + a0..=j * nu + a1], acc))
-        };
-        let mut any = false;
-        for tj in tj0..=tj1 {
-            for ti in ti0..=ti1 {
-                if !hf.tile_is_dirty(ti, tj) {
-                    continue;
-                }
-                let look = grown(ti, tj, 1);
-                if h_max_only_grows {
-                    let limit = h_max_col[look.0..=look.1].iter().copied().fold(f64::INFINITY, f64::min);
-                    let peak = fold(look, f64::NEG_INFINITY, highest);
-                    let floor = fold(grown(ti, tj, 2), f64::INFINITY, lowest);
-                    if peak - floor <= limit {
-                        continue;
-                    }
-                }
-                self.tiles[(tj - tj0) * width + ti - ti0] = true;
-                any = true;
-            }
-        }
-        if !any {
+        let (nu, nv, h, stride) = (hf.nu, hf.nv, &hf.thickness[..], hf.marked_stride());
+        // (A box set by hand, without its marks, is looked at whole.)
+        if everywhere || (hf.dirty.is_some() && hf.marked_cells.len() != stride * nv) {
+            rows.extend((0..nv).map(|j| (j, 0, nu - 1)));
             return rows;
         }
-        for j in (tj0 * t).saturating_sub(1)..=((tj1 + 1) * t).min(nv - 1) {
-            // The tile rows whose tiles, grown by one, hold row j.
-            let (r0, r1) = ((j.saturating_sub(1) / t).max(tj0), ((j + 1) / t).min(tj1));
-            if r0 > r1 {
-                continue;
+        let Some((i0, j0, i1, j1)) = hf.dirty else { return rows };
+        for j in j0..=j1.min(nv - 1) {
+            let row = &h[j * nu..(j + 1) * nu];
+            let up = (j > 0).then(|| &h[(j - 1) * nu..j * nu]);
+            let down = (j + 1 < nv).then(|| &h[(j + 1) * nu..(j + 2) * nu]);
+            let stands_above = |i: usize| {
+                let (x, limit) = (row[i], h_max_col[i]);
+                (i > 0 && x - row[i - 1] > limit)
+                    || (i + 1 < nu && x - row[i + 1] > limit)
+                    || up.is_some_and(|u| x - u[i] > limit)
+                    || down.is_some_and(|d| x - d[i] > limit)
+            };
+            let mut run: Option<(usize, usize)> = None;
+            let words = &hf.marked_cells[j * stride..(j + 1) * stride];
+            for (w, &word) in words.iter().enumerate().take(i1 / 64 + 1).skip(i0 / 64) {
+                let mut bits = word;
+                while bits != 0 {
+                    let i = w * 64 + bits.trailing_zeros() as usize;
+                    bits &= bits - 1;
+                    if i >= nu || !stands_above(i) {
+                        continue;
+                    }
+                    run = match run {
+                        Some((a, b)) if b + 1 == i => Some((a, i)),
+                        other => {
+                            if let Some((a, b)) = other {
+                                rows.push((j, a, b));
+                            }
+                            Some((i, i))
+                        }
+                    };
+                }
             }
-            let active = |ti: usize| (r0..=r1).any(|r| self.tiles[(r - tj0) * width + ti - ti0]);
-            let mut ti = ti0;
-            while ti <= ti1 {
-                if !active(ti) {
-                    ti += 1;
-                    continue;
-                }
-                let first = ti;
-                while ti < ti1 && active(ti + 1) {
-                    ti += 1;
-                }
-                let (a, b) = (grown(first, 0, 1).0, grown(ti, 0, 1).1);
-                if h_max_only_grows {
-                    push_seed_candidates(&mut rows, hf, h_max_col, j, a, b);
-                } else {
-                    rows.push((j, a, b));
-                }
-                ti += 1;
+            if let Some((a, b)) = run {
+                rows.push((j, a, b));
             }
         }
         rows
@@ -267,108 +248,6 @@ impl SeedFill {
     }
 }
 
-/// The highest of `cells` and `init` (NaNs passed over, as `f64::max` does), four lanes at a time: the
-/// lanes' comparisons are independent, and the maximum of a set does not depend on the order it is taken
-/// in (but for the sign of a zero, which no difference of it with another number shows).
-fn highest(cells: &[f64], init: f64) -> f64 {
-    extreme(cells, init, |x, best| x > best)
-}
-
-/// The lowest of `cells` and `init`, as [`highest`].
-fn lowest(cells: &[f64], init: f64) -> f64 {
-    extreme(cells, init, |x, best| x < best)
-}
-
-#[inline(always)]
-fn extreme(cells: &[f64], init: f64, better: impl Fn(f64, f64) -> bool) -> f64 {
-    let mut lanes = [init; 4];
-    let mut chunks = cells.chunks_exact(4);
-    for chunk in &mut chunks {
-        for k in 0..4 {
-            if better(chunk[k], lanes[k]) {
-                lanes[k] = chunk[k];
-            }
-        }
-    }
-    for &x in chunks.remainder() {
-        if better(x, lanes[0]) {
-            lanes[0] = x;
-        }
-    }
-    lanes.into_iter().fold(init, |best, x| if better(x, best) { x } else { best })
-}
-
-/// Pushes onto `rows` the cells of `i0..=i1` in row `j` of `hf` that stand more than their column's
-/// `h_max_col` above one of their 4-neighbours, as pieces of neighbouring cells (in order). A cell that
-/// does not, cannot seed while its criterion is at least `h_max_col` ([`SeedFill::find_in_rows`]'s test,
-/// `h - min(neighbours) > h_max`, holds exactly when `h - n > h_max` holds for some neighbour `n`: the
-/// rounded difference only grows as `n` falls, and a NaN fails both). Rows away from the grid's edges are
-/// looked at eight cells at a time, comparisons only, so that most of them are passed over in a few
-/// vector instructions.
-fn push_seed_candidates(
-    rows: &mut Vec<(usize, usize, usize)>,
-    hf: &Heightfield,
-    h_max_col: &[f64],
-    j: usize,
-    i0: usize,
-    i1: usize,
-) {
-    const BLOCK: usize = 8;
-    let (nu, nv, h) = (hf.nu, hf.nv, &hf.thickness[..]);
-    let i1 = i1.min(nu - 1);
-    let row = &h[j * nu..(j + 1) * nu];
-    let up = (j > 0).then(|| &h[(j - 1) * nu..j * nu]);
-    let down = (j + 1 < nv).then(|| &h[(j + 1) * nu..(j + 2) * nu]);
-    let stands_above = |i: usize| {
-        let (x, limit) = (row[i], h_max_col[i]);
-        (i > 0 && x - row[i - 1] > limit)
-            || (i + 1 < nu && x - row[i + 1] > limit)
-            || up.is_some_and(|u| x - u[i] > limit)
-            || down.is_some_and(|d| x - d[i] > limit)
-    };
-    // Whether any cell of the block starting at `i` (inside the grid's edges, with both rows) stands out.
-    let block_stands_above = |i: usize, u: &[f64], d: &[f64]| {
-        let r: &[f64; BLOCK + 2] = row[i - 1..i + BLOCK + 1].try_into().expect("block within the row");
-        let u: &[f64; BLOCK] = u[i..i + BLOCK].try_into().expect("block within the row");
-        let d: &[f64; BLOCK] = d[i..i + BLOCK].try_into().expect("block within the row");
-        let l: &[f64; BLOCK] = h_max_col[i..i + BLOCK].try_into().expect("block within the row");
-        let mut any = false;
-        for k in 0..BLOCK {
-            let x = r[k + 1];
-            any |= (x - r[k] > l[k]) | (x - r[k + 2] > l[k]) | (x - u[k] > l[k]) | (x - d[k] > l[k]);
-        }
-        any
-    };
-    let mut run: Option<(usize, usize)> = None;
-    let mut i = i0;
-    while i <= i1 {
-        if let (Some(u), Some(d)) = (up, down)
-            && i > 0
-            && i + BLOCK < nu
-            && i + BLOCK - 1 <= i1
-            && !block_stands_above(i, u, d)
-        {
-            i += BLOCK;
-            continue;
-        }
-        if stands_above(i) {
-            run = match run {
-                Some((a, b)) if b + 1 == i => Some((a, i)),
-                other => {
-                    if let Some((a, b)) = other {
-                        rows.push((j, a, b));
-                    }
-                    Some((i, i))
-                }
-            };
-        }
-        i += 1;
-    }
-    if let Some((a, b)) = run {
-        rows.push((j, a, b));
-    }
-}
-
 /// The angle in degrees between the layer's outward normal and the direction of gravity.
 fn angle_to_gravity(normal: DVec3, gravity: DVec3) -> f64 {
     let g = gravity.normalize_or_zero();
@@ -402,16 +281,16 @@ pub fn detach_layers(
             continue;
         };
         hf.track_deposit_time = cohesion.hardening_per_s > 0.0;
-        if hf.dirty.is_none() {
-            continue;
-        }
         let (nu, nv) = (hf.nu, hf.nv);
         let side = if tally.layer_on_front() { 1.0 } else { -1.0 };
         // h_max per column: constant on a plane, by angle on a cylinder; worked out again only when what
-        // it depends on changed.
+        // it depends on changed. Where it shrank (the surface turned, gravity changed), cells nothing
+        // marked may now seed: that scan looks at the whole grid, as it does every time under negative
+        // hardening (a criterion that shrinks as the layer ages; scenes do not allow it).
         let key = Some((index.revision, side > 0.0, gravity.0, cohesion));
+        let mut everywhere = cohesion.hardening_per_s < 0.0;
         if fill.h_max_key != key || fill.h_max_col.len() != nu {
-            fill.h_max_col = match &indexed.shape {
+            let h_max_col: Vec<f64> = match &indexed.shape {
                 PlacedShape::Rectangle { frame, .. } => {
                     vec![cohesion.h_max(angle_to_gravity(frame.z * side, gravity.0)); nu]
                 }
@@ -422,10 +301,18 @@ pub fn detach_layers(
                     })
                     .collect(),
             };
+            #[allow(clippy::neg_cmp_op_on_partial_ord)]
+            let shrank =
+                fill.h_max_col.len() == nu && h_max_col.iter().zip(&fill.h_max_col).any(|(new, old)| !(new >= old));
+            everywhere |= shrank;
+            fill.h_max_col = h_max_col;
             fill.h_max_key = key;
         }
+        if hf.dirty.is_none() && !everywhere {
+            continue;
+        }
         let h_max_col = std::mem::take(&mut fill.h_max_col);
-        let rows = fill.rows_to_scan(&hf, &h_max_col, cohesion.hardening_per_s >= 0.0);
+        let rows = fill.rows_to_scan(&hf, &h_max_col, everywhere);
         hf.clear_dirty();
         if rows.is_empty() {
             (fill.rows, fill.h_max_col) = (rows, h_max_col);
@@ -451,7 +338,8 @@ pub fn detach_layers(
                 .iter()
                 .fold((nu, nv, 0, 0), |(a, b, c, d), &x| (a.min(x % nu), b.min(x / nu), c.max(x % nu), d.max(x / nu)));
             if pool.free() < groups {
-                // No room to re-emit the mass: leave the layer as it is and look again next scan.
+                // No room to re-emit the mass: leave the layer as it is and look again next scan (its seed
+                // marked again).
                 hf.mark_dirty(fi0, fj0, fi1, fj1);
                 continue;
             }
@@ -485,7 +373,8 @@ pub fn detach_layers(
                 mass_total += mass;
                 ledger.fallout_particles += 1;
             }
-            hf.mark_dirty(fi0.saturating_sub(1), fj0.saturating_sub(1), (fi1 + 1).min(nu - 1), (fj1 + 1).min(nv - 1));
+            // The cut cells and their neighbours, which may now stand above them.
+            hf.mark_dirty(fi0, fj0, fi1, fj1);
             tally.detachment_events += 1;
             tally.detached_mass_kg += mass_total;
             tally.deposited_mass_kg -= mass_total;
@@ -611,56 +500,83 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_scan_of_the_changed_tiles_finds_what_a_scan_of_the_whole_changed_box_finds() {
-        use crate::heightfield::Splat;
-        let mut next = uniform(11u64);
-        for round in 0..40 {
-            // A 100 x 70 layer with gentle waves (no seeds), then lumps deposited here and there.
-            let mut hf = Heightfield::new(DVec2::new(1.0, 0.7), 0.01);
-            for (c, h) in hf.thickness.iter_mut().enumerate() {
-                *h = 0.02 + 0.002 * ((c % 100) as f64 / 7.0).sin() * ((c / 100) as f64 / 5.0).cos();
+    /// Cuts each failure out of `hf` and marks it, as [`detach_layers`] does.
+    fn cut(hf: &mut Heightfield, failures: &[Failure]) {
+        let nu = hf.nu;
+        for f in failures {
+            for (&x, &r) in f.cells.iter().zip(&f.removed) {
+                hf.thickness[x] -= r;
             }
-            let lumps = 1 + round % 6;
-            for _ in 0..lumps {
-                let uv = DVec2::new(next(), next() * 0.7);
-                let size = 1e-6 * (0.5 + 2.0 * next());
-                for _ in 0..20 {
-                    let jitter = DVec2::new(next() - 0.5, next() - 0.5) * 0.03;
-                    hf.deposit(uv + jitter, size, Splat::Bilinear, 0.0);
-                }
-            }
-            let h_max_col = vec![0.004 + 0.004 * next(); hf.nu];
-            let (i0, j0, i1, j1) = hf.dirty.expect("deposits mark cells");
-            let whole = (i0.saturating_sub(1), j0.saturating_sub(1), (i1 + 1).min(hf.nu - 1), (j1 + 1).min(hf.nv - 1));
-            let limit = |c: usize| h_max_col[c % hf.nu];
-            let expected = SeedFill::default().find(&hf.thickness, hf.nu, hf.nv, whole, limit);
-            let mut fill = SeedFill::default();
-            let rows = fill.rows_to_scan(&hf, &h_max_col, true);
-            let found = fill.find_in_rows(&hf.thickness, hf.nu, hf.nv, rows.iter().copied(), |c, _| limit(c));
-            assert_eq!(found, expected, "round {round}");
-            let cells: usize = rows.iter().map(|&(_, a, b)| b - a + 1).sum();
-            assert!(cells < hf.nu * hf.nv, "round {round}: the scan is narrower than the grid");
-            if round == 0 {
-                assert!(!expected.is_empty(), "the test has failures to find");
-            }
+            let (i0, j0, i1, j1) = f.cells.iter().fold((nu, hf.nv, 0, 0), |(a, b, c, d), &x| {
+                (a.min(x % nu), b.min(x / nu), c.max(x % nu), d.max(x / nu))
+            });
+            hf.mark_dirty(i0, j0, i1, j1);
         }
     }
 
     #[test]
-    fn of_the_cells_near_changed_tiles_only_those_standing_above_a_neighbour_are_scanned() {
+    fn scan_after_scan_the_marked_cells_hold_every_failure_a_scan_of_the_whole_grid_finds() {
+        use crate::heightfield::Splat;
+        let mut next = uniform(11u64);
+        let (mut failures, mut spread, mut looked_at, mut scans) = (0, 0, 0, 0);
+        for round in 0..8 {
+            // A 100 x 70 layer with gentle waves (no seeds, set without marks), then scans: lumps deposited
+            // here and there before most of them, nothing before every fourth (failures there can only
+            // come from cuts exposing their neighbours), each scan's failures cut out.
+            let mut hf = Heightfield::new(DVec2::new(1.0, 0.7), 0.01);
+            for (c, h) in hf.thickness.iter_mut().enumerate() {
+                *h = 0.02 + 0.002 * ((c % 100) as f64 / 7.0).sin() * ((c / 100) as f64 / 5.0).cos();
+            }
+            let h_max_col: Vec<f64> = (0..hf.nu).map(|i| 0.004 + 0.002 * (i as f64 / 9.0).sin().abs()).collect();
+            let limit = |c: usize| h_max_col[c % 100];
+            let mut fill = SeedFill::default();
+            for scan in 0..24 {
+                if scan % 4 != 3 {
+                    for _ in 0..1 + (round + scan) % 4 {
+                        let uv = DVec2::new(next(), next() * 0.7);
+                        let size = 1e-6 * (0.5 + 3.0 * next());
+                        for _ in 0..12 {
+                            let jitter = DVec2::new(next() - 0.5, next() - 0.5) * 0.03;
+                            hf.deposit(uv + jitter, size, Splat::Bilinear, 0.0);
+                        }
+                    }
+                }
+                let expected = SeedFill::default().find(&hf.thickness, hf.nu, hf.nv, all(hf.nu, hf.nv), limit);
+                let rows = fill.rows_to_scan(&hf, &h_max_col, false);
+                let found = fill.find_in_rows(&hf.thickness, hf.nu, hf.nv, rows.iter().copied(), |c, _| limit(c));
+                assert_eq!(found, expected, "round {round}, scan {scan}");
+                looked_at += rows.iter().map(|&(_, a, b)| b - a + 1).sum::<usize>();
+                scans += 1;
+                failures += found.len();
+                if scan % 4 == 3 {
+                    spread += found.len();
+                }
+                hf.clear_dirty();
+                cut(&mut hf, &found);
+            }
+        }
+        assert!(failures > 50, "the test has failures to find: {failures}");
+        assert!(spread > 5, "and failures that spread from earlier cuts alone: {spread}");
+        assert!(looked_at < scans * 100 * 70 / 50, "the scans look at few cells: {looked_at} over {scans} scans");
+    }
+
+    #[test]
+    fn of_the_marked_cells_only_those_standing_above_a_neighbour_are_scanned() {
         use crate::heightfield::Splat;
         let mut next = uniform(5u64);
         let mut kept_total = 0;
         for round in 0..30 {
-            // 61 x 43 cells (rows not a multiple of the vector block), lumps anywhere, edges included.
-            let mut hf = Heightfield::new(DVec2::new(0.61, 0.43), 0.01);
+            // 161 x 43 cells (rows not a multiple of a word), lumps anywhere, edges included.
+            let mut hf = Heightfield::new(DVec2::new(1.61, 0.43), 0.01);
             for _ in 0..1 + round % 5 {
-                let uv = DVec2::new(next() * 0.61, next() * 0.43);
+                let uv = DVec2::new(next() * 1.61, next() * 0.43);
                 for _ in 0..30 {
                     let jitter = DVec2::new(next() - 0.5, next() - 0.5) * 0.04;
                     hf.deposit(uv + jitter, 1e-6 * next(), Splat::Bilinear, 0.0);
                 }
+            }
+            if round % 3 == 0 {
+                hf.mark_dirty(150, 0, 170, 2);
             }
             // Criteria by column, some never failing.
             let h_max_col: Vec<f64> =
@@ -681,19 +597,31 @@ mod tests {
             let cells_of = |rows: &[(usize, usize, usize)]| -> Vec<usize> {
                 rows.iter().flat_map(|&(j, a, b)| (a..=b).map(move |i| j * nu + i)).collect()
             };
-            let near = cells_of(&SeedFill::default().rows_to_scan(&hf, &h_max_col, false));
-            let rows = SeedFill::default().rows_to_scan(&hf, &h_max_col, true);
+            let rows = SeedFill::default().rows_to_scan(&hf, &h_max_col, false);
             let kept = cells_of(&rows);
-            let expected: Vec<usize> = near.iter().copied().filter(|&c| stands_above(c)).collect();
+            let marked = (0..nu * nv).filter(|&c| hf.is_marked(c % nu, c / nu)).count();
+            let expected: Vec<usize> =
+                (0..nu * nv).filter(|&c| hf.is_marked(c % nu, c / nu) && stands_above(c)).collect();
             assert_eq!(kept, expected, "round {round}");
             // Pieces in row-major order, apart from one another.
             for w in rows.windows(2) {
                 assert!(w[0].0 < w[1].0 || (w[0].0 == w[1].0 && w[0].2 + 1 < w[1].1), "round {round}: {w:?}");
             }
             kept_total += kept.len();
-            assert!(kept.len() < near.len(), "round {round}: most cells near the lumps stand above none");
+            assert!(kept.len() < marked, "round {round}: most marked cells stand above none");
+            // Everywhere is every cell.
+            assert_eq!(
+                cells_of(&SeedFill::default().rows_to_scan(&hf, &h_max_col, true)),
+                (0..nu * nv).collect::<Vec<_>>()
+            );
         }
         assert!(kept_total > 0, "the test has cells that stand above a neighbour");
+        // Nothing marked, nothing to scan; a box set by hand without its marks is scanned whole.
+        let mut hf = Heightfield::new(DVec2::new(0.2, 0.1), 0.01);
+        let h_max_col = vec![0.001; hf.nu];
+        assert!(SeedFill::default().rows_to_scan(&hf, &h_max_col, false).is_empty());
+        hf.dirty = Some((0, 0, 3, 3));
+        assert_eq!(SeedFill::default().rows_to_scan(&hf, &h_max_col, false).len(), hf.nv);
     }
 
     #[test]

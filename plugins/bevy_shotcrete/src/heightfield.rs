@@ -19,9 +19,6 @@ use bevy::ecs::prelude::*;
 use bevy::math::DVec2;
 use serde::{Deserialize, Serialize};
 
-/// Cells a side of the tiles in which changes since the last cohesion scan are tracked.
-pub const DIRTY_TILE: usize = 16;
-
 /// How an adhered particle's volume is spread over heightfield cells.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum Splat {
@@ -67,13 +64,14 @@ pub struct Heightfield {
     pub thickness: Vec<f64>,
     /// Adhered particles per cell.
     pub hits: Vec<u32>,
-    /// The box of the cells changed since the last cohesion scan: `(i0, j0, i1, j1)` inclusive, `None`
-    /// when none.
+    /// The box of the cells marked since the last cohesion scan ([`Heightfield::is_marked`]):
+    /// `(i0, j0, i1, j1)` inclusive, `None` when none.
     pub dirty: Option<(usize, usize, usize, usize)>,
-    /// Which tiles of [`DIRTY_TILE`] x [`DIRTY_TILE`] cells hold a cell changed since the last cohesion
-    /// scan (one bit per tile, row-major; sized on first use). Rebound scatters deposits over the whole
-    /// surface, so the box soon covers most of it while the tiles stay few.
-    pub dirty_tiles: Vec<u64>,
+    /// The cells a cohesion scan must look at, one bit each (see [`Heightfield::is_marked`]): each row
+    /// of cells starts a new word, so that a row's bits are found without dividing by the row's length.
+    /// Sized on first use. Rebound scatters deposits over the whole surface, so the box soon covers most
+    /// of it while the marked cells stay few.
+    pub marked_cells: Vec<u64>,
     /// Simulation time of each cell's last deposit, kept only when `track_deposit_time` is set (for
     /// the setting accelerator); otherwise empty.
     pub deposit_time: Vec<f32>,
@@ -98,63 +96,91 @@ impl Heightfield {
             thickness: vec![0.0; nu * nv],
             hits: vec![0; nu * nv],
             dirty: None,
-            dirty_tiles: Vec::new(),
+            marked_cells: Vec::new(),
             deposit_time: Vec::new(),
             track_deposit_time: false,
         }
     }
 
-    /// Marks the cells `i0..=i1` x `j0..=j1` (clamped to the grid) as changed since the last cohesion scan.
-    #[inline]
+    /// Marks the cells `i0..=i1` x `j0..=j1` (clamped to the grid) as changed since the last cohesion
+    /// scan, either way: they and their 4-neighbours are marked for the scan to look at (a cell cut down
+    /// may leave a neighbour standing above it).
     pub fn mark_dirty(&mut self, i0: usize, j0: usize, i1: usize, j1: usize) {
         let (last_i, last_j) = (self.nu - 1, self.nv - 1);
-        self.mark_all_dirty(std::iter::once((i0.min(last_i), j0.min(last_j), i1.min(last_i), j1.min(last_j))));
+        let (i0, j0) = (i0.min(last_i).saturating_sub(1), j0.min(last_j).saturating_sub(1));
+        let (i1, j1) = ((i1 + 1).min(last_i), (j1 + 1).min(last_j));
+        self.mark_all(std::iter::once((i0, j0, i1, j1)));
     }
 
-    /// [`Heightfield::mark_dirty`] for each of `cells` (`(i0, j0, i1, j1)`, within the grid).
-    fn mark_all_dirty(&mut self, cells: impl Iterator<Item = (usize, usize, usize, usize)> + Clone) {
-        let Some(first) = cells.clone().next() else { return };
-        let (tiles_u, tiles_v) = self.dirty_tile_grid();
-        let words = (tiles_u * tiles_v).div_ceil(64);
-        if self.dirty_tiles.len() != words {
-            self.dirty_tiles = vec![0; words];
+    /// Marks every cell of each box `(i0, j0, i1, j1)` (within the grid) for the next cohesion scan.
+    #[inline]
+    fn mark_all(&mut self, boxes: impl Iterator<Item = (usize, usize, usize, usize)> + Clone) {
+        let Some(first) = boxes.clone().next() else { return };
+        let stride = self.marked_stride();
+        if self.marked_cells.len() != stride * self.nv {
+            self.marked_cells = vec![0; stride * self.nv];
         }
         let mut dirty = self.dirty.unwrap_or(first);
-        for (i0, j0, i1, j1) in cells {
+        for (i0, j0, i1, j1) in boxes {
             dirty = (dirty.0.min(i0), dirty.1.min(j0), dirty.2.max(i1), dirty.3.max(j1));
-            let (ti0, tj0) = (i0 / DIRTY_TILE, j0 / DIRTY_TILE);
-            if ti0 == i1 / DIRTY_TILE && tj0 == j1 / DIRTY_TILE {
-                // Most deposits touch cells of one tile.
-                let t = tj0 * tiles_u + ti0;
-                self.dirty_tiles[t / 64] |= 1 << (t % 64);
-                continue;
-            }
-            for tj in j0 / DIRTY_TILE..=j1 / DIRTY_TILE {
-                for ti in i0 / DIRTY_TILE..=i1 / DIRTY_TILE {
-                    let t = tj * tiles_u + ti;
-                    self.dirty_tiles[t / 64] |= 1 << (t % 64);
+            for j in j0..=j1 {
+                let row = &mut self.marked_cells[j * stride..(j + 1) * stride];
+                for i in i0..=i1 {
+                    row[i / 64] |= 1 << (i % 64);
                 }
             }
         }
         self.dirty = Some(dirty);
     }
 
-    /// Tiles along u and v ([`DIRTY_TILE`] cells a side; the last of a row or column may be short).
-    pub fn dirty_tile_grid(&self) -> (usize, usize) {
-        (self.nu.div_ceil(DIRTY_TILE), self.nv.div_ceil(DIRTY_TILE))
+    /// [`Heightfield::mark_all`] for the boxes of splats: at most two cells a side (`i1 <= i0 + 1`,
+    /// `j1 <= j0 + 1`), their four corners marked in straight-line code.
+    #[inline]
+    fn mark_splats(&mut self, boxes: impl Iterator<Item = (usize, usize, usize, usize)> + Clone) {
+        let Some(first) = boxes.clone().next() else { return };
+        let stride = self.marked_stride();
+        if self.marked_cells.len() != stride * self.nv {
+            self.marked_cells = vec![0; stride * self.nv];
+        }
+        let marks = &mut self.marked_cells[..];
+        let mut dirty = self.dirty.unwrap_or(first);
+        for (i0, j0, i1, j1) in boxes {
+            debug_assert!(i1 <= i0 + 1 && j1 <= j0 + 1, "a splat's box");
+            dirty = (dirty.0.min(i0), dirty.1.min(j0), dirty.2.max(i1), dirty.3.max(j1));
+            let (r0, r1) = (j0 * stride, j1 * stride);
+            let (w0, w1, b0, b1) = (i0 / 64, i1 / 64, 1u64 << (i0 % 64), 1u64 << (i1 % 64));
+            marks[r0 + w0] |= b0;
+            marks[r0 + w1] |= b1;
+            marks[r1 + w0] |= b0;
+            marks[r1 + w1] |= b1;
+        }
+        self.dirty = Some(dirty);
     }
 
-    /// Whether tile `(ti, tj)` holds a cell changed since the last cohesion scan.
+    /// Words of [`Heightfield::marked_cells`] per row of cells.
     #[inline]
-    pub fn tile_is_dirty(&self, ti: usize, tj: usize) -> bool {
-        let t = tj * self.dirty_tile_grid().0 + ti;
-        self.dirty_tiles.get(t / 64).is_some_and(|w| w & (1 << (t % 64)) != 0)
+    pub fn marked_stride(&self) -> usize {
+        self.nu.div_ceil(64)
+    }
+
+    /// Whether cell `(i, j)` is marked for the next cohesion scan: a deposit raised it, or it is in or next
+    /// to a box given to [`Heightfield::mark_dirty`]. Only such a cell can have come to stand more than
+    /// its criterion above a neighbour since the last scan (a cell that rose; a cell beside one cut down),
+    /// as long as the criterion does not shrink.
+    #[inline]
+    pub fn is_marked(&self, i: usize, j: usize) -> bool {
+        let stride = self.marked_stride();
+        i < self.nu && self.marked_cells.get(j * stride + i / 64).is_some_and(|w| w & (1 << (i % 64)) != 0)
     }
 
     /// Forgets the changes (a cohesion scan has looked at them).
     pub fn clear_dirty(&mut self) {
-        self.dirty = None;
-        self.dirty_tiles.fill(0);
+        if let Some((i0, j0, i1, j1)) = self.dirty.take() {
+            let stride = self.marked_stride();
+            for j in j0..=j1 {
+                self.marked_cells[j * stride + i0 / 64..=j * stride + i1 / 64].fill(0);
+            }
+        }
     }
 
     pub fn cell_area(&self) -> f64 {
@@ -243,7 +269,7 @@ impl Heightfield {
                     }
                 }
             }
-            self.mark_all_dirty(placed[..n].iter().map(|(at, _)| at.cells));
+            self.mark_splats(placed[..n].iter().map(|(at, _)| at.cells));
             if self.track_deposit_time {
                 for &(at, _) in &placed[..n] {
                     let (i0, j0, i1, j1) = at.cells;
@@ -378,21 +404,32 @@ mod tests {
     }
 
     #[test]
-    fn deposits_mark_the_tiles_they_change_and_only_those() {
-        // 50 x 40 cells: 4 x 3 tiles, the last column and row short.
-        let mut hf = Heightfield::new(DVec2::new(5.0, 4.0), 0.1);
-        assert_eq!(hf.dirty_tile_grid(), (4, 3));
+    fn deposits_mark_the_cells_they_raise_and_cuts_their_neighbours_too() {
+        // 130 x 40 cells: rows of three words, the last one short.
+        let mut hf = Heightfield::new(DVec2::new(13.0, 4.0), 0.1);
+        assert_eq!(hf.marked_stride(), 3);
+        let marked = |hf: &Heightfield| -> Vec<(usize, usize)> {
+            (0..hf.nv).flat_map(|j| (0..hf.nu).map(move |i| (i, j))).filter(|&(i, j)| hf.is_marked(i, j)).collect()
+        };
         hf.deposit(DVec2::new(0.05, 0.05), 1e-4, Splat::Nearest, 0.0);
-        // A bilinear splat across the corner of four tiles (cells 15/16 along u and v).
-        hf.deposit(DVec2::new(1.6, 1.6), 1e-4, Splat::Bilinear, 0.0);
+        // A bilinear splat across a word's edge (cells 63/64 along u) and between rows 15/16.
+        hf.deposit(DVec2::new(6.4, 1.6), 1e-4, Splat::Bilinear, 0.0);
         // The far corner, clamped to the grid.
-        hf.deposit(DVec2::new(4.99, 3.99), 1e-4, Splat::Bilinear, 0.0);
-        let dirty: Vec<(usize, usize)> =
-            (0..3).flat_map(|tj| (0..4).map(move |ti| (ti, tj))).filter(|&(ti, tj)| hf.tile_is_dirty(ti, tj)).collect();
-        assert_eq!(dirty, vec![(0, 0), (1, 0), (0, 1), (1, 1), (3, 2)]);
-        assert_eq!(hf.dirty, Some((0, 0, 49, 39)));
+        hf.deposit(DVec2::new(12.99, 3.99), 1e-4, Splat::Bilinear, 0.0);
+        assert_eq!(marked(&hf), vec![(0, 0), (63, 15), (64, 15), (63, 16), (64, 16), (129, 39)]);
+        assert_eq!(hf.dirty, Some((0, 0, 129, 39)));
         hf.clear_dirty();
-        assert!(hf.dirty.is_none() && (0..4).all(|ti| (0..3).all(|tj| !hf.tile_is_dirty(ti, tj))));
+        assert!(hf.dirty.is_none() && marked(&hf).is_empty());
+        // A change either way marks the cells and their neighbours, clamped to the grid.
+        hf.mark_dirty(0, 5, 1, 5);
+        hf.mark_dirty(200, 39, 300, 50);
+        // (Listed row by row, as `marked` lists them.)
+        let expected: Vec<(usize, usize)> = (4..=6)
+            .flat_map(|j| (0..=2).map(move |i| (i, j)))
+            .chain((38..=39).flat_map(|j| (128..=129).map(move |i| (i, j))))
+            .collect();
+        assert_eq!(marked(&hf), expected);
+        assert_eq!(hf.dirty, Some((0, 4, 129, 39)));
     }
 
     #[test]
