@@ -52,6 +52,49 @@ fn floor(x: f64) -> f64 {
     }
 }
 
+/// Where a deposit lies along one axis of the grid, from `a`, its coordinate in cells (`u / du`), for a
+/// grid whose last cell is `last`: the cell it is in, and the two cells whose centres surround it (each
+/// clamped to the grid, as `(k as usize).min(last)` clamps a cell coordinate `k`) with its share
+/// toward the second (`x - floor(x)` for `x = a - 0.5`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct AxisShare {
+    nearest: usize,
+    low: usize,
+    high: usize,
+    frac: f64,
+}
+
+/// The clamped cell of a cell coordinate: `(k as usize).min(last)` (below zero and NaN to zero), through a
+/// signed conversion, which takes fewer instructions than an unsigned one.
+#[inline(always)]
+fn clamped_cell(k: f64, last: usize) -> usize {
+    (k as i64).clamp(0, last as i64) as usize
+}
+
+/// [`AxisShare`] of coordinate `a`: below 2^52 with the floor taken in integers (the truncation, one less
+/// for a negative fraction), which the clamps then take as they are; beyond, as [`floor`] has it.
+#[inline(always)]
+fn axis_share(a: f64, last: usize) -> AxisShare {
+    let nearest = clamped_cell(a, last);
+    let x = a - 0.5;
+    if x.abs() < 4_503_599_627_370_496.0 {
+        let t = x as i64;
+        let low = if t as f64 > x { t - 1 } else { t };
+        // `x - low` is `x - floor(x)` to the bit (but for the sign of a zero share, which no product or
+        // sum of a layer's thickness shows).
+        let frac = x - low as f64;
+        AxisShare {
+            nearest,
+            low: low.clamp(0, last as i64) as usize,
+            high: (low + 1).clamp(0, last as i64) as usize,
+            frac,
+        }
+    } else {
+        let x0 = floor(x);
+        AxisShare { nearest, low: clamped_cell(x0, last), high: clamped_cell(x0 + 1.0, last), frac: x - x0 }
+    }
+}
+
 /// The deposited layer on one surface.
 #[derive(Component, Clone, Debug, Default, PartialEq)]
 pub struct Heightfield {
@@ -214,22 +257,20 @@ impl Heightfield {
     /// its share.
     #[inline]
     fn splat_of(&self, uv: DVec2, splat: Splat) -> Placement {
-        let (ci, cj) = self.cell_of(uv);
+        let (a, b) = (uv.x / self.du, uv.y / self.dv);
         match splat {
-            Splat::Nearest => Placement { nearest: cj * self.nu + ci, cells: (ci, cj, ci, cj), fx: 0.0, fy: 0.0 },
+            Splat::Nearest => {
+                let (ci, cj) = (clamped_cell(a, self.nu - 1), clamped_cell(b, self.nv - 1));
+                Placement { nearest: cj * self.nu + ci, cells: (ci, cj, ci, cj), fx: 0.0, fy: 0.0 }
+            }
             Splat::Bilinear => {
-                // Position in cell-centre coordinates.
-                let x = uv.x / self.du - 0.5;
-                let y = uv.y / self.dv - 0.5;
-                let (x0, y0) = (floor(x), floor(y));
-                // (The cast takes anything below zero to zero, as `cell_of`'s does.)
-                let clamp_i = |k: f64| (k as usize).min(self.nu - 1);
-                let clamp_j = |k: f64| (k as usize).min(self.nv - 1);
+                // In cell-centre coordinates.
+                let (x, y) = (axis_share(a, self.nu - 1), axis_share(b, self.nv - 1));
                 Placement {
-                    nearest: cj * self.nu + ci,
-                    cells: (clamp_i(x0), clamp_j(y0), clamp_i(x0 + 1.0), clamp_j(y0 + 1.0)),
-                    fx: x - x0,
-                    fy: y - y0,
+                    nearest: y.nearest * self.nu + x.nearest,
+                    cells: (x.low, y.low, x.high, y.high),
+                    fx: x.frac,
+                    fy: y.frac,
                 }
             }
         }
@@ -336,6 +377,49 @@ mod tests {
             };
             let (ours, std) = (floor(x), x.floor());
             assert!(ours.to_bits() == std.to_bits() || (x.is_nan() && ours.is_nan()), "{x}: {ours} vs {std}");
+        }
+    }
+
+    #[test]
+    fn an_axis_share_is_the_floor_and_its_fraction_clamped_to_the_grid() {
+        // The reference: the unsigned casts of the floor, and the fraction of the floor.
+        let reference = |a: f64, last: usize| {
+            let x = a - 0.5;
+            let x0 = x.floor();
+            ((a as usize).min(last), (x0 as usize).min(last), ((x0 + 1.0) as usize).min(last), x - x0)
+        };
+        let mut state = 21u64;
+        let special = [
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.5,
+            0.49999999999999994,
+            1e-300,
+            -1e-300,
+            399.5,
+            399.99,
+            400.0,
+            4.5e15,
+            9e18,
+            1e300,
+        ];
+        for k in 0..200_000 {
+            state = crate::rng::mix64(state);
+            let a = match k % 6 {
+                0 => (state % 1_000_000) as f64 / 1000.0 - 100.0,
+                1 => f64::from_bits(state),
+                2 => special[k / 6 % special.len()],
+                3 => -special[k / 6 % special.len()],
+                4 => ((state % 2003) as f64 - 800.0) / 4.0,
+                _ => [f64::NAN, f64::INFINITY, f64::NEG_INFINITY][k / 6 % 3],
+            };
+            let last = [0, 1, 399, 4095][k % 4];
+            let got = axis_share(a, last);
+            let (nearest, low, high, frac) = reference(a, last);
+            assert_eq!((got.nearest, got.low, got.high), (nearest, low, high), "case {k}: {a} in 0..={last}");
+            assert!(got.frac == frac || (got.frac.is_nan() && frac.is_nan()), "case {k}: {a}: {} vs {frac}", got.frac);
         }
     }
 
