@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::emission::{ConeDistribution, Flow, Nozzle, NozzleMotion};
 use crate::geometry::SurfaceShape;
-use crate::heightfield::grid_size;
+use crate::heightfield::{Heightfield, grid_size};
 use crate::integrator::{Drag, Gravity};
 use crate::material::{Cohesion, Cushion, MaterialPreset, Rebound, ReboundCurve, Restitution, SurfaceMaterial};
 use crate::rig::{ObstacleShape, ObstacleSpec, PassSpacing, RobotPath, RobotSpec};
@@ -744,17 +744,15 @@ pub fn spawn_scene(world: &mut World, scene: &Scene) -> SpawnedScene {
     let mut spawned = SpawnedScene::default();
     for s in scene.all_surfaces() {
         let transform = s.pose.transform();
+        let surface = SpraySurface {
+            shape: s.shape.clone(),
+            material: materials[s.material.as_str()].clone(),
+            cell_size_m: s.cell_size_m,
+        };
+        // Its grid built now rather than in the first step (validated scenes have usable surfaces).
+        let heightfield = if surface.is_usable() { surface.empty_heightfield() } else { Heightfield::default() };
         let entity = world
-            .spawn((
-                Name::new(s.name.clone()),
-                SpraySurface {
-                    shape: s.shape.clone(),
-                    material: materials[s.material.as_str()].clone(),
-                    cell_size_m: s.cell_size_m,
-                },
-                transform,
-                GlobalTransform::from(transform),
-            ))
+            .spawn((Name::new(s.name.clone()), surface, heightfield, transform, GlobalTransform::from(transform)))
             .id();
         spawned.surfaces.push(entity);
     }

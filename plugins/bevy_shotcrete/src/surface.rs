@@ -56,6 +56,13 @@ impl SpraySurface {
         let cells = (e.x / self.cell_size_m).round().max(1.0) * (e.y / self.cell_size_m).round().max(1.0);
         cells <= crate::scene::MAX_CELLS_PER_SURFACE
     }
+
+    /// An empty heightfield of this surface's grid (spawned with it, so that the first step does not
+    /// build it; [`sync_surfaces`] builds it again if the shape or cell size change). Only for a usable
+    /// surface ([`SpraySurface::is_usable`]).
+    pub fn empty_heightfield(&self) -> Heightfield {
+        Heightfield::new(self.shape.extent(), self.cell_size_m)
+    }
 }
 
 /// What has happened on one surface.
@@ -564,7 +571,7 @@ pub fn sync_surfaces(
         let extent = surface.shape.extent();
         let (nu, nv) = grid_size(extent, surface.cell_size_m);
         if heightfield.nu != nu || heightfield.nv != nv || heightfield.thickness.len() != nu * nv {
-            *heightfield = Heightfield::new(extent, surface.cell_size_m);
+            *heightfield = surface.empty_heightfield();
         }
         index.surfaces.push(SurfaceIndex::entry(entity, surface, global));
     }
