@@ -2,12 +2,16 @@
 //!
 //! `cargo bench -p bevy_shotcrete --bench detachment_scan` prints the median time per scan for dirty
 //! windows of several sizes on a smooth layer that does not fail (the common case: the search for seeds),
-//! and for a window holding a 100 x 100 lump that does (search, fill and level).
+//! for a window holding a 100 x 100 lump that does (search, fill and level), and for a scan as the
+//! detachment system runs it: the cells 1000 deposits scattered over the grid marked, against the whole
+//! grid.
 
 use std::hint::black_box;
 use std::time::Instant;
 
+use bevy::math::DVec2;
 use bevy_shotcrete::detachment::SeedFill;
+use bevy_shotcrete::heightfield::{Heightfield, Splat};
 
 const N: usize = 2000;
 
@@ -56,4 +60,23 @@ fn main() {
         black_box(f);
     });
     println!("  dirty window  200 x 200  one 100 x 100 failure: {us:>10.1} us");
+    // The smooth layer on a 10 m x 10 m surface of 5 mm cells, 1000 small deposits anywhere on it.
+    let mut hf = Heightfield::new(DVec2::new(10.0, 10.0), 0.005);
+    hf.thickness.copy_from_slice(&smooth);
+    let mut state = 7u64;
+    let mut next = || {
+        state = bevy_shotcrete::rng::mix64(state);
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    for _ in 0..1000 {
+        hf.deposit(DVec2::new(10.0 * next(), 10.0 * next()), 1e-9, Splat::Bilinear, 0.0);
+    }
+    let h_max_col = vec![0.015; N];
+    for (name, everywhere) in [("the cells 1000 deposits marked", false), ("the whole grid", true)] {
+        let us = median_us(|| {
+            let rows = fill.rows_to_scan(black_box(&hf), &h_max_col, everywhere);
+            black_box(fill.find_in_rows(&hf.thickness, N, N, rows.iter().copied(), |_, i| h_max_col[i]));
+        });
+        println!("  a scan of {name}: {us:>10.1} us");
+    }
 }
