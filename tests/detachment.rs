@@ -176,46 +176,46 @@ fn the_setting_accelerator_delays_failure() {
     assert!(first_failure(50.0) > first_failure(0.0));
 }
 
-#[test]
-fn a_wall_turned_into_a_ceiling_by_gravity_lets_its_layer_fall() {
-    // h_max 1 m on a wall, 2 mm overhead: the held nozzle builds a layer of several millimetres that a
-    // wall holds. Gravity then turned to point out of the wall's face makes the wall a ceiling: the layer,
-    // still being sprayed, must fail at once (h_max worked out for the new gravity, not kept from before).
+/// `overspray.ron` with h_max 1 m on a wall and 2 mm overhead, its nozzle held on the wall while `active_s`
+/// says, after `n` steps: a layer of several millimetres that a wall holds. Gravity turned to point out of
+/// the wall's face (+z, toward the nozzle) then makes the wall a ceiling.
+fn a_layer_a_wall_holds(active_s: Option<(f64, f64)>, n: u64) -> App {
     let mut scene = scene("overspray.ron");
     let c = Cohesion { h_max_wall_m: 1.0, h_max_overhead_m: 0.002, hardening_per_s: 0.0 };
     scene.materials.insert("wet_mix".into(), wet_mix_with(Some(c), None));
-    scene.nozzles[0].nozzle.active_s = None;
+    scene.nozzles[0].nozzle.active_s = active_s;
     let mut app = bevy_shotcrete::scene::headless_app(&scene);
-    steps(app.world_mut(), 400);
+    steps(app.world_mut(), n);
     let world = app.world_mut();
     let thickest =
         world.query::<&Heightfield>().iter(world).flat_map(|h| h.thickness.iter().copied()).fold(0.0, f64::max);
     assert!(thickest > 0.004, "a layer of {thickest} m: too thin to tell overhead from wall");
     assert_eq!(world.resource::<MassLedger>().detachment_events, 0, "a wall holds it");
-    // The wall's face looks along +z (toward the nozzle): gravity along +z hangs the layer overhead.
-    world.resource_mut::<Gravity>().0 = bevy::math::DVec3::new(0.0, 0.0, 9.81);
+    app
+}
+
+fn turn_the_wall_into_a_ceiling(app: &mut App) {
+    app.world_mut().resource_mut::<Gravity>().0 = bevy::math::DVec3::new(0.0, 0.0, 9.81);
+}
+
+#[test]
+fn a_wall_turned_into_a_ceiling_by_gravity_lets_its_layer_fall() {
+    // The layer, still being sprayed, must fail at once (h_max worked out for the new gravity, not kept
+    // from before).
+    let mut app = a_layer_a_wall_holds(None, 400);
+    turn_the_wall_into_a_ceiling(&mut app);
     steps(app.world_mut(), 30);
     assert!(app.world().resource::<MassLedger>().detachment_events > 0, "overhead, the layer falls");
 }
 
 #[test]
 fn a_criterion_that_shrinks_is_checked_over_the_whole_layer_not_only_where_it_changed() {
-    // As above, but the spraying stops and everything lands before gravity turns: from then on nothing
-    // is deposited and nothing is cut, so no cell is marked for the scans. Only a scan of the whole layer,
-    // as a criterion that shrank calls for, finds that it now fails.
-    let mut scene = scene("overspray.ron");
-    let c = Cohesion { h_max_wall_m: 1.0, h_max_overhead_m: 0.002, hardening_per_s: 0.0 };
-    scene.materials.insert("wet_mix".into(), wet_mix_with(Some(c), None));
-    scene.nozzles[0].nozzle.active_s = Some((0.0, 0.4));
-    let mut app = bevy_shotcrete::scene::headless_app(&scene);
-    steps(app.world_mut(), 1000);
-    let world = app.world_mut();
-    assert_eq!(world.resource::<ParticlePool>().len(), 0, "everything has landed");
-    let thickest =
-        world.query::<&Heightfield>().iter(world).flat_map(|h| h.thickness.iter().copied()).fold(0.0, f64::max);
-    assert!(thickest > 0.004, "a layer of {thickest} m: too thin to tell overhead from wall");
-    assert_eq!(world.resource::<MassLedger>().detachment_events, 0, "a wall holds it");
-    world.resource_mut::<Gravity>().0 = bevy::math::DVec3::new(0.0, 0.0, 9.81);
+    // The spraying stops and everything lands before gravity turns: from then on nothing is deposited
+    // and nothing is cut, so no cell is marked for the scans. Only a scan of the whole layer, as a
+    // criterion that shrank calls for, finds that it now fails.
+    let mut app = a_layer_a_wall_holds(Some((0.0, 0.4)), 1000);
+    assert_eq!(app.world().resource::<ParticlePool>().len(), 0, "everything has landed");
+    turn_the_wall_into_a_ceiling(&mut app);
     steps(app.world_mut(), 30);
     assert!(app.world().resource::<MassLedger>().detachment_events > 0, "overhead, the layer falls");
 }

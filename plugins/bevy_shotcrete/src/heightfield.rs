@@ -152,39 +152,33 @@ impl Heightfield {
         let (last_i, last_j) = (self.nu - 1, self.nv - 1);
         let (i0, j0) = (i0.min(last_i).saturating_sub(1), j0.min(last_j).saturating_sub(1));
         let (i1, j1) = ((i1 + 1).min(last_i), (j1 + 1).min(last_j));
-        self.mark_all(std::iter::once((i0, j0, i1, j1)));
+        let stride = self.marks_ready();
+        self.dirty =
+            Some(self.dirty.map_or((i0, j0, i1, j1), |d| (d.0.min(i0), d.1.min(j0), d.2.max(i1), d.3.max(j1))));
+        for j in j0..=j1 {
+            let row = &mut self.marked_cells[j * stride..(j + 1) * stride];
+            for i in i0..=i1 {
+                row[i / 64] |= 1 << (i % 64);
+            }
+        }
     }
 
-    /// Marks every cell of each box `(i0, j0, i1, j1)` (within the grid) for the next cohesion scan.
+    /// [`Heightfield::marked_cells`] sized for the grid; returns its words per row.
     #[inline]
-    fn mark_all(&mut self, boxes: impl Iterator<Item = (usize, usize, usize, usize)> + Clone) {
-        let Some(first) = boxes.clone().next() else { return };
+    fn marks_ready(&mut self) -> usize {
         let stride = self.marked_stride();
         if self.marked_cells.len() != stride * self.nv {
             self.marked_cells = vec![0; stride * self.nv];
         }
-        let mut dirty = self.dirty.unwrap_or(first);
-        for (i0, j0, i1, j1) in boxes {
-            dirty = (dirty.0.min(i0), dirty.1.min(j0), dirty.2.max(i1), dirty.3.max(j1));
-            for j in j0..=j1 {
-                let row = &mut self.marked_cells[j * stride..(j + 1) * stride];
-                for i in i0..=i1 {
-                    row[i / 64] |= 1 << (i % 64);
-                }
-            }
-        }
-        self.dirty = Some(dirty);
+        stride
     }
 
-    /// [`Heightfield::mark_all`] for the boxes of splats: at most two cells a side (`i1 <= i0 + 1`,
-    /// `j1 <= j0 + 1`), their four corners marked in straight-line code.
+    /// Marks the cells of splats `(i0, j0, i1, j1)` (within the grid, at most two cells a side:
+    /// `i1 <= i0 + 1`, `j1 <= j0 + 1`) for the next cohesion scan: their four corners, in straight-line code.
     #[inline]
     fn mark_splats(&mut self, boxes: impl Iterator<Item = (usize, usize, usize, usize)> + Clone) {
         let Some(first) = boxes.clone().next() else { return };
-        let stride = self.marked_stride();
-        if self.marked_cells.len() != stride * self.nv {
-            self.marked_cells = vec![0; stride * self.nv];
-        }
+        let stride = self.marks_ready();
         let marks = &mut self.marked_cells[..];
         let mut dirty = self.dirty.unwrap_or(first);
         for (i0, j0, i1, j1) in boxes {
