@@ -620,8 +620,15 @@ mod tests {
         let mut hf = Heightfield::new(DVec2::new(0.2, 0.1), 0.01);
         let h_max_col = vec![0.001; hf.nu];
         assert!(SeedFill::default().rows_to_scan(&hf, &h_max_col, false).is_empty());
-        hf.dirty = Some((0, 0, 3, 3));
+        hf.dirty = Some((0, 0, 3, 30));
         assert_eq!(SeedFill::default().rows_to_scan(&hf, &h_max_col, false).len(), hf.nv);
+        hf.clear_dirty();
+        assert!(hf.dirty.is_none());
+        // With marks too, a box past the grid is cleared within it.
+        hf.mark_dirty(5, 5, 5, 5);
+        hf.dirty = Some((0, 0, 99, 99));
+        hf.clear_dirty();
+        assert!(!(0..hf.nv).any(|j| (0..hf.nu).any(|i| hf.is_marked(i, j))));
     }
 
     #[test]

@@ -212,10 +212,14 @@ impl Heightfield {
 
     /// Forgets the changes (a cohesion scan has looked at them).
     pub fn clear_dirty(&mut self) {
-        if let Some((i0, j0, i1, j1)) = self.dirty.take() {
-            let stride = self.marked_stride();
-            for j in j0..=j1 {
-                self.marked_cells[j * stride + i0 / 64..=j * stride + i1 / 64].fill(0);
+        let stride = self.marked_stride();
+        // (A box set by hand may have no marks, or reach past the grid.)
+        if let Some((i0, j0, i1, j1)) = self.dirty.take()
+            && self.marked_cells.len() == stride * self.nv
+        {
+            let (w0, w1) = (i0.min(self.nu - 1) / 64, i1.min(self.nu - 1) / 64);
+            for j in j0..=j1.min(self.nv - 1) {
+                self.marked_cells[j * stride + w0..=j * stride + w1].fill(0);
             }
         }
     }
@@ -240,11 +244,9 @@ impl Heightfield {
     /// The cell containing `uv`, clamped to the grid.
     #[inline]
     pub fn cell_of(&self, uv: DVec2) -> (usize, usize) {
-        // The float-to-integer cast truncates, which is the floor from 0 up, and gives 0 for anything below
-        // (and for NaN) and the largest integer above: clamped, the floor's cell, without the floor.
-        let i = ((uv.x / self.du) as usize).min(self.nu - 1);
-        let j = ((uv.y / self.dv) as usize).min(self.nv - 1);
-        (i, j)
+        // The float-to-integer cast truncates, which is the floor from 0 up; clamped, anything below (and
+        // NaN) goes to 0 and anything above to the last cell: the floor's cell, without the floor.
+        (clamped_cell(uv.x / self.du, self.nu - 1), clamped_cell(uv.y / self.dv, self.nv - 1))
     }
 
     /// Where a deposit at `uv` goes: its nearest cell, and the cells `(i0, j0, i1, j1)` and weights of
