@@ -11,7 +11,6 @@
 #[cfg(feature = "editor")]
 mod editor;
 mod heap;
-mod machine;
 mod runner;
 mod sweep;
 

@@ -193,19 +193,19 @@ fn say(line: std::fmt::Arguments) {
     let _ = writeln!(std::io::stdout().lock(), "{line}");
 }
 
-/// Times `repeat` runs of a scene, each beside the machine's reference workload ([`crate::machine`]):
+/// Times `repeat` runs of a scene, each beside the machine's reference workload ([`shotcrete::machine`]):
 /// prints each run's real-time factor and the reference's time around it, then the median and how the
 /// figures split between the machine at its usual speed and slowed.
 pub fn bench(scene_path: &Path, repeat: u32, overrides: &Overrides) -> Result<(), RunError> {
     let scene = load(scene_path, overrides)?;
-    let mut drift = crate::machine::Drift::default();
-    let mut before = crate::machine::reference_ms();
+    let mut drift = shotcrete::machine::Drift::default();
+    let mut before = shotcrete::machine::reference_ms();
     for k in 0..repeat.max(1) {
         let app = build_app(&scene, scene_path, k > 0)?;
         let (mut app, wall) = simulate(app, &scene, None);
         let report = RunReport::from_world(app.world_mut(), &scene_path.display().to_string(), wall);
         drop(app);
-        let after = crate::machine::reference_ms();
+        let after = shotcrete::machine::reference_ms();
         let reference = 0.5 * (before + after);
         before = after;
         say(format_args!(
@@ -222,15 +222,15 @@ pub fn bench(scene_path: &Path, repeat: u32, overrides: &Overrides) -> Result<()
         drift.push(report.realtime_factor, reference);
     }
     let factors: Vec<f64> = drift.runs.iter().map(|&(f, _)| f).collect();
-    let median = |v: &[f64]| crate::machine::median(v).unwrap_or(f64::NAN);
+    let median = |v: &[f64]| shotcrete::machine::median(v).unwrap_or(f64::NAN);
     say(format_args!("median real-time factor: {:.1}x ({})", median(&factors), scene_path.display()));
     say(format_args!("{}", drift_summary(&drift)));
     Ok(())
 }
 
 /// The lines of a benchmark's summary on the machine's speed ([`bench`]).
-fn drift_summary(drift: &crate::machine::Drift) -> String {
-    use crate::machine::{USUAL_SPEED_SLACK, median};
+fn drift_summary(drift: &shotcrete::machine::Drift) -> String {
+    use shotcrete::machine::{USUAL_SPEED_SLACK, median};
     let references = drift.runs.iter().map(|&(_, r)| r);
     let slowest = references.fold(f64::NEG_INFINITY, f64::max);
     let mut out = format!("machine reference: quickest {:.1} ms, slowest {:.1} ms", drift.quickest_ms(), slowest);
