@@ -1,10 +1,10 @@
 //! How fast the machine runs right now: a fixed reference workload timed beside each benchmark run.
 //!
 //! On a virtual machine the host's load changes the guest's speed from one second to the next. On this
-//! project's 2-core machine a fixed workload took 72 ms at best and 95-113 ms in the machine's slow
-//! spells, and `paper.ron`'s real-time factor followed it (correlation -0.93 over 20 alternated runs:
-//! 58-61x beside the quick references, 38-51x beside the slow ones). A benchmark figure alone cannot tell a
-//! slower program from a slower machine; timed beside the same reference it can.
+//! project's 2-core machine a fixed workload (a C program of 40 M rounds a thread) timed before and after
+//! each of 20 runs of `paper.ron` took 72-81 ms (the mean of the two) beside the runs of 56-61x and
+//! 84-105 ms beside those of 38-51x: the real-time factor followed it, correlation -0.93. A benchmark
+//! figure alone cannot tell a slower program from a slower machine; timed beside the same reference it can.
 //!
 //! The reference is [`work`] on every core at once (as the simulation uses them): integer mixing, a chain
 //! of dependent floating-point operations and scattered updates of a 1 MiB table (the mix of a
