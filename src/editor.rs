@@ -22,12 +22,12 @@ use bevy::prelude::*;
 use bevy::render::view::screenshot::{Screenshot, save_to_disk};
 use bevy::window::{PrimaryWindow, WindowResolution};
 use bevy_egui::{EguiContexts, EguiPlugin, EguiPrimaryContextPass, egui};
-use bevy_shotcrete::emission::{ConeDistribution, Flow};
-use bevy_shotcrete::geometry::SurfaceShape;
-use bevy_shotcrete::material::Rebound;
+use bevy_shotcrete::stages::emit::{ConeDistribution, Flow};
+use bevy_shotcrete::physics::geometry::SurfaceShape;
+use bevy_shotcrete::physics::material::Rebound;
 use bevy_shotcrete::prelude::*;
 use bevy_shotcrete::render::{HeatMapScale, RenderSettings, ShotcreteRenderPlugin};
-use bevy_shotcrete::rig::ObstacleShape;
+use bevy_shotcrete::scene::robots::ObstacleShape;
 use bevy_shotcrete::scene::{MaterialSpec, Pose, Scene};
 use shotcrete::editor_state::{EditorState, Selection};
 
@@ -308,7 +308,7 @@ fn manual_spray(
         {
             let p0 = ray.origin.as_dvec3();
             let p1 = p0 + ray.direction.as_vec3().as_dvec3() * 200.0;
-            if let Some((_, hit)) = bevy_shotcrete::collision::earliest_hit(&index, p0, p1) {
+            if let Some((_, hit)) = bevy_shotcrete::surfaces::contact::earliest_hit(&index, p0, p1) {
                 let target = hit.point.as_vec3();
                 if target.distance(transform.translation) > 1e-3 {
                     transform.look_at(target, Vec3::Y);
@@ -406,7 +406,7 @@ fn material_ui(ui: &mut egui::Ui, key: &str, spec: &mut MaterialSpec) {
         MaterialSpec::Custom { .. } => "custom".to_owned(),
     };
     egui::ComboBox::from_id_salt(format!("preset-{key}")).selected_text(current).show_ui(ui, |ui| {
-        for p in bevy_shotcrete::material::MaterialPreset::ALL {
+        for p in bevy_shotcrete::physics::material::MaterialPreset::ALL {
             if ui.selectable_label(matches!(spec, MaterialSpec::Preset(q) if *q == p), format!("{p:?}")).clicked() {
                 *spec = MaterialSpec::Preset(p);
             }
@@ -594,11 +594,11 @@ fn inspector(ui: &mut egui::Ui, state: &mut EditorState, aim: &mut bool) {
                 ui.label(format!("carries \"{}\" on {}", t.nozzle, t.link));
             }
             ui.label(match &r.path {
-                bevy_shotcrete::rig::RobotPath::Hold => "path: hold".to_owned(),
-                bevy_shotcrete::rig::RobotPath::Joints { waypoints } => {
+                bevy_shotcrete::scene::robots::RobotPath::Hold => "path: hold".to_owned(),
+                bevy_shotcrete::scene::robots::RobotPath::Joints { waypoints } => {
                     format!("path: {} joint waypoints", waypoints.len())
                 }
-                bevy_shotcrete::rig::RobotPath::Raster(p) => format!("path: raster over \"{}\"", p.surface),
+                bevy_shotcrete::scene::robots::RobotPath::Raster(p) => format!("path: raster over \"{}\"", p.surface),
             });
             ui.label("base");
             pose_ui(ui, &mut r.base);
@@ -800,9 +800,9 @@ fn panels(
         let dir = editor.state.export_dir();
         let name = editor.state.path.display().to_string();
         commands.queue(move |world: &mut World| {
-            let report = bevy_shotcrete::export::RunReport::from_world(world, &name, 0.0);
+            let mut report = bevy_shotcrete::export::RunReport::from_world(world, &name, 0.0);
             let status = bevy_shotcrete::export::prepare_output_dir(&dir)
-                .and_then(|()| bevy_shotcrete::export::write_results(world, &report, &dir))
+                .and_then(|()| bevy_shotcrete::export::write_results(world, &mut report, &dir, None))
                 .map_or_else(|e| format!("not exported: {e}"), |()| format!("exported to {}", dir.display()));
             world.resource_mut::<Editor>().state.status = status;
         });

@@ -9,8 +9,8 @@
 
 use std::path::{Path, PathBuf};
 
-use bevy_shotcrete::geometry::SurfaceShape;
-use bevy_shotcrete::rig::{ObstacleShape, ObstacleSpec};
+use bevy_shotcrete::physics::geometry::SurfaceShape;
+use bevy_shotcrete::scene::robots::{ObstacleShape, ObstacleSpec};
 use bevy_shotcrete::scene::{FieldError, NozzleSpec, Pose, RebarGridSpec, Scene, SceneError, SurfaceSpec};
 
 /// What the inspector shows.

@@ -3,14 +3,15 @@
 //! - `shotcrete run [SCENE] [--out DIR]` simulates a scene headless and writes its results;
 //! - `shotcrete bench [SCENE]` times a scene's simulation (release builds) without writing files;
 //! - `shotcrete sweep [SCENE]` charts speed against accuracy over the method choices;
-//! - `shotcrete edit [SCENE]` opens the interactive editor (feature `editor`, on by default).
+//! - `shotcrete check SCENE` loads and validates a scene (robots and meshes included) without simulating;
+//! - `shotcrete edit [SCENE]` opens the interactive editor (feature `editor`: `--features editor`).
 //!
 //! Exit status: 0 on success, 2 for bad input (arguments or scene), 1 when results cannot be written,
 //! 130 when Ctrl-C or SIGTERM stopped the run (its results so far are written, the report marked partial).
 
 #[cfg(feature = "editor")]
 mod editor;
-mod heap;
+mod check;
 mod runner;
 mod sweep;
 
@@ -20,17 +21,26 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 /// mimalloc rather than the system allocator: it backs its memory with transparent huge pages, and the
-/// simulation's random reads over heightfields, particle records and calendars miss the TLB far less
-/// (`paper.ron` 3 % faster, 9 % slower with `MIMALLOC_ALLOW_THP=0`). The price is resident memory: the
-/// 10-million-particle run peaks at 40-42 MB against 19 MB with the system allocator.
+/// simulation's scattered reads over heightfields and particle records miss the TLB less. The price is
+/// some resident memory (`docs/performance.md`).
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+/// The exit codes, for every command's help.
+const EXIT_CODES: &str = "Exit status: 0 success; 2 bad input (arguments, scene, robot or mesh files: the message \
+names the file, line and column, or the field and its allowed range); 1 results could not be written; \
+130 interrupted by Ctrl-C or SIGTERM (the results so far are written, the report marked partial).";
 
 /// The bundled default scene.
 pub const DEFAULT_SCENE: &str = "scenes/wall.ron";
 
 #[derive(Parser, Debug)]
-#[command(name = "shotcrete", version, about = "Shotcrete process simulation: spray, rebound, deposition")]
+#[command(
+    name = "shotcrete",
+    version,
+    about = "Shotcrete process simulation: spray, rebound, deposition",
+    after_help = EXIT_CODES
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -53,6 +63,11 @@ pub struct Overrides {
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Simulate a scene headless and write report.json, heightfields (.npy) and heat maps (.png).
+    #[command(after_help = concat!(
+        "Example:\n  shotcrete run scenes/wall.ron --out out/wall --duration 2\n\n",
+        "Outputs: docs/outputs.md. Exit status: 0 success; 2 bad input; 1 results could not be written ",
+        "(checked before simulating); 130 interrupted (partial results written)."
+    ))]
     Run {
         /// Scene file (RON).
         #[arg(default_value = DEFAULT_SCENE)]
@@ -66,8 +81,13 @@ enum Command {
         #[arg(long, short)]
         quiet: bool,
     },
-    /// Time a scene's simulation: prints the real-time factor of each repeat, beside a reference workload
-    /// that tells how fast the machine ran, and the median.
+    /// Time a scene's simulation without writing files: prints the real-time factor of each repeat and
+    /// the median (release builds).
+    #[command(after_help = concat!(
+        "Example:\n  shotcrete bench scenes/paper.ron --repeat 5\n\n",
+        "The machine's speed drifts: compare two builds or settings alternated in one session, as a ratio ",
+        "(docs/performance.md). Exit status: 0 success; 2 bad input."
+    ))]
     Bench {
         #[arg(default_value = DEFAULT_SCENE)]
         scene: PathBuf,
@@ -79,6 +99,10 @@ enum Command {
     },
     /// Speed against accuracy: runs the scene over the method choices and writes sweep.csv, sweep.svg and
     /// sweep.png (release builds).
+    #[command(after_help = concat!(
+        "Example:\n  shotcrete sweep scenes/sweep.ron --out out/sweep --quick\n\n",
+        "Exit status: 0 success; 2 bad input; 1 results could not be written."
+    ))]
     Sweep {
         #[arg(default_value = "scenes/sweep.ron")]
         scene: PathBuf,
@@ -88,9 +112,28 @@ enum Command {
         #[arg(long)]
         quick: bool,
     },
+    /// Check a scene without simulating: parses and validates it, loads its robots (URDF and meshes) and
+    /// plans their paths, and prints what the run would hold: surfaces and cells, nozzles, particles to
+    /// emit, estimated memory.
+    #[command(after_help = concat!(
+        "Example:\n  shotcrete check scenes/robot_wall.ron\n\n",
+        "Exit status: 0 the scene is valid; 2 bad input (the message names the file, line and column, or ",
+        "the field and its allowed range)."
+    ))]
+    Check {
+        scene: PathBuf,
+        #[command(flatten)]
+        overrides: Overrides,
+    },
     /// Open a scene in the interactive editor: a 3D view with live heat maps and panels to edit, run and
     /// save it.
     #[cfg(feature = "editor")]
+    #[command(after_help = concat!(
+        "Example:\n  shotcrete edit scenes/robot_wall.ron\n",
+        "  xvfb-run -a -s \"-screen 0 1280x800x24\" shotcrete edit scenes/wall.ron --after 2 --screenshot wall.png\n\n",
+        "Right mouse button orbits, middle button pans, the wheel zooms. Exit status: 0 success; 2 bad input; ",
+        "1 no window or graphics adapter, or the screenshot could not be saved."
+    ))]
     Edit {
         #[arg(default_value = DEFAULT_SCENE)]
         scene: PathBuf,
@@ -108,6 +151,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Run { scene, out, overrides, quiet } => runner::run(&scene, out, &overrides, quiet),
         Command::Bench { scene, repeat, overrides } => runner::bench(&scene, repeat, &overrides).map(|()| false),
+        Command::Check { scene, overrides } => check::check(&scene, &overrides).map(|()| false),
         Command::Sweep { scene, out, quick } => sweep::sweep(&scene, &out, quick).map(|_| false),
         #[cfg(feature = "editor")]
         Command::Edit { scene, screenshot, after } => editor::edit(&scene, screenshot, after).map(|()| false),

@@ -112,12 +112,10 @@ pub fn build_app(scene: &Scene, scene_path: &Path, quiet: bool) -> Result<bevy::
     Ok(app)
 }
 
-/// Simulates the scene to its duration; returns the app and the wall time of the steps (after the heap is
-/// warmed up for them, [`crate::heap`]).
+/// Simulates the scene to its duration; returns the app and the wall time of the steps.
 fn simulate(mut app: bevy::app::App, scene: &Scene, progress: Option<&ProgressBar>) -> (bevy::app::App, f64) {
     let total = scene.simulation.step_count();
     let chunk = 50;
-    crate::heap::warm_up_for(scene);
     let start = Instant::now();
     let mut done = 0;
     while done < total && !INTERRUPTED.load(Ordering::SeqCst) {
@@ -137,6 +135,7 @@ fn simulate(mut app: bevy::app::App, scene: &Scene, progress: Option<&ProgressBa
 /// Runs a scene and writes its results. Returns whether the run was interrupted (its report is then
 /// marked partial).
 pub fn run(scene_path: &Path, out: Option<PathBuf>, overrides: &Overrides, quiet: bool) -> Result<bool, RunError> {
+    let started = Instant::now();
     let scene = load(scene_path, overrides)?;
     let stem = scene_path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "scene".into());
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(stem));
@@ -159,7 +158,7 @@ pub fn run(scene_path: &Path, out: Option<PathBuf>, overrides: &Overrides, quiet
     let mut report = RunReport::from_world(app.world_mut(), &scene_path.display().to_string(), wall);
     let interrupted = report.steps < scene.simulation.step_count();
     report.partial = interrupted;
-    write_results(app.world_mut(), &report, &out)?;
+    write_results(app.world_mut(), &mut report, &out, Some(started))?;
     if interrupted {
         eprintln!(
             "interrupted after {:.3} of {:.3} s simulated: partial results written to {}",
@@ -193,70 +192,31 @@ fn say(line: std::fmt::Arguments) {
     let _ = writeln!(std::io::stdout().lock(), "{line}");
 }
 
-/// Times `repeat` runs of a scene, each beside the machine's reference workload ([`shotcrete::machine`]):
-/// prints each run's real-time factor and the reference's time around it, then the median and how the
-/// figures split between the machine at its usual speed and slowed.
+/// Times `repeat` runs of a scene: prints each run's real-time factor, then the median. The machine's
+/// own speed drifts: to compare two builds or two settings, alternate them in one session and compare
+/// the ratio (`docs/performance.md`).
 pub fn bench(scene_path: &Path, repeat: u32, overrides: &Overrides) -> Result<(), RunError> {
     let scene = load(scene_path, overrides)?;
-    let mut drift = shotcrete::machine::Drift::default();
-    let mut before = shotcrete::machine::reference_ms();
+    let mut factors = Vec::new();
     for k in 0..repeat.max(1) {
         let app = build_app(&scene, scene_path, k > 0)?;
         let (mut app, wall) = simulate(app, &scene, None);
         let report = RunReport::from_world(app.world_mut(), &scene_path.display().to_string(), wall);
         drop(app);
-        let after = shotcrete::machine::reference_ms();
-        let reference = 0.5 * (before + after);
-        before = after;
         say(format_args!(
-            "run {}: {:.3} s simulated in {:.3} s: {:.1}x real time, {} particles ({:.0} particles/s of wall time); \
-             machine reference {:.1} ms",
+            "run {}: {:.3} s simulated in {:.3} s: {:.1}x real time, {} particles ({:.0} particles/s of wall time)",
             k + 1,
             report.sim_time_s,
             wall,
             report.realtime_factor,
             report.emitted.particles,
             report.emitted.particles as f64 / wall,
-            reference,
         ));
-        drift.push(report.realtime_factor, reference);
+        factors.push(report.realtime_factor);
     }
-    let factors: Vec<f64> = drift.runs.iter().map(|&(f, _)| f).collect();
-    let median = |v: &[f64]| shotcrete::machine::median(v).unwrap_or(f64::NAN);
-    say(format_args!("median real-time factor: {:.1}x ({})", median(&factors), scene_path.display()));
-    say(format_args!("{}", drift_summary(&drift)));
+    factors.sort_by(f64::total_cmp);
+    let n = factors.len();
+    let median = if n % 2 == 1 { factors[n / 2] } else { 0.5 * (factors[n / 2 - 1] + factors[n / 2]) };
+    say(format_args!("median real-time factor: {median:.1}x ({})", scene_path.display()));
     Ok(())
-}
-
-/// The lines of a benchmark's summary on the machine's speed ([`bench`]).
-fn drift_summary(drift: &shotcrete::machine::Drift) -> String {
-    use shotcrete::machine::{USUAL_SPEED_SLACK, median};
-    let references = drift.runs.iter().map(|&(_, r)| r);
-    let slowest = references.fold(f64::NEG_INFINITY, f64::max);
-    let mut out = format!("machine reference: quickest {:.1} ms, slowest {:.1} ms", drift.quickest_ms(), slowest);
-    if let Some(r) = drift.correlation() {
-        out += &format!(" (correlation with the real-time factors {r:.2})");
-    }
-    let (usual, slow) = drift.split();
-    let part = |name: &str, v: &[f64]| match median(v) {
-        Some(m) => format!(
-            "{name}: {} run{}, median {m:.1}x, lowest {:.1}x",
-            v.len(),
-            if v.len() == 1 { "" } else { "s" },
-            v.iter().copied().fold(f64::INFINITY, f64::min)
-        ),
-        None => format!("{name}: no runs"),
-    };
-    out += &format!(
-        "\n{}; {}",
-        part(
-            &format!(
-                "machine at its usual speed (reference within {:.0} % of the quickest)",
-                USUAL_SPEED_SLACK * 100.0
-            ),
-            &usual
-        ),
-        part("slowed", &slow)
-    );
-    out
 }

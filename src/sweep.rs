@@ -50,7 +50,6 @@ struct Run {
 
 fn run(scene: &Scene, wall: &str) -> Run {
     let mut app = headless_app(scene);
-    crate::heap::warm_up_for(scene);
     let start = Instant::now();
     bevy_shotcrete::steps(app.world_mut(), scene.simulation.step_count());
     let per_s = start.elapsed().as_secs_f64() / scene.simulation.duration_s.max(1e-9);

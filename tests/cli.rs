@@ -51,6 +51,9 @@ fn run_writes_a_report_heightfields_and_heat_maps() {
         assert!(report.get(key).is_some(), "report lacks {key}");
     }
     assert_eq!(report["seed"], 5);
+    // The whole process (load, simulate, write the other files) takes longer than its steps alone.
+    let (steps_s, process_s) = (report["wall_time_s"].as_f64().unwrap(), report["process_time_s"].as_f64().unwrap());
+    assert!(process_s > steps_s && process_s < 60.0, "process {process_s} s, steps {steps_s} s");
     assert!((report["sim_time_s"].as_f64().unwrap() - 0.3).abs() < 1e-9);
     let emitted = report["emitted"]["mass_kg"].as_f64().unwrap();
     assert!(report["emitted"]["particles"].as_u64().unwrap() == 30_000);
@@ -97,6 +100,7 @@ fn the_same_seed_gives_the_same_report_and_files() {
     let strip = |mut v: serde_json::Value| {
         v.as_object_mut().unwrap().remove("wall_time_s");
         v.as_object_mut().unwrap().remove("realtime_factor");
+        v.as_object_mut().unwrap().remove("process_time_s");
         v
     };
     let mut reports = Vec::new();
@@ -244,4 +248,44 @@ fn bench_goes_on_when_its_reader_goes_away() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "exit {:?}: {stderr}", out.status);
     assert!(!stderr.contains("panicked"), "{stderr}");
+}
+
+#[test]
+fn check_describes_a_valid_scene_without_simulating_it() {
+    let out = shotcrete().args(["check", "scenes/robot_wall.ron"]).output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("valid"), "{stdout}");
+    // The wall: 3 m x 2.5 m at 1 cm is 300 x 250 cells; the nozzle emits 50 000 particles/s for 11.6 s.
+    let wall = stdout.lines().find(|l| l.trim_start().starts_with("wall:")).unwrap_or_else(|| panic!("{stdout}"));
+    assert!(wall.contains("300 x 250 cells"), "{wall}");
+    assert!(stdout.contains("up to 580000"), "{stdout}");
+    assert!(stdout.contains("robot arm"), "{stdout}");
+    assert!(stdout.contains("estimated memory"), "{stdout}");
+    // Nothing was simulated, so nothing was written.
+    assert!(!stdout.contains("simulated"), "{stdout}");
+}
+
+#[test]
+fn check_refuses_a_bad_scene_with_exit_status_2() {
+    let dir = temp_dir("check");
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("bad.ron");
+    let wall = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/wall.ron")).unwrap();
+    std::fs::write(&bad, wall.replace("spread_deg: 12.0", "spread_deg: 190.0")).unwrap();
+    let out = shotcrete().arg("check").arg(&bad).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("spread_deg"), "{stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn every_command_explains_itself_with_an_example_and_its_exit_codes() {
+    for command in ["run", "bench", "sweep", "check"] {
+        let out = shotcrete().args([command, "--help"]).output().unwrap();
+        let help = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success(), "{command}");
+        assert!(help.contains("Example:") && help.contains("Exit status"), "{command} --help:\n{help}");
+    }
 }

@@ -1,7 +1,7 @@
 //! The editor's panel logic, headless: edits are validated like scene files, invalid ones are refused with
 //! the reason and leave the running scene alone, and saving writes RON that loads to the same scene.
 
-use bevy_shotcrete::geometry::SurfaceShape;
+use bevy_shotcrete::physics::geometry::SurfaceShape;
 use bevy_shotcrete::scene::Scene;
 use shotcrete::editor_state::{EditorState, Selection};
 

@@ -10,8 +10,8 @@ use std::hint::black_box;
 use std::time::Instant;
 
 use bevy::math::DVec2;
-use bevy_shotcrete::detachment::SeedFill;
-use bevy_shotcrete::heightfield::{Heightfield, Splat};
+use bevy_shotcrete::stages::detach::SeedFill;
+use bevy_shotcrete::physics::heightfield::{Heightfield, Splat};
 
 const N: usize = 2000;
 
@@ -65,7 +65,7 @@ fn main() {
     hf.thickness.copy_from_slice(&smooth);
     let mut state = 7u64;
     let mut next = || {
-        state = bevy_shotcrete::rng::mix64(state);
+        state = bevy_shotcrete::physics::rng::mix64(state);
         (state >> 11) as f64 / (1u64 << 53) as f64
     };
     for _ in 0..1000 {

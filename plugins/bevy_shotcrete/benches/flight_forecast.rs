@@ -1,9 +1,9 @@
-//! Cost of forecasting one particle's flight, on one thread, in the paper's scene.
+//! Cost of flight_plan_holds one particle's flight, on one thread, in the paper's scene.
 //!
 //! `cargo bench -p bevy_shotcrete --bench flight_forecast [-- SCENE]` loads `scenes/paper.ron` (or SCENE, a
 //! path from this crate's folder or absolute), lets it build its surfaces, and forecasts 200 000 particles
 //! leaving its first nozzle (positions on the aperture, directions in the spread cone, speeds in the range)
-//! from the start of the clock, as the forecasting thread does with a batch. It prints the median time per
+//! from the start of the clock, as the flight_plan_holds thread does with a batch. It prints the median time per
 //! particle over 9 rounds, and a digest of every happening, which changes when the physics does (the same
 //! digest before and after a change that is meant only to be quicker).
 
@@ -12,11 +12,11 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use bevy::math::DVec3;
-use bevy_shotcrete::forecast::{Flyer, ForecastContext, Happening, forecast_flight};
-use bevy_shotcrete::integrator::{Flight, Gravity};
+use bevy_shotcrete::flight_plan::{Flyer, PlanContext, FlightEvent, plan_flight};
+use bevy_shotcrete::physics::ballistics::{Flight, Gravity};
 use bevy_shotcrete::prelude::*;
 use bevy_shotcrete::scene::Scene;
-use bevy_shotcrete::surface::SurfaceIndex;
+use bevy_shotcrete::surfaces::surface::SurfaceIndex;
 use rand::{Rng, SeedableRng};
 
 const PARTICLES: usize = 200_000;
@@ -45,7 +45,7 @@ fn main() {
     let dt = settings.dt_s;
     let horizon = (settings.max_lifetime_s / dt).ceil() as usize + 2;
     let times: Vec<f64> = (0..=horizon).map(|k| k as f64 * dt).collect();
-    let ctx = ForecastContext::new(
+    let ctx = PlanContext::new(
         Flight { integrator: settings.integrator, gravity, drag: settings.drag },
         index,
         settings.contact_limits(),
@@ -61,7 +61,7 @@ fn main() {
         .map(|round| {
             let start = Instant::now();
             for f in &flyers {
-                forecast_flight(&ctx, *f, |k, h| {
+                plan_flight(&ctx, *f, |k, h| {
                     if round == 0 {
                         happenings += 1;
                         digest = digest.rotate_left(5) ^ (k as u64) ^ fold(&h);
@@ -81,18 +81,18 @@ fn main() {
 }
 
 /// The bits of a happening, folded into one word.
-fn fold(h: &Happening) -> u64 {
+fn fold(h: &FlightEvent) -> u64 {
     let f = |x: f64| x.to_bits();
     match *h {
-        Happening::Rebound { surface } => 1 ^ (surface as u64) << 8,
-        Happening::Moved { position, velocity, rng } => {
+        FlightEvent::Rebound { surface } => 1 ^ (surface as u64) << 8,
+        FlightEvent::Moved { position, velocity, rng } => {
             2 ^ f(position.x) ^ f(position.y).rotate_left(7) ^ f(position.z).rotate_left(13) ^ f(velocity.x) ^ rng
         }
-        Happening::Adhered { surface, uv, front } => {
+        FlightEvent::Adhered { surface, uv, front } => {
             3 ^ (surface as u64) << 8 ^ f(uv.x) ^ f(uv.y).rotate_left(9) ^ front as u64
         }
-        Happening::Retired { fate, non_finite } => 4 ^ (fate as u64) << 8 ^ non_finite as u64,
-        Happening::Continue { safe_until_s } => 5 ^ f(safe_until_s),
+        FlightEvent::Retired { fate, non_finite } => 4 ^ (fate as u64) << 8 ^ non_finite as u64,
+        FlightEvent::Continue { safe_until_s } => 5 ^ f(safe_until_s),
     }
 }
 

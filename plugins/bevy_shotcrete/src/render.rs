@@ -24,12 +24,12 @@ use bevy::render::render_resource::{Extent3d, Face, TextureDimension, TextureFor
 use bevy::time::{Real, Time};
 use bevy::transform::components::Transform;
 
-use crate::geometry::SurfaceShape;
-use crate::heightfield::Heightfield;
-use crate::integrator::Gravity;
+use crate::physics::geometry::SurfaceShape;
+use crate::physics::heightfield::Heightfield;
+use crate::physics::ballistics::Gravity;
 use crate::particles::ParticlePool;
 use crate::schedule::SimulationClock;
-use crate::surface::SpraySurface;
+use crate::surfaces::surface::SpraySurface;
 
 /// What the view shows.
 #[derive(Resource, Clone, Debug, PartialEq)]
@@ -117,9 +117,9 @@ pub fn surface_mesh(shape: &SurfaceShape) -> Mesh {
             let span = (arc_deg.1 - arc_deg.0).to_radians();
             let segments = ((span / 0.05).ceil() as usize).clamp(8, 512);
             let rings = 2;
-            let placed = crate::geometry::PlacedShape::new(
+            let placed = crate::physics::geometry::PlacedShape::new(
                 shape,
-                crate::geometry::Frame::new(bevy::math::DVec3::ZERO, bevy::math::DQuat::IDENTITY),
+                crate::physics::geometry::Frame::new(bevy::math::DVec3::ZERO, bevy::math::DQuat::IDENTITY),
             );
             let (mut positions, mut normals, mut uvs) = (Vec::new(), Vec::new(), Vec::new());
             for r in 0..rings {

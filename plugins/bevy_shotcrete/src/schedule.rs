@@ -1,4 +1,4 @@
-//! The simulation's own schedule, its system sets, its settings and its clock.
+//! The simulation's own schedule, its system sets, its clock and who drives it.
 //!
 //! The per-step chain runs in [`ShotcreteSchedule`], a schedule with a single-threaded executor (Bevy's
 //! multi-threaded `FixedUpdate` costs tens of microseconds a run even when idle, which at a 1 ms step would
@@ -17,10 +17,8 @@ use bevy::ecs::prelude::*;
 use bevy::ecs::schedule::{ScheduleLabel, SingleThreadedExecutor};
 use bevy::time::Time;
 use bevy::transform::TransformSystems;
-use serde::{Deserialize, Serialize};
 
-use crate::heightfield::Splat;
-use crate::integrator::{Drag, Integrator};
+use crate::settings::SimulationSettings;
 
 /// The schedule that runs one simulation step.
 #[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
@@ -45,100 +43,11 @@ pub enum ShotcreteSystems {
     Retire,
 }
 
-/// An axis-aligned box of the world in metres: particles leaving it are retired as escaped.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Bounds {
-    pub min: (f64, f64, f64),
-    pub max: (f64, f64, f64),
-}
-
-/// Settings of the simulation (serialisable data; runtime state lives in [`SimulationClock`] and the pool).
-#[derive(Resource, Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct SimulationSettings {
-    /// Time step in seconds.
-    pub dt_s: f64,
-    /// How long a headless run simulates (the CLI's runs, [`SimulationSettings::step_count`]); the
-    /// [`SimulationDrive::FollowTime`] drive runs for as long as the app does.
-    pub duration_s: f64,
-    pub integrator: Integrator,
-    pub drag: Drag,
-    /// Particles leaving these bounds are retired as escaped. `None`: no bounds.
-    pub bounds: Option<Bounds>,
-    /// Particles older than this are retired as expired.
-    pub max_lifetime_s: f64,
-    /// The most particles airborne at once.
-    pub pool_capacity: usize,
-    /// Seed of every random stream of the run.
-    pub seed: u64,
-    /// How an adhered particle's volume is spread onto the heightfield.
-    pub splat: Splat,
-    /// How a step's flight is tested against the surfaces: the whole segment (the default) or, for
-    /// comparison, only its end point (which tunnels through thin bars at long steps).
-    pub collision_test: crate::collision::CollisionTest,
-    /// Impacts one particle may have in one step; at the last one it adheres.
-    pub max_impacts_per_step: u32,
-    /// An impact slower than this along the surface normal adheres (the particle comes to rest).
-    pub rest_speed_m_s: f64,
-    /// Skip the collision test of steps a particle provably cannot end near any surface, bound or its
-    /// lifetime in (a conservative time-to-contact bound; results are identical either way, only faster).
-    pub skip_free_flight: bool,
-    /// Simulated time between cohesion scans (rounded to whole steps).
-    pub detachment_interval_s: f64,
-    /// Speed at which detached material leaves the layer, along its normal.
-    pub detach_speed_m_s: f64,
-    /// Spread the per-particle work over the compute task pool. Results are the same bits either way.
-    pub parallel: bool,
-    /// Work out each particle's flight ahead, in batches, where the scene allows ([`crate::forecast`]):
-    /// the same physics as step by step, faster.
-    pub forecast: bool,
-}
-
-impl Default for SimulationSettings {
-    fn default() -> Self {
-        Self {
-            dt_s: 0.001,
-            duration_s: 10.0,
-            integrator: Integrator::Analytic,
-            drag: Drag::None,
-            bounds: None,
-            max_lifetime_s: 10.0,
-            pool_capacity: 1_000_000,
-            seed: 0,
-            splat: Splat::Bilinear,
-            collision_test: crate::collision::CollisionTest::Segment,
-            max_impacts_per_step: 16,
-            rest_speed_m_s: 0.05,
-            skip_free_flight: true,
-            detachment_interval_s: 0.01,
-            detach_speed_m_s: 0.05,
-            parallel: true,
-            forecast: true,
-        }
-    }
-}
-
-impl SimulationSettings {
-    /// The bounds' corners, if there are bounds.
-    pub fn bounds_box(&self) -> Option<(bevy::math::DVec3, bevy::math::DVec3)> {
-        self.bounds.map(|b| (b.min.into(), b.max.into()))
-    }
-
-    /// What ends an impact in adhesion whatever the rebound draw.
-    pub fn contact_limits(&self) -> crate::collision::ContactLimits {
-        crate::collision::ContactLimits {
-            max_impacts: self.max_impacts_per_step.max(1),
-            rest_speed_m_s: self.rest_speed_m_s,
-            test: self.collision_test,
-        }
-    }
-
-    /// Whole steps in the duration.
-    pub fn step_count(&self) -> u64 {
-        (self.duration_s / self.dt_s).round().max(0.0) as u64
-    }
-}
+/// The systems that fly particles step by step: the integrate stage's and the collide stage's. The flight
+/// plan ([`crate::flight_plan`]), where it is added, gives this set a run condition and stands in for them
+/// while it holds; without it they run every step.
+#[derive(SystemSet, Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct StepwiseFlightSystems;
 
 /// Simulation time.
 #[derive(Resource, Clone, Debug, Default, PartialEq)]
@@ -184,7 +93,9 @@ pub fn steps(world: &mut World, n: u64) {
     });
 }
 
-fn advance_clock(mut clock: ResMut<SimulationClock>, settings: Res<SimulationSettings>) {
+/// The last system of a step: the clock moves on by one step (in [`ShotcreteSystems::Retire`], after the
+/// retire stage's own system).
+pub fn advance_clock(mut clock: ResMut<SimulationClock>, settings: Res<SimulationSettings>) {
     clock.time_s += settings.dt_s;
     clock.steps += 1;
 }
@@ -242,7 +153,7 @@ impl Plugin for ShotcreteSchedulePlugin {
             .init_resource::<SimulationDrive>()
             .add_systems(
                 ShotcreteSchedule,
-                advance_clock.in_set(ShotcreteSystems::Retire).after(crate::ledger::retire_particles),
+                advance_clock.in_set(ShotcreteSystems::Retire),
             )
             .add_systems(PostUpdate, drive_simulation.after(TransformSystems::Propagate));
     }

@@ -14,8 +14,8 @@ use std::time::Instant;
 
 use bevy::math::DVec3;
 use bevy_shotcrete::export::RunReport;
-use bevy_shotcrete::geometry::SurfaceShape;
-use bevy_shotcrete::rig::{ObstacleShape, ObstacleSpec};
+use bevy_shotcrete::physics::geometry::SurfaceShape;
+use bevy_shotcrete::scene::robots::{ObstacleShape, ObstacleSpec};
 use bevy_shotcrete::scene::{Pose, Scene};
 
 fn load(name: &str) -> Scene {

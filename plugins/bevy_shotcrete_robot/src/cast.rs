@@ -6,14 +6,14 @@
 //! (those of [`SprayObstacle`](crate::SprayObstacle)s) are considered, sensors never. Rapier works in
 //! single precision: hit points agree with the analytic surfaces to about 1e-6 of their distance from the
 //! origin, and a rebound leaves the collider by
-//! [`OBSTACLE_CONTACT_OFFSET`](bevy_shotcrete::obstacle::OBSTACLE_CONTACT_OFFSET). A segment that starts
+//! [`OBSTACLE_CONTACT_OFFSET`](bevy_shotcrete::surfaces::obstacle::OBSTACLE_CONTACT_OFFSET). A segment that starts
 //! inside a collider does not hit that collider (its exit is ignored).
 
 use bevy::ecs::prelude::*;
 use bevy::math::DVec3;
 use bevy_rapier3d::prelude::{QueryFilter, RapierContext, ReadRapierContext};
-use bevy_shotcrete::collision::{CollisionWorld, collide_particles_with};
-use bevy_shotcrete::obstacle::{ObstacleBackend, ObstacleCaster, ObstacleHit};
+use bevy_shotcrete::stages::collide::{CollisionWorld, collide_particles_with};
+use bevy_shotcrete::surfaces::obstacle::{ObstacleBackend, ObstacleCaster, ObstacleHit};
 use bevy_shotcrete::{ShotcreteSchedule, ShotcreteSystems};
 
 use crate::drive::ColliderLookup;
@@ -49,7 +49,7 @@ pub fn collide_with_rapier(world: CollisionWorld, rapier: ReadRapierContext, loo
     match rapier.single() {
         Ok(context) => collide_particles_with(world, &RapierCaster { context: &context, lookup: &lookup }),
         // No Rapier context yet (before the app's first update): surfaces only.
-        Err(_) => collide_particles_with(world, &bevy_shotcrete::obstacle::NoObstacles),
+        Err(_) => collide_particles_with(world, &bevy_shotcrete::surfaces::obstacle::NoObstacles),
     }
 }
 
@@ -60,7 +60,7 @@ impl bevy::app::Plugin for RapierCollisionPlugin {
     fn build(&self, app: &mut bevy::app::App) {
         app.insert_resource(ObstacleBackend).add_systems(
             ShotcreteSchedule,
-            collide_with_rapier.in_set(ShotcreteSystems::Collide).run_if(bevy_shotcrete::forecast::step_by_step),
+            collide_with_rapier.in_set(ShotcreteSystems::Collide).in_set(bevy_shotcrete::schedule::StepwiseFlightSystems),
         );
     }
 }

@@ -20,9 +20,9 @@ use bevy::math::{DQuat, DVec3, Vec3};
 use bevy::prelude::{ChildOf, Name};
 use bevy::transform::components::{GlobalTransform, Transform};
 use bevy_rapier3d::prelude::{Collider, RapierColliderHandle, ReadRapierContext};
-use bevy_shotcrete::geometry::Aabb;
-use bevy_shotcrete::material::SurfaceMaterial;
-use bevy_shotcrete::obstacle::{Obstacle, ObstacleSet};
+use bevy_shotcrete::physics::geometry::Aabb;
+use bevy_shotcrete::physics::material::SurfaceMaterial;
+use bevy_shotcrete::surfaces::obstacle::{Obstacle, ObstacleSet};
 use bevy_shotcrete::{ShotcreteSchedule, ShotcreteSystems, SimulationClock, SimulationSettings};
 
 use crate::kinematics::ToolChain;
@@ -408,7 +408,7 @@ impl bevy::app::Plugin for RobotMotionPlugin {
             (register_obstacles, drive_robots)
                 .chain()
                 .in_set(ShotcreteSystems::Prepare)
-                .before(bevy_shotcrete::surface::sync_surfaces),
+                .before(bevy_shotcrete::stages::prepare::sync_surfaces),
         );
     }
 }

@@ -11,10 +11,10 @@
 //! [`UnreachableTarget`]s (the robot goes to the best pose found there), never dropped.
 
 use bevy::math::{DVec2, DVec3};
-use bevy_shotcrete::emission::Nozzle;
+use bevy_shotcrete::stages::emit::Nozzle;
 use bevy_shotcrete::export::UnreachableTarget;
-use bevy_shotcrete::geometry::{Frame, PlacedShape};
-use bevy_shotcrete::rig::{PassSpacing, RasterPath, Side};
+use bevy_shotcrete::physics::geometry::{Frame, PlacedShape};
+use bevy_shotcrete::scene::robots::{PassSpacing, RasterPath, Side};
 
 use crate::kinematics::{IkTolerance, ToolChain, spread_starts};
 use crate::model::{Isometry, RobotModel};
@@ -197,8 +197,8 @@ pub fn solve_targets(
 mod tests {
     use super::*;
     use bevy::math::DQuat;
-    use bevy_shotcrete::geometry::SurfaceShape;
-    use bevy_shotcrete::rig::Ellipse;
+    use bevy_shotcrete::physics::geometry::SurfaceShape;
+    use bevy_shotcrete::scene::robots::Ellipse;
 
     fn wall() -> PlacedShape {
         PlacedShape::new(&SurfaceShape::Rectangle { size_m: (3.0, 2.0) }, Frame::new(DVec3::ZERO, DQuat::IDENTITY))

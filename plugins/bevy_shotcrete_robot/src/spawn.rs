@@ -17,8 +17,8 @@ use bevy::prelude::{ChildOf, Name};
 use bevy::transform::components::{GlobalTransform, Transform};
 use bevy_rapier3d::prelude::Collider;
 use bevy_shotcrete::export::{RobotReport, RobotReports};
-use bevy_shotcrete::geometry::Aabb;
-use bevy_shotcrete::rig::{ObstacleShape, RobotPath, RobotSpec};
+use bevy_shotcrete::physics::geometry::Aabb;
+use bevy_shotcrete::scene::robots::{ObstacleShape, RobotPath, RobotSpec};
 use bevy_shotcrete::scene::{Scene, SpawnedScene};
 
 use crate::RobotError;

@@ -1,0 +1,150 @@
+//! Results for machines first: `report.json`, heightfields as `.npy`, heat maps and hit counts as PNG.
+//!
+//! In an output folder a run writes, per surface `<name>`:
+//! - `<name>.npy`: the thickness in metres, float32 little-endian, shape `[nv, nu]`, element `[j, i]` the
+//!   cell at u index `i` and v index `j` (row 0 is v = 0), readable by `numpy.load`;
+//! - `<name>.png`: a heat map of the thickness (viridis, 0 at the bottom of the colour bar, the maximum
+//!   at its top), drawn as a picture: +u to the right, +v up; the colour bar's labels are in millimetres;
+//! - `<name>_hits.png`: the adhered-particle counts per cell as a 16-bit greyscale PNG (saturating at
+//!   65535), oriented like the heat map;
+//!
+//! and last `report.json` ([`RunReport`]). Every file is written to a temporary name in the same folder and
+//! renamed into place, so a reader sees each file whole or not at all, and a `report.json` only once the
+//! files it names are in place.
+
+pub mod images;
+pub mod report;
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use bevy::ecs::prelude::*;
+
+use crate::physics::heightfield::Heightfield;
+use crate::surfaces::surface::SurfaceIndex;
+
+pub use images::*;
+pub use report::*;
+
+/// Why results could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    #[error("cannot write {}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("cannot encode {}: {message}", path.display())]
+    Encode { path: PathBuf, message: String },
+}
+
+/// Writes `bytes` to `path` whole or not at all: a temporary file in the same folder, synced, then renamed.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ExportError> {
+    let io = |source| ExportError::Io { path: path.to_owned(), source };
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{name}.{}.tmp", std::process::id()));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result.map_err(io)
+}
+
+/// Checks that `dir` exists (creating it) and takes files, before any work is spent on a run.
+pub fn prepare_output_dir(dir: &Path) -> Result<(), ExportError> {
+    std::fs::create_dir_all(dir).map_err(|source| ExportError::Io { path: dir.to_owned(), source })?;
+    let probe = dir.join(format!(".write-test.{}", std::process::id()));
+    std::fs::write(&probe, b"ok").map_err(|source| ExportError::Io { path: dir.to_owned(), source })?;
+    let _ = std::fs::remove_file(&probe);
+    Ok(())
+}
+
+/// A float32 `.npy` file of the heightfield's thickness, shape `[nv, nu]`.
+pub fn npy_bytes(hf: &Heightfield) -> Vec<u8> {
+    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': ({}, {}), }}", hf.nv, hf.nu);
+    // Magic (6) + version (2) + length (2) + header + '\n' is padded to a multiple of 64.
+    let total = 10 + header.len() + 1;
+    header.push_str(&" ".repeat((64 - total % 64) % 64));
+    header.push('\n');
+    let mut out = Vec::with_capacity(10 + header.len() + 4 * hf.thickness.len());
+    out.extend_from_slice(b"\x93NUMPY\x01\x00");
+    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    out.extend_from_slice(header.as_bytes());
+    for &h in &hf.thickness {
+        out.extend_from_slice(&(h as f32).to_le_bytes());
+    }
+    out
+}
+
+/// Writes every surface's files and then the report into `dir`.
+///
+/// `started`, when given, is when the process began: the report's `process_time_s` is then the time from
+/// it until just before `report.json` is written (loading, planning, simulating and the other files).
+pub fn write_results(
+    world: &mut World,
+    report: &mut RunReport,
+    dir: &Path,
+    started: Option<std::time::Instant>,
+) -> Result<(), ExportError> {
+    let order: Vec<Entity> = world.resource::<SurfaceIndex>().surfaces.iter().map(|s| s.entity).collect();
+    let mut q = world.query::<&Heightfield>();
+    for (entity, s) in order.iter().zip(&report.surfaces) {
+        let Ok(hf) = q.get(world, *entity) else {
+            continue;
+        };
+        write_atomic(&dir.join(&s.heightfield), &npy_bytes(hf))?;
+        let path = dir.join(&s.heat_map);
+        write_atomic(&path, &png_rgb(&heat_map(hf), &path)?)?;
+        let path = dir.join(&s.hit_counts);
+        write_atomic(&path, &png_l16(&hit_count_image(hf), &path)?)?;
+    }
+    if let Some(started) = started {
+        report.process_time_s = Some(started.elapsed().as_secs_f64());
+    }
+    let json = serde_json::to_vec_pretty(report).expect("report serialises");
+    write_atomic(&dir.join("report.json"), &json)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::images::*;
+    use super::*;
+    use bevy::math::DVec2;
+
+    #[test]
+    fn npy_header_is_aligned_and_describes_the_array() {
+        let mut hf = Heightfield::new(DVec2::new(0.3, 0.2), 0.1);
+        hf.thickness[1 * 3 + 2] = 0.25;
+        let b = npy_bytes(&hf);
+        let header_len = u16::from_le_bytes([b[8], b[9]]) as usize;
+        assert_eq!((10 + header_len) % 64, 0);
+        let header = std::str::from_utf8(&b[10..10 + header_len]).unwrap();
+        assert!(header.contains("'shape': (2, 3)") && header.contains("'<f4'") && header.ends_with('\n'));
+        let data = &b[10 + header_len..];
+        assert_eq!(data.len(), 6 * 4);
+        let v = f32::from_le_bytes(data[5 * 4..6 * 4].try_into().unwrap());
+        assert_eq!(v, 0.25);
+    }
+
+    #[test]
+    fn colour_map_runs_dark_to_bright() {
+        assert_eq!(colour(0.0), VIRIDIS[0]);
+        assert_eq!(colour(1.0), VIRIDIS[8]);
+        let lum = |c: [u8; 3]| c.iter().map(|&v| v as u32).sum::<u32>();
+        assert!(lum(colour(0.2)) < lum(colour(0.8)));
+        assert_eq!(mm_label(12.345), "12.3");
+        assert_eq!(mm_label(0.5), "0.500");
+    }
+
+    #[test]
+    fn heat_map_puts_high_v_at_the_top() {
+        let mut hf = Heightfield::new(DVec2::new(1.0, 1.0), 0.5);
+        hf.thickness[1 * 2] = 0.01; // i = 0, j = 1: top-left in the picture
+        let img = heat_map(&hf);
+        assert_eq!(img.get_pixel(1, 8 + 1).0, VIRIDIS[8]);
+        // 64 pixels per cell at most: the bottom row of the map is cell j = 0.
+        assert_eq!(img.get_pixel(1, 8 + 127).0, VIRIDIS[0]);
+    }
+}

@@ -1,0 +1,240 @@
+//! `report.json`: the run's figures, every field described in `docs/outputs.md`.
+
+
+use bevy::ecs::name::Name;
+use bevy::ecs::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::physics::heightfield::{Heightfield, Splat};
+use crate::physics::ballistics::{Drag, Integrator};
+use crate::particles::MassLedger;
+use crate::particles::ParticlePool;
+use crate::schedule::SimulationClock;
+use crate::settings::SimulationSettings;
+use crate::surfaces::surface::{SpraySurface, SurfaceIndex, SurfaceTally};
+
+/// Emission totals.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Emitted {
+    pub particles: u64,
+    pub mass_kg: f64,
+}
+
+/// One surface's results.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SurfaceReport {
+    pub name: String,
+    /// "rectangle" or "cylinder".
+    pub shape: String,
+    /// Mass lying on the surface.
+    pub deposited_mass_kg: f64,
+    pub deposited_particles: u64,
+    /// Particles that struck it (adhered or rebounded) and the rebounds among them.
+    pub impacts: u64,
+    pub rebounds: u64,
+    /// Cohesion failures on this surface and the mass they shed.
+    pub detachment_events: u64,
+    pub detached_mass_kg: f64,
+    pub mean_thickness_m: f64,
+    pub max_thickness_m: f64,
+    /// Cells along u and v.
+    pub grid: [usize; 2],
+    /// Cell size along u and v, in metres.
+    pub cell_size_m: [f64; 2],
+    /// The `.npy` file of thickness.
+    pub heightfield: String,
+    pub heat_map: String,
+    pub hit_counts: String,
+}
+
+/// What struck one obstacle (a robot link or a scene obstacle).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ExposureReport {
+    /// The robot, for a link.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot: Option<String>,
+    /// The link's or obstacle's name.
+    pub name: String,
+    #[serde(flatten)]
+    pub tally: crate::surfaces::obstacle::ObstacleTally,
+}
+
+/// A target of a robot's path that inverse kinematics could not reach within tolerance.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct UnreachableTarget {
+    /// Index of the waypoint (a joint waypoint, or a sample of a Cartesian path).
+    pub waypoint: usize,
+    /// When the path wanted the nozzle there, in seconds of simulated time.
+    pub time_s: f64,
+    /// The target nozzle position (world frame).
+    pub target_m: [f64; 3],
+    /// How far from it the best solution left the nozzle, in metres and degrees of spray axis.
+    pub position_error_m: f64,
+    pub angle_error_deg: f64,
+}
+
+/// A robot's path as planned for the run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RobotReport {
+    pub name: String,
+    pub urdf: String,
+    pub tool_link: String,
+    /// When the path ends (the robot holds its last pose after).
+    pub path_duration_s: f64,
+    /// Waypoints solved (joint waypoints, or samples of a Cartesian path).
+    pub waypoints: usize,
+    /// Worst errors over the reachable waypoints.
+    pub max_position_error_m: f64,
+    pub max_angle_error_deg: f64,
+    pub unreachable: Vec<UnreachableTarget>,
+}
+
+/// Robot sections of the report, filled by whoever spawned robots (`bevy_shotcrete_robot`).
+#[derive(bevy::ecs::resource::Resource, Clone, Debug, Default, PartialEq)]
+pub struct RobotReports(pub Vec<RobotReport>);
+
+/// The run's report.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunReport {
+    /// The scene file.
+    pub scene: String,
+    /// True when the run was interrupted: the figures cover the `steps` simulated before it stopped,
+    /// consistently (the ledger closes), but not the scene's whole duration.
+    pub partial: bool,
+    pub seed: u64,
+    pub dt_s: f64,
+    pub steps: u64,
+    pub sim_time_s: f64,
+    /// Wall-clock time of the simulation steps (not of loading or writing).
+    pub wall_time_s: f64,
+    /// `sim_time_s / wall_time_s`.
+    pub realtime_factor: f64,
+    /// The whole process's wall time in seconds up to writing the report: loading the scene and robots,
+    /// planning paths, simulating and writing the other files. `None` where the caller did not time it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub process_time_s: Option<f64>,
+    pub integrator: Integrator,
+    pub drag: Drag,
+    pub splat: Splat,
+    pub emitted: Emitted,
+    /// Particles not emitted because the pool was full.
+    pub held_back_particles: u64,
+    pub held_back_mass_kg: f64,
+    pub deposited_mass_kg: f64,
+    /// Mass stuck to obstacles and robot links.
+    pub obstacle_mass_kg: f64,
+    pub airborne_particles: u64,
+    pub airborne_mass_kg: f64,
+    pub escaped_particles: u64,
+    pub escaped_mass_kg: f64,
+    pub out_of_bounds_particles: u64,
+    /// Retired early because they could never reach a surface again.
+    pub unreachable_particles: u64,
+    pub expired_particles: u64,
+    pub rebound_events: u64,
+    /// Mass shed by cohesion failure (counted as airborne while it falls, deposited where it lands).
+    pub fallout_mass_kg: f64,
+    pub detachment_events: u64,
+    /// Non-finite or out-of-range values caught before they entered the simulation (zero for a valid scene).
+    pub numeric_faults: crate::particles::NumericFaults,
+    /// `emitted - (deposited + on obstacles + airborne + escaped)`, kg: zero to rounding.
+    pub mass_balance_residual_kg: f64,
+    pub surfaces: Vec<SurfaceReport>,
+    /// Robots and their planned paths.
+    #[serde(default)]
+    pub robots: Vec<RobotReport>,
+    /// Per robot link: what struck it (rebound reaching the machine, or the spray itself).
+    #[serde(default)]
+    pub robot_exposure: Vec<ExposureReport>,
+    /// Per scene obstacle (not part of a robot): what struck it.
+    #[serde(default)]
+    pub obstacles: Vec<ExposureReport>,
+}
+
+impl RunReport {
+    /// Gathers the report from a simulated world.
+    pub fn from_world(world: &mut World, scene: &str, wall_time_s: f64) -> RunReport {
+        let settings = world.resource::<SimulationSettings>().clone();
+        let clock = world.resource::<SimulationClock>().clone();
+        let ledger = world.resource::<MassLedger>().clone();
+        let (airborne_particles, airborne_mass_kg) = {
+            let pool = world.resource::<ParticlePool>();
+            (pool.airborne_len() as u64, pool.total_mass())
+        };
+        let order: Vec<Entity> = world.resource::<SurfaceIndex>().surfaces.iter().map(|s| s.entity).collect();
+        let mut q = world.query::<(Option<&Name>, &SpraySurface, &Heightfield, &SurfaceTally)>();
+        let surfaces = order
+            .iter()
+            .enumerate()
+            .filter_map(|(k, &e)| q.get(world, e).ok().map(|r| (k, r)))
+            .map(|(k, (name, surface, hf, tally))| {
+                let name = name.map(|n| n.as_str().to_owned()).unwrap_or_else(|| format!("surface{k}"));
+                SurfaceReport {
+                    shape: match surface.shape {
+                        crate::physics::geometry::SurfaceShape::Rectangle { .. } => "rectangle".into(),
+                        crate::physics::geometry::SurfaceShape::Cylinder { .. } => "cylinder".into(),
+                    },
+                    deposited_mass_kg: tally.deposited_mass_kg,
+                    deposited_particles: tally.deposited_particles,
+                    impacts: tally.impacts,
+                    rebounds: tally.rebounds,
+                    detachment_events: tally.detachment_events,
+                    detached_mass_kg: tally.detached_mass_kg,
+                    mean_thickness_m: hf.mean_thickness(),
+                    max_thickness_m: hf.max_thickness(),
+                    grid: [hf.nu, hf.nv],
+                    cell_size_m: [hf.du, hf.dv],
+                    heightfield: format!("{name}.npy"),
+                    heat_map: format!("{name}.png"),
+                    hit_counts: format!("{name}_hits.png"),
+                    name,
+                }
+            })
+            .collect();
+        let exposure: Vec<ExposureReport> = world
+            .get_resource::<crate::surfaces::obstacle::ObstacleSet>()
+            .map(|set| {
+                set.obstacles
+                    .iter()
+                    .map(|o| ExposureReport { robot: o.robot.clone(), name: o.name.clone(), tally: o.tally.clone() })
+                    .collect()
+            })
+            .unwrap_or_default();
+        RunReport {
+            scene: scene.to_owned(),
+            partial: false,
+            seed: settings.seed,
+            dt_s: settings.dt_s,
+            steps: clock.steps,
+            sim_time_s: clock.time_s,
+            wall_time_s,
+            // Finite even for a run too short to time, so the report stays valid JSON numbers.
+            realtime_factor: clock.time_s / wall_time_s.max(1e-9),
+            process_time_s: None,
+            integrator: settings.integrator,
+            drag: settings.drag,
+            splat: settings.splat,
+            emitted: Emitted { particles: ledger.emitted_particles, mass_kg: ledger.emitted_mass_kg },
+            held_back_particles: ledger.held_back_particles,
+            held_back_mass_kg: ledger.held_back_mass_kg,
+            deposited_mass_kg: ledger.deposited_mass_kg,
+            obstacle_mass_kg: ledger.obstacle_mass_kg,
+            airborne_particles,
+            airborne_mass_kg,
+            escaped_particles: ledger.escaped_particles,
+            escaped_mass_kg: ledger.escaped_mass_kg,
+            out_of_bounds_particles: ledger.out_of_bounds_particles,
+            unreachable_particles: ledger.unreachable_particles,
+            expired_particles: ledger.expired_particles,
+            rebound_events: ledger.rebound_events,
+            fallout_mass_kg: ledger.fallout_mass_kg,
+            detachment_events: ledger.detachment_events,
+            numeric_faults: ledger.faults.clone(),
+            mass_balance_residual_kg: ledger.residual(airborne_mass_kg),
+            surfaces,
+            robots: world.get_resource::<RobotReports>().map(|r| r.0.clone()).unwrap_or_default(),
+            robot_exposure: exposure.iter().filter(|e| e.robot.is_some()).cloned().collect(),
+            obstacles: exposure.into_iter().filter(|e| e.robot.is_none()).collect(),
+        }
+    }
+}

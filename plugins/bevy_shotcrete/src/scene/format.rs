@@ -1,0 +1,177 @@
+//! The scene format: the typed structs a scene file is read into (every struct rejects unknown fields).
+//! Their fields, units, defaults and ranges are listed in `docs/scene-format.md`.
+
+use std::collections::BTreeMap;
+
+use bevy::math::{DQuat, DVec3, EulerRot};
+use serde::{Deserialize, Serialize};
+
+use crate::stages::emit::{Nozzle, NozzleMotion};
+use crate::physics::geometry::SurfaceShape;
+use crate::physics::ballistics::Gravity;
+use crate::physics::material::{Cohesion, Cushion, MaterialPreset, Rebound, Restitution, SurfaceMaterial};
+use super::robots::{ObstacleSpec, RobotSpec};
+use crate::settings::SimulationSettings;
+
+use super::pose::Pose;
+
+/// A whole scene.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scene {
+    #[serde(default)]
+    pub simulation: SimulationSettings,
+    /// The acceleration of gravity in m/s^2 (world frame, Y up).
+    #[serde(default = "default_gravity")]
+    pub gravity: (f64, f64, f64),
+    #[serde(default)]
+    pub materials: BTreeMap<String, MaterialSpec>,
+    #[serde(default)]
+    pub surfaces: Vec<SurfaceSpec>,
+    #[serde(default)]
+    pub rebar_grids: Vec<RebarGridSpec>,
+    #[serde(default)]
+    pub nozzles: Vec<NozzleSpec>,
+    /// Robots from URDF, spawned by `bevy_shotcrete_robot` ([`crate::scene::robots`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub robots: Vec<RobotSpec>,
+    /// Rapier obstacles, spawned by `bevy_shotcrete_robot`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub obstacles: Vec<ObstacleSpec>,
+}
+
+fn default_gravity() -> (f64, f64, f64) {
+    let g = Gravity::default().0;
+    (g.x, g.y, g.z)
+}
+
+/// A material: a bundled preset or one given in full.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub enum MaterialSpec {
+    Preset(MaterialPreset),
+    Custom {
+        density_kg_m3: f64,
+        rebound: Rebound,
+        restitution: Restitution,
+        #[serde(default)]
+        cohesion: Option<Cohesion>,
+        #[serde(default)]
+        cushion: Option<Cushion>,
+    },
+}
+
+impl MaterialSpec {
+    pub fn material(&self) -> SurfaceMaterial {
+        match self {
+            MaterialSpec::Preset(p) => p.material(),
+            MaterialSpec::Custom { density_kg_m3, rebound, restitution, cohesion, cushion } => SurfaceMaterial {
+                density_kg_m3: *density_kg_m3,
+                rebound: rebound.clone(),
+                restitution: *restitution,
+                cohesion: *cohesion,
+                cushion: *cushion,
+            },
+        }
+    }
+}
+
+/// A spray surface.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SurfaceSpec {
+    /// Unique; also the base of its output file names (letters, digits, `_`, `-`).
+    pub name: String,
+    pub shape: SurfaceShape,
+    #[serde(default)]
+    pub pose: Pose,
+    /// A key of the scene's `materials`.
+    pub material: String,
+    pub cell_size_m: f64,
+}
+
+/// A grid of reinforcement bars in a plane (the local XY plane of its pose): vertical bars (along local Y)
+/// at local z = 0 and horizontal bars (along local X) in front of them at local z = one bar diameter,
+/// as two tied layers of a mesh. Each bar becomes a cylinder surface `<name>_v<k>` or `<name>_h<k>`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RebarGridSpec {
+    pub name: String,
+    #[serde(default)]
+    pub pose: Pose,
+    /// Width (local X) and height (local Y) of the grid, in metres.
+    pub size_m: (f64, f64),
+    /// Spacing of the vertical bars (along X) and of the horizontal bars (along Y).
+    pub spacing_m: (f64, f64),
+    pub bar_diameter_m: f64,
+    pub material: String,
+    pub cell_size_m: f64,
+}
+
+/// The most bars one rebar grid may make.
+pub const MAX_BARS_PER_GRID: f64 = 10_000.0;
+
+impl RebarGridSpec {
+    /// How many bars the grid makes (NaN when its sizes are not numbers).
+    pub fn bar_count(&self) -> f64 {
+        (self.size_m.0 / self.spacing_m.0).floor() + (self.size_m.1 / self.spacing_m.1).floor() + 2.0
+    }
+
+    /// Whether [`RebarGridSpec::bars`] may be called: a bar count in range.
+    pub fn is_expandable(&self) -> bool {
+        let n = self.bar_count();
+        n.is_finite() && (0.0..=MAX_BARS_PER_GRID).contains(&n)
+    }
+
+    /// The bars as surfaces.
+    pub fn bars(&self) -> Vec<SurfaceSpec> {
+        let (w, h) = self.size_m;
+        let (sx, sy) = self.spacing_m;
+        let r = 0.5 * self.bar_diameter_m;
+        let base = DVec3::from(self.pose.translation);
+        let rot = self.pose.rotation();
+        let count = |extent: f64, spacing: f64| (extent / spacing + 1e-9).floor() as usize + 1;
+        let mut bars = Vec::new();
+        let mut push = |name: String, local: DVec3, local_rot: DQuat, length: f64| {
+            let translation = base + rot * local;
+            let q = rot * local_rot;
+            let (ax, ay, az) = q.to_euler(EulerRot::XYZ);
+            bars.push(SurfaceSpec {
+                name,
+                shape: SurfaceShape::Cylinder { radius_m: r, length_m: length, arc_deg: (0.0, 360.0) },
+                pose: Pose {
+                    translation: (translation.x, translation.y, translation.z),
+                    rotation_deg: (ax.to_degrees(), ay.to_degrees(), az.to_degrees()),
+                    look_at: None,
+                },
+                material: self.material.clone(),
+                cell_size_m: self.cell_size_m,
+            });
+        };
+        let nx = count(w, sx);
+        let x0 = -0.5 * (nx - 1) as f64 * sx;
+        for k in 0..nx {
+            push(format!("{}_v{k}", self.name), DVec3::new(x0 + k as f64 * sx, 0.0, 0.0), DQuat::IDENTITY, h);
+        }
+        let ny = count(h, sy);
+        let y0 = -0.5 * (ny - 1) as f64 * sy;
+        for k in 0..ny {
+            let along_x = DQuat::from_rotation_z(std::f64::consts::FRAC_PI_2);
+            push(format!("{}_h{k}", self.name), DVec3::new(0.0, y0 + k as f64 * sy, 2.0 * r), along_x, w);
+        }
+        bars
+    }
+}
+
+/// A nozzle in the scene.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NozzleSpec {
+    pub name: String,
+    /// The nozzle tip; its local -Z is the spray axis.
+    #[serde(default)]
+    pub pose: Pose,
+    pub nozzle: Nozzle,
+    #[serde(default)]
+    pub motion: NozzleMotion,
+}
