@@ -22,13 +22,13 @@ use bevy::prelude::*;
 use bevy::render::view::screenshot::{Screenshot, save_to_disk};
 use bevy::window::{PrimaryWindow, WindowResolution};
 use bevy_egui::{EguiContexts, EguiPlugin, EguiPrimaryContextPass, egui};
-use bevy_shotcrete::stages::emit::{ConeDistribution, Flow};
 use bevy_shotcrete::physics::geometry::SurfaceShape;
 use bevy_shotcrete::physics::material::Rebound;
 use bevy_shotcrete::prelude::*;
 use bevy_shotcrete::render::{HeatMapScale, RenderSettings, ShotcreteRenderPlugin};
 use bevy_shotcrete::scene::robots::ObstacleShape;
 use bevy_shotcrete::scene::{MaterialSpec, Pose, Scene};
+use bevy_shotcrete::stages::emit::{ConeDistribution, Flow};
 use shotcrete::editor_state::{EditorState, Selection};
 
 use crate::runner::RunError;

@@ -9,9 +9,9 @@
 //! Exit status: 0 on success, 2 for bad input (arguments or scene), 1 when results cannot be written,
 //! 130 when Ctrl-C or SIGTERM stopped the run (its results so far are written, the report marked partial).
 
+mod check;
 #[cfg(feature = "editor")]
 mod editor;
-mod check;
 mod runner;
 mod sweep;
 

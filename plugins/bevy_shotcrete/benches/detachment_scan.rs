@@ -10,8 +10,8 @@ use std::hint::black_box;
 use std::time::Instant;
 
 use bevy::math::DVec2;
-use bevy_shotcrete::stages::detach::SeedFill;
 use bevy_shotcrete::physics::heightfield::{Heightfield, Splat};
+use bevy_shotcrete::stages::detach::SeedFill;
 
 const N: usize = 2000;
 

@@ -12,7 +12,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use bevy::math::DVec3;
-use bevy_shotcrete::flight_plan::{Flyer, PlanContext, FlightEvent, plan_flight};
+use bevy_shotcrete::flight_plan::{FlightEvent, Flyer, PlanContext, plan_flight};
 use bevy_shotcrete::physics::ballistics::{Flight, Gravity};
 use bevy_shotcrete::prelude::*;
 use bevy_shotcrete::scene::Scene;

@@ -24,10 +24,10 @@ use bevy::render::render_resource::{Extent3d, Face, TextureDimension, TextureFor
 use bevy::time::{Real, Time};
 use bevy::transform::components::Transform;
 
+use crate::particles::ParticlePool;
+use crate::physics::ballistics::Gravity;
 use crate::physics::geometry::SurfaceShape;
 use crate::physics::heightfield::Heightfield;
-use crate::physics::ballistics::Gravity;
-use crate::particles::ParticlePool;
 use crate::schedule::SimulationClock;
 use crate::surfaces::surface::SpraySurface;
 

@@ -151,10 +151,7 @@ impl Plugin for ShotcreteSchedulePlugin {
             .init_resource::<SimulationSettings>()
             .init_resource::<SimulationClock>()
             .init_resource::<SimulationDrive>()
-            .add_systems(
-                ShotcreteSchedule,
-                advance_clock.in_set(ShotcreteSystems::Retire),
-            )
+            .add_systems(ShotcreteSchedule, advance_clock.in_set(ShotcreteSystems::Retire))
             .add_systems(PostUpdate, drive_simulation.after(TransformSystems::Propagate));
     }
 }

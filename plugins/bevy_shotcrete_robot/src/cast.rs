@@ -60,7 +60,9 @@ impl bevy::app::Plugin for RapierCollisionPlugin {
     fn build(&self, app: &mut bevy::app::App) {
         app.insert_resource(ObstacleBackend).add_systems(
             ShotcreteSchedule,
-            collide_with_rapier.in_set(ShotcreteSystems::Collide).in_set(bevy_shotcrete::schedule::StepwiseFlightSystems),
+            collide_with_rapier
+                .in_set(ShotcreteSystems::Collide)
+                .in_set(bevy_shotcrete::schedule::StepwiseFlightSystems),
         );
     }
 }

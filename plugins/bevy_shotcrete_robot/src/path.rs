@@ -11,10 +11,10 @@
 //! [`UnreachableTarget`]s (the robot goes to the best pose found there), never dropped.
 
 use bevy::math::{DVec2, DVec3};
-use bevy_shotcrete::stages::emit::Nozzle;
 use bevy_shotcrete::export::UnreachableTarget;
 use bevy_shotcrete::physics::geometry::{Frame, PlacedShape};
 use bevy_shotcrete::scene::robots::{PassSpacing, RasterPath, Side};
+use bevy_shotcrete::stages::emit::Nozzle;
 
 use crate::kinematics::{IkTolerance, ToolChain, spread_starts};
 use crate::model::{Isometry, RobotModel};

@@ -2,7 +2,7 @@
 //! Rapier colliders against the analytic surfaces, particles counted on the link they strike, and raster
 //! coverage. Headless, with MinimalPlugins and Rapier.
 
-#[path = "../../bevy_shotcrete/tests/common/mod.rs"]
+#[path = "../../bevy_shotcrete/tests/integration/common/mod.rs"]
 mod common;
 
 use std::f64::consts::{FRAC_PI_2, PI};
@@ -13,8 +13,8 @@ use bevy::prelude::*;
 use bevy_rapier3d::prelude::ReadRapierContext;
 use bevy_shotcrete::export::{RobotReports, RunReport};
 use bevy_shotcrete::physics::geometry::{Frame, PlacedShape, SurfaceShape};
-use bevy_shotcrete::surfaces::obstacle::{ObstacleCaster, ObstacleSet};
 use bevy_shotcrete::scene::Scene;
+use bevy_shotcrete::surfaces::obstacle::{ObstacleCaster, ObstacleSet};
 use bevy_shotcrete_robot::cast::RapierCaster;
 use bevy_shotcrete_robot::drive::ColliderLookup;
 use bevy_shotcrete_robot::kinematics::{IkTolerance, ToolChain, link_poses};

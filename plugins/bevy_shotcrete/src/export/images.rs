@@ -5,8 +5,8 @@ use std::path::Path;
 use bevy::ecs::prelude::*;
 use image::{ImageBuffer, ImageEncoder, Luma, Rgb, RgbImage};
 
-use crate::physics::heightfield::Heightfield;
 use super::ExportError;
+use crate::physics::heightfield::Heightfield;
 
 /// Viridis, sampled at nine points (matplotlib's colour map, public domain).
 pub(crate) const VIRIDIS: [[u8; 3]; 9] = [

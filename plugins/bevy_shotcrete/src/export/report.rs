@@ -1,14 +1,13 @@
 //! `report.json`: the run's figures, every field described in `docs/outputs.md`.
 
-
 use bevy::ecs::name::Name;
 use bevy::ecs::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::physics::heightfield::{Heightfield, Splat};
-use crate::physics::ballistics::{Drag, Integrator};
 use crate::particles::MassLedger;
 use crate::particles::ParticlePool;
+use crate::physics::ballistics::{Drag, Integrator};
+use crate::physics::heightfield::{Heightfield, Splat};
 use crate::schedule::SimulationClock;
 use crate::settings::SimulationSettings;
 use crate::surfaces::surface::{SpraySurface, SurfaceIndex, SurfaceTally};

@@ -55,17 +55,17 @@
 use bevy::ecs::prelude::*;
 use bevy::math::{DVec2, DVec3};
 
-use crate::surfaces::broad_phase::{FlightAssumption, lesser};
-use crate::settings::ContactLimits;
-use crate::surfaces::contact::{Contact, Deposit, PendingDeposits, resolve_step};
-use crate::physics::geometry::Aabb;
-use crate::physics::ballistics::{Drag, Flight, Gravity, Integrator, ballistic};
 use crate::particles::MassLedger;
-use crate::surfaces::obstacle::{NoObstacles, ObstacleSet};
 use crate::particles::{Fate, ParticlePool};
+use crate::physics::ballistics::{Drag, Flight, Gravity, Integrator, ballistic};
+use crate::physics::geometry::Aabb;
 use crate::physics::rng::ParticleRng;
 use crate::schedule::SimulationClock;
+use crate::settings::ContactLimits;
 use crate::settings::SimulationSettings;
+use crate::surfaces::broad_phase::{FlightAssumption, lesser};
+use crate::surfaces::contact::{Contact, Deposit, PendingDeposits, resolve_step};
+use crate::surfaces::obstacle::{NoObstacles, ObstacleSet};
 use crate::surfaces::surface::SurfaceIndex;
 
 mod event_queue;

@@ -449,7 +449,8 @@ impl ParticlePool {
     /// Every airborne particle's position and velocity at simulation time `t` under gravity `g`: the
     /// arrays' in their order, then the held ones.
     pub fn airborne_states(&self, t: f64, g: DVec3) -> impl Iterator<Item = (DVec3, DVec3)> + '_ {
-        self.airborne_anchors().map(move |(p, v, anchor)| crate::physics::ballistics::ballistic(g, p, v, (t - anchor).max(0.0)))
+        self.airborne_anchors()
+            .map(move |(p, v, anchor)| crate::physics::ballistics::ballistic(g, p, v, (t - anchor).max(0.0)))
     }
 
     /// Every airborne particle's state as kept (at its anchor time): position, velocity, anchor time.

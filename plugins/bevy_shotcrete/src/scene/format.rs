@@ -6,12 +6,12 @@ use std::collections::BTreeMap;
 use bevy::math::{DQuat, DVec3, EulerRot};
 use serde::{Deserialize, Serialize};
 
-use crate::stages::emit::{Nozzle, NozzleMotion};
-use crate::physics::geometry::SurfaceShape;
-use crate::physics::ballistics::Gravity;
-use crate::physics::material::{Cohesion, Cushion, MaterialPreset, Rebound, Restitution, SurfaceMaterial};
 use super::robots::{ObstacleSpec, RobotSpec};
+use crate::physics::ballistics::Gravity;
+use crate::physics::geometry::SurfaceShape;
+use crate::physics::material::{Cohesion, Cushion, MaterialPreset, Rebound, Restitution, SurfaceMaterial};
 use crate::settings::SimulationSettings;
+use crate::stages::emit::{Nozzle, NozzleMotion};
 
 use super::pose::Pose;
 

@@ -8,12 +8,12 @@ use std::path::{Path, PathBuf};
 use bevy::ecs::prelude::*;
 use bevy::math::DVec3;
 
-use crate::stages::emit::{ConeDistribution, Flow, Nozzle, NozzleMotion};
+use super::robots::{ObstacleShape, PassSpacing, RobotPath};
+use crate::physics::ballistics::Drag;
 use crate::physics::geometry::SurfaceShape;
 use crate::physics::heightfield::grid_size;
-use crate::physics::ballistics::Drag;
 use crate::physics::material::{Rebound, ReboundCurve};
-use super::robots::{ObstacleShape, PassSpacing, RobotPath};
+use crate::stages::emit::{ConeDistribution, Flow, Nozzle, NozzleMotion};
 
 use super::format::*;
 use super::pose::Pose;

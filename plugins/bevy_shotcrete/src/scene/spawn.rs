@@ -8,10 +8,10 @@ use bevy::ecs::prelude::*;
 use bevy::math::DVec3;
 use bevy::transform::components::GlobalTransform;
 
-use crate::stages::emit::Nozzle;
-use crate::physics::heightfield::Heightfield;
 use crate::physics::ballistics::Gravity;
+use crate::physics::heightfield::Heightfield;
 use crate::physics::material::SurfaceMaterial;
+use crate::stages::emit::Nozzle;
 use crate::surfaces::surface::SpraySurface;
 
 use super::format::*;

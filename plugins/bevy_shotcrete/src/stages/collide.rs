@@ -14,10 +14,10 @@ use crate::physics::heightfield::Heightfield;
 use crate::physics::rng::ParticleRng;
 use crate::schedule::SimulationClock;
 use crate::settings::SimulationSettings;
+use crate::surfaces::SurfaceIndex;
 use crate::surfaces::broad_phase::FlightAssumption;
 use crate::surfaces::contact::{Contact, Deposit, PendingDeposits, StepOutcome, resolve_step};
 use crate::surfaces::obstacle::{NoObstacles, ObstacleCaster, ObstacleImpact, ObstacleSet};
-use crate::surfaces::SurfaceIndex;
 
 /// Candidates resolved per parallel job: against the analytic surfaces alone most cost tens of
 /// nanoseconds (rejected by the planes' signed distances), so chunks of 1024 and at least
@@ -107,11 +107,8 @@ pub fn collide_particles_with<O: ObstacleCaster + ?Sized>(world: CollisionWorld,
     let candidates = std::mem::take(&mut pool.candidates);
     // Chunks of candidates and the ranges of pool indices they cover (candidates are in index order).
     let casts = index.obstacle_all.is_some();
-    let (chunk, min_jobs) = if casts {
-        (COLLIDE_CHUNK_CAST, MIN_HEAVY_PARALLEL_JOBS)
-    } else {
-        (COLLIDE_CHUNK, MIN_PARALLEL_JOBS)
-    };
+    let (chunk, min_jobs) =
+        if casts { (COLLIDE_CHUNK_CAST, MIN_HEAVY_PARALLEL_JOBS) } else { (COLLIDE_CHUNK, MIN_PARALLEL_JOBS) };
     let chunks: Vec<&[u32]> = candidates.chunks(chunk).collect();
     let mut starts: Vec<usize> = chunks.iter().map(|c| c[0] as usize).collect();
     if let Some(first) = starts.first_mut() {
@@ -124,8 +121,7 @@ pub fn collide_particles_with<O: ObstacleCaster + ?Sized>(world: CollisionWorld,
     let (first_new, new_step_time) = (pool.first_new, &pool.new_step_time);
     let step_time = move |i: usize| if i >= first_new { new_step_time[i - first_new] } else { dt };
     let t_start = clock.time_s;
-    let anchored = settings.integrator == Integrator::Analytic
-        && settings.drag == Drag::None;
+    let anchored = settings.integrator == Integrator::Analytic && settings.drag == Drag::None;
     let foresight = match (anchored, settings.drag) {
         (true, _) => FlightAssumption::Parabola { dt_s: dt },
         (false, Drag::None) => FlightAssumption::DragFree,

@@ -34,12 +34,12 @@
 use bevy::ecs::prelude::*;
 use bevy::math::{DVec2, DVec3};
 
+use crate::particles::MassLedger;
+use crate::particles::{NewParticle, ParticlePool};
+use crate::physics::ballistics::Gravity;
 use crate::physics::geometry::{CONTACT_OFFSET, PlacedShape};
 use crate::physics::heightfield::Heightfield;
-use crate::physics::ballistics::Gravity;
-use crate::particles::MassLedger;
 use crate::physics::material::Cohesion;
-use crate::particles::{NewParticle, ParticlePool};
 use crate::physics::rng::mix64;
 use crate::schedule::SimulationClock;
 use crate::settings::SimulationSettings;

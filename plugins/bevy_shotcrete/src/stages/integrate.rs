@@ -10,8 +10,8 @@ use crate::particles::ParticlePool;
 use crate::physics::ballistics::{Drag, Flight, Gravity, Integrator, ballistic};
 use crate::schedule::SimulationClock;
 use crate::settings::SimulationSettings;
-use crate::surfaces::broad_phase::FlightAssumption;
 use crate::surfaces::SurfaceIndex;
+use crate::surfaces::broad_phase::FlightAssumption;
 
 /// The integration system: every particle's flight over this step. A particle whose `safe_until_s` lies
 /// beyond the step (it provably reaches no surface, no bound and not its lifetime: see
@@ -178,4 +178,3 @@ fn advance_old(
         pool.candidates.extend(chunk);
     }
 }
-

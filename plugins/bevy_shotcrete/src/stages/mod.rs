@@ -28,9 +28,9 @@ use crate::particles::{MassLedger, ParticlePool};
 use crate::physics::ballistics::Gravity;
 use crate::schedule::{ShotcreteSchedule, ShotcreteSystems, StepwiseFlightSystems, advance_clock};
 use crate::surfaces::SpraySurface;
+use crate::surfaces::SurfaceIndex;
 use crate::surfaces::contact::PendingDeposits;
 use crate::surfaces::obstacle::{ObstacleBackend, ObstacleSet};
-use crate::surfaces::SurfaceIndex;
 
 /// [`prepare`]: the pool's capacity and step, the surface index and the heightfields' sizes.
 pub struct PreparePlugin;

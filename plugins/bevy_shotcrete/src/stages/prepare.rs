@@ -18,11 +18,7 @@ use crate::surfaces::{SpraySurface, SurfaceIndex};
 
 /// Brings the pool's capacity up to date with the settings and opens the step. When the settings or
 /// gravity change, every particle's collision-free time (bounded with the old ones) is dropped.
-pub fn prepare_pool(
-    settings: Res<SimulationSettings>,
-    gravity: Res<Gravity>,
-    mut pool: ResMut<ParticlePool>,
-) {
+pub fn prepare_pool(settings: Res<SimulationSettings>, gravity: Res<Gravity>, mut pool: ResMut<ParticlePool>) {
     if pool.capacity() != settings.pool_capacity {
         pool.set_capacity(settings.pool_capacity);
     }

@@ -17,8 +17,8 @@
 
 use bevy::math::DVec3;
 
-use crate::surfaces::broad_phase::{CylinderEntry, FreeFlight, first_window, greater, lesser, union};
 use crate::physics::geometry::Aabb;
+use crate::surfaces::broad_phase::{CylinderEntry, FreeFlight, first_window, greater, lesser, union};
 
 /// A layer holds at least this many bars; fewer stay in the tree.
 const MIN_BARS: usize = 3;
@@ -627,9 +627,9 @@ impl BarGrid {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::surfaces::broad_phase::FlightAssumption;
     use crate::physics::material::MaterialPreset;
     use crate::scene::{Pose, RebarGridSpec};
+    use crate::surfaces::broad_phase::FlightAssumption;
     use crate::surfaces::surface::{SpraySurface, SurfaceIndex};
     use bevy::ecs::entity::Entity;
     use bevy::transform::components::GlobalTransform;
@@ -823,7 +823,11 @@ mod tests {
         for (k, rotation_deg) in [(0.0, 0.0, 45.0), (30.0, 0.0, 10.0), (90.0, 0.0, 0.0)].into_iter().enumerate() {
             let pose = Pose { translation: (0.1 * k as f64, 1.0, 0.06), rotation_deg, look_at: None };
             let surface = SpraySurface {
-                shape: crate::physics::geometry::SurfaceShape::Cylinder { radius_m: 0.01, length_m: 1.0, arc_deg: (0.0, 360.0) },
+                shape: crate::physics::geometry::SurfaceShape::Cylinder {
+                    radius_m: 0.01,
+                    length_m: 1.0,
+                    arc_deg: (0.0, 360.0),
+                },
                 material: MaterialPreset::WetMix.material(),
                 cell_size_m: 0.01,
             };
@@ -969,7 +973,10 @@ mod tests {
             let at = |t: f64| p + v * t + g * (0.5 * t * t);
             let (t0, t1) = (7.0 * dt, 8.0 * dt);
             assert!((at(t_apex) - apex).length() < 1e-12);
-            assert!(crate::surfaces::contact::earliest_hit(&index, at(t0), at(t1)).is_some(), "the chord should cut the bar");
+            assert!(
+                crate::surfaces::contact::earliest_hit(&index, at(t0), at(t1)).is_some(),
+                "the chord should cut the bar"
+            );
             let bound = index.time_to_reach(p, v, g, dt, None, FlightAssumption::Parabola { dt_s: dt });
             assert!(bound <= t1, "the step ending at {t1} strikes the bar but the bound is {bound}");
             checked += 1;

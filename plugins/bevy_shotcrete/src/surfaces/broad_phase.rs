@@ -317,7 +317,9 @@ impl FreeFlight {
     pub fn new(p: DVec3, v: DVec3, g: DVec3, foresight: FlightAssumption) -> Self {
         let g_abs = g.abs();
         let (chord_margin, dt_s) = match foresight {
-            FlightAssumption::Parabola { dt_s } => (Some(g_abs * (dt_s * dt_s / 8.0) + DVec3::splat(ENTRY_MARGIN_M)), dt_s),
+            FlightAssumption::Parabola { dt_s } => {
+                (Some(g_abs * (dt_s * dt_s / 8.0) + DVec3::splat(ENTRY_MARGIN_M)), dt_s)
+            }
             _ => (None, 0.0),
         };
         let drag_free = foresight != FlightAssumption::Dragged;
@@ -598,7 +600,9 @@ mod tests {
         for k in 0..500 {
             let p = DVec3::new(k as f64 * 0.061 - 1.0, (k % 7) as f64 * 0.4 - 1.2, (k % 5) as f64 * 0.02 - 0.04);
             let v = DVec3::new((k % 3) as f64 - 1.0, (k % 4) as f64 * 2.0 - 3.0, (k % 11) as f64 - 5.0);
-            for foresight in [FlightAssumption::DragFree, FlightAssumption::Dragged, FlightAssumption::Parabola { dt_s: 1e-3 }] {
+            for foresight in
+                [FlightAssumption::DragFree, FlightAssumption::Dragged, FlightAssumption::Parabola { dt_s: 1e-3 }]
+            {
                 let motion = FreeFlight::new(p, v, g, foresight);
                 let exact = brute(&entries, &motion, 1e-3);
                 // Never above the exact minimum (it is a lower bound still), and not far below it.
@@ -665,7 +669,12 @@ mod tests {
             let f = k as f64;
             let p = DVec3::new((f * 0.37).sin(), 1.0 + (f * 0.11).cos(), (f * 0.23).sin());
             let v = DVec3::new((f * 0.7).cos() * 5.0, (f * 0.3).sin() * 5.0, (f * 0.05).sin() * 20.0);
-            let m = FreeFlight::new(p, v, g, if k % 2 == 0 { FlightAssumption::DragFree } else { FlightAssumption::Dragged });
+            let m = FreeFlight::new(
+                p,
+                v,
+                g,
+                if k % 2 == 0 { FlightAssumption::DragFree } else { FlightAssumption::Dragged },
+            );
             let t_box = m.box_time(&b);
             for t in [0.001, 0.01, 0.05, 0.2] {
                 // Away from equality (where rounding may go either way) the two must agree.
@@ -685,7 +694,8 @@ mod tests {
         let b = Aabb { min: DVec3::new(-1.0, -1.0, -1.0), max: DVec3::new(1.0, 1.0, 1.0) };
         // Above the box, moving up with gravity along x only: the y gap never closes.
         let sideways = DVec3::new(-9.81, 0.0, 0.0);
-        let m = FreeFlight::new(DVec3::new(0.0, 2.0, 0.0), DVec3::new(0.0, 3.0, 0.0), sideways, FlightAssumption::DragFree);
+        let m =
+            FreeFlight::new(DVec3::new(0.0, 2.0, 0.0), DVec3::new(0.0, 3.0, 0.0), sideways, FlightAssumption::DragFree);
         assert_eq!(m.box_time(&b), f64::INFINITY);
         // Above it moving up under downward gravity: it comes back (3/9.81 up, then falls 1 m + the climb).
         let down = DVec3::new(0.0, -9.81, 0.0);

@@ -19,11 +19,11 @@
 use bevy::ecs::prelude::*;
 use bevy::math::{DVec2, DVec3};
 
-use crate::physics::geometry::{Aabb, CONTACT_OFFSET, Hit, impact_angle_deg, reflect};
 use crate::physics::ballistics::Flight;
-use crate::surfaces::obstacle::{OBSTACLE_CONTACT_OFFSET, ObstacleCaster, ObstacleSet};
+use crate::physics::geometry::{Aabb, CONTACT_OFFSET, Hit, impact_angle_deg, reflect};
 use crate::physics::rng::ParticleRng;
 use crate::settings::{CollisionTest, ContactLimits};
+use crate::surfaces::obstacle::{OBSTACLE_CONTACT_OFFSET, ObstacleCaster, ObstacleSet};
 use crate::surfaces::surface::SurfaceIndex;
 
 /// A particle that adhered this step, waiting to be added to its surface's heightfield.

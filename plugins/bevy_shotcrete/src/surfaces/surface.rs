@@ -10,11 +10,11 @@ use bevy::ecs::prelude::*;
 use bevy::math::DVec3;
 use bevy::transform::components::{GlobalTransform, Transform};
 
-use crate::surfaces::bar_layer::{BarGrid, BarLayer};
-use crate::surfaces::broad_phase::{CylinderEntry, CylinderTree};
 use crate::physics::geometry::{Aabb, Frame, PlacedShape, SurfaceShape};
 use crate::physics::heightfield::Heightfield;
 use crate::physics::material::SurfaceMaterial;
+use crate::surfaces::bar_layer::{BarGrid, BarLayer};
+use crate::surfaces::broad_phase::{CylinderEntry, CylinderTree};
 
 /// Within this distance of the box around all obstacles, the free-flight bound looks at each obstacle box.
 const OBSTACLE_NEAR_M: f64 = 0.5;
@@ -520,8 +520,8 @@ impl SurfaceIndex {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::surfaces::broad_phase::FlightAssumption;
     use crate::physics::material::MaterialPreset;
+    use crate::surfaces::broad_phase::FlightAssumption;
     use bevy::math::{Quat, Vec3};
     use bevy::transform::components::{GlobalTransform, Transform};
 

@@ -1,11 +1,9 @@
 //! Physics through the running app, against analytic answers and statistical bounds.
 
-mod common;
-
+use crate::common::*;
 use bevy::prelude::*;
 use bevy_shotcrete::prelude::*;
 use bevy_shotcrete::steps;
-use common::*;
 
 fn no_gravity_settings(dt: f64) -> SimulationSettings {
     SimulationSettings {

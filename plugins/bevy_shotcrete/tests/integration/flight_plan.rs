@@ -1,13 +1,11 @@
 //! The flight forecast against the step-by-step systems: the same physics, step for step.
 
-mod common;
-
+use crate::common::*;
 use bevy::prelude::*;
 use bevy_shotcrete::flight_plan::FlightPlan;
 use bevy_shotcrete::prelude::*;
 use bevy_shotcrete::scene::{MaterialSpec, Scene};
 use bevy_shotcrete::steps;
-use common::*;
 
 /// What one step leaves behind: every heightfield (thickness bits and hit counts), the ledger's counts,
 /// and the airborne particles (position and velocity in nanometres and nm/s, sorted: particles shed by a

@@ -152,7 +152,9 @@ fn serde_types(files: &[PathBuf], derive: &str) -> Vec<SerdeType> {
                 continue;
             }
             let after = &text[start..];
-            let Some(item) = ["pub struct ", "pub enum "].iter().filter_map(|kw| after.find(kw).map(|p| (p, *kw))).min() else {
+            let Some(item) =
+                ["pub struct ", "pub enum "].iter().filter_map(|kw| after.find(kw).map(|p| (p, *kw))).min()
+            else {
                 continue;
             };
             let (p, kw) = item;
@@ -179,7 +181,9 @@ fn missing_from(doc: &str, types: &[SerdeType], headings: bool) -> BTreeSet<Stri
             missing.insert(format!("{} (no `### {}` section; {})", t.name, t.name, t.file.display()));
         }
         for m in &t.members {
-            if !ticked.contains(m.as_str()) && !ticked.iter().any(|x| x.split(['.', ' ', '[', ':', '(']).any(|w| w == m)) {
+            if !ticked.contains(m.as_str())
+                && !ticked.iter().any(|x| x.split(['.', ' ', '[', ':', '(']).any(|w| w == m))
+            {
                 missing.insert(format!("{}.{m} ({})", t.name, t.file.display()));
             }
         }
@@ -199,12 +203,20 @@ fn every_serde_field_of_the_scene_types_is_in_the_scene_reference() {
     let types = serde_types(&files, "Deserialize");
     // The scanner itself must see the types a scene is made of, or this test would pass on nothing.
     for expected in ["Scene", "SurfaceSpec", "SimulationSettings", "Nozzle", "SurfaceMaterial", "RobotSpec"] {
-        assert!(types.iter().any(|t| t.name == expected), "{expected} not found among {:?}", types.iter().map(|t| &t.name).collect::<Vec<_>>());
+        assert!(
+            types.iter().any(|t| t.name == expected),
+            "{expected} not found among {:?}",
+            types.iter().map(|t| &t.name).collect::<Vec<_>>()
+        );
     }
     let settings = types.iter().find(|t| t.name == "SimulationSettings").unwrap();
     assert!(settings.members.iter().any(|m| m == "dt_s") && settings.members.len() >= 15, "{settings:?}");
     let missing = missing_from(&doc("scene-format.md"), &types, true);
-    assert!(missing.is_empty(), "docs/scene-format.md does not describe:\n{}", missing.into_iter().collect::<Vec<_>>().join("\n"));
+    assert!(
+        missing.is_empty(),
+        "docs/scene-format.md does not describe:\n{}",
+        missing.into_iter().collect::<Vec<_>>().join("\n")
+    );
 }
 
 #[test]
@@ -212,7 +224,11 @@ fn every_field_of_the_report_is_in_the_outputs_reference() {
     let types = serde_types(&[crate_dir().join("src/export/report.rs")], "Serialize");
     assert!(types.iter().any(|t| t.name == "RunReport" && t.members.iter().any(|m| m == "process_time_s")));
     let missing = missing_from(&doc("outputs.md"), &types, false);
-    assert!(missing.is_empty(), "docs/outputs.md does not describe:\n{}", missing.into_iter().collect::<Vec<_>>().join("\n"));
+    assert!(
+        missing.is_empty(),
+        "docs/outputs.md does not describe:\n{}",
+        missing.into_iter().collect::<Vec<_>>().join("\n")
+    );
 }
 
 #[test]
@@ -227,6 +243,7 @@ fn the_scanner_reads_renames_skips_variants_and_their_fields() {
         pub map: BTreeMap<String, Vec<(f64, f64)>>,
     "#;
     assert_eq!(members(body, false), ["size", "optional_s", "map"]);
-    let body = "Rectangle { size_m: (f64, f64) },\n Cylinder { radius_m: f64, arc_deg: (f64, f64) },\n Flat,\n Tuple(f64),";
+    let body =
+        "Rectangle { size_m: (f64, f64) },\n Cylinder { radius_m: f64, arc_deg: (f64, f64) },\n Flat,\n Tuple(f64),";
     assert_eq!(members(body, true), ["Rectangle", "size_m", "Cylinder", "radius_m", "arc_deg", "Flat", "Tuple"]);
 }

@@ -1,7 +1,5 @@
 //! Scene files: the bundled ones load, and each class of bad input gets its own clear error.
 
-mod common;
-
 use std::path::Path;
 
 use bevy_shotcrete::scene::{Scene, SceneError};
@@ -80,7 +78,7 @@ fn a_declared_huge_grid_is_refused_before_memory_is_taken() {
 
 #[test]
 fn rebar_grids_expand_into_bars_in_front_of_the_wall() {
-    let scene = common::scene("rebar.ron");
+    let scene = crate::common::scene("rebar.ron");
     let bars = scene.rebar_grids[0].bars();
     // 1.8 m at 0.15 m: 13 vertical and 13 horizontal bars.
     assert_eq!(bars.len(), 26);

@@ -1,23 +1,21 @@
 //! Hardening: fuzzed scene loading, property-tested geometry, numeric guards, bounded memory.
 
-mod common;
-
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use crate::common::*;
 use bevy::math::{DQuat, DVec2, DVec3};
 use bevy::prelude::*;
-use bevy_shotcrete::settings::ContactLimits;
-use bevy_shotcrete::surfaces::contact::resolve_step;
-use bevy_shotcrete::physics::geometry::{Frame, PlacedShape, reflect};
 use bevy_shotcrete::physics::ballistics::Flight;
-use bevy_shotcrete::prelude::*;
+use bevy_shotcrete::physics::geometry::{Frame, PlacedShape, reflect};
 use bevy_shotcrete::physics::rng::ParticleRng;
+use bevy_shotcrete::prelude::*;
 use bevy_shotcrete::scene::Scene;
+use bevy_shotcrete::settings::ContactLimits;
 use bevy_shotcrete::steps;
+use bevy_shotcrete::surfaces::contact::resolve_step;
 use bevy_shotcrete::surfaces::surface::SurfaceIndex;
-use common::*;
 use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
 
@@ -174,7 +172,9 @@ fn fuzzed_scene_files_load_or_fail_cleanly() {
 
 #[test]
 fn huge_declared_grids_and_pools_are_refused_before_allocation() {
-    let wall = std::fs::read_to_string(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../..")).join("scenes/wall.ron")).unwrap();
+    let wall =
+        std::fs::read_to_string(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../..")).join("scenes/wall.ron"))
+            .unwrap();
     for (from, to) in [
         ("Rectangle(size_m: (3.0, 2.5))", "Rectangle(size_m: (1e9, 1e9))"),
         ("cell_size_m: 0.02", "cell_size_m: 1e-9"),

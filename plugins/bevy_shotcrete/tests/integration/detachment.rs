@@ -1,12 +1,10 @@
 //! Cohesion failure through the running app: fall-out, the ledger, orientation, and the cushion.
 
-mod common;
-
+use crate::common::*;
 use bevy::prelude::*;
 use bevy_shotcrete::prelude::*;
 use bevy_shotcrete::scene::{MaterialSpec, Scene};
 use bevy_shotcrete::steps;
-use common::*;
 
 fn wet_mix_with(cohesion: Option<Cohesion>, cushion: Option<Cushion>) -> MaterialSpec {
     let m = MaterialPreset::WetMix.material();
