@@ -26,10 +26,12 @@ use clap::{Parser, Subcommand};
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
-/// The exit codes, for every command's help.
-const EXIT_CODES: &str = "Exit status: 0 success; 2 bad input (arguments, scene, robot or mesh files: the message \
-names the file, line and column, or the field and its allowed range); 1 results could not be written; \
-130 interrupted by Ctrl-C or SIGTERM (the results so far are written, the report marked partial).";
+/// The top-level help's closing lines: examples, then the exit codes.
+const TOP_HELP: &str = "Examples:\n  shotcrete run scenes/wall.ron --out out/wall\n  shotcrete check scenes/robot_wall.ron\n  \
+shotcrete bench scenes/paper.ron --repeat 5\n\nEvery command: `shotcrete COMMAND --help`. Exit status: 0 success; 2 bad \
+input (arguments, scene, robot or mesh files: the message names the file, line and column, or the field and its \
+allowed range); 1 results could not be written; 130 interrupted by Ctrl-C or SIGTERM (the results so far are \
+written, the report marked partial).";
 
 /// The bundled default scene.
 pub const DEFAULT_SCENE: &str = "scenes/wall.ron";
@@ -39,7 +41,7 @@ pub const DEFAULT_SCENE: &str = "scenes/wall.ron";
     name = "shotcrete",
     version,
     about = "Shotcrete process simulation: spray, rebound, deposition",
-    after_help = EXIT_CODES
+    after_help = TOP_HELP
 )]
 struct Cli {
     #[command(subcommand)]

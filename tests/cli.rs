@@ -282,8 +282,8 @@ fn check_refuses_a_bad_scene_with_exit_status_2() {
 
 #[test]
 fn every_command_explains_itself_with_an_example_and_its_exit_codes() {
-    for command in ["run", "bench", "sweep", "check"] {
-        let out = shotcrete().args([command, "--help"]).output().unwrap();
+    for command in ["", "run", "bench", "sweep", "check"] {
+        let out = shotcrete().args([command, "--help"].into_iter().filter(|a| !a.is_empty())).output().unwrap();
         let help = String::from_utf8_lossy(&out.stdout);
         assert!(out.status.success(), "{command}");
         assert!(help.contains("Example:") && help.contains("Exit status"), "{command} --help:\n{help}");

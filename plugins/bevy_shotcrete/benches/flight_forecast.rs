@@ -1,9 +1,9 @@
-//! Cost of flight_plan_holds one particle's flight, on one thread, in the paper's scene.
+//! Cost of forecasting one particle's flight, on one thread, in the paper's scene.
 //!
 //! `cargo bench -p bevy_shotcrete --bench flight_forecast [-- SCENE]` loads `scenes/paper.ron` (or SCENE, a
 //! path from this crate's folder or absolute), lets it build its surfaces, and forecasts 200 000 particles
 //! leaving its first nozzle (positions on the aperture, directions in the spread cone, speeds in the range)
-//! from the start of the clock, as the flight_plan_holds thread does with a batch. It prints the median time per
+//! from the start of the clock, as the forecasting thread does with a batch. It prints the median time per
 //! particle over 9 rounds, and a digest of every happening, which changes when the physics does (the same
 //! digest before and after a change that is meant only to be quicker).
 

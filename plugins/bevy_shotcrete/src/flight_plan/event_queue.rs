@@ -59,7 +59,7 @@ impl EventQueue {
         self.mask
     }
 
-    /// FlightEvents held.
+    /// Flight events held.
     #[cfg(test)]
     fn len(&self) -> usize {
         self.buckets.iter().map(|b| b.happenings.len()).sum()

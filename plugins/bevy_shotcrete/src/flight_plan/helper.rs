@@ -28,11 +28,9 @@ pub(super) const SHARED_CHUNK: usize = 64;
 const SPIN_BEFORE_YIELD: std::time::Duration = std::time::Duration::from_micros(200);
 
 /// How long the stepping thread waits for the helper's chunk before it forecasts that chunk as well: a
-/// chunk takes about 50 µs, so by then the helper has most likely lost its core (to another process, or
-/// on this VM to the hypervisor: the stepping thread yielded 2 000 to 60 000 times a `paper.ron` run
-/// waiting for it, counted). Whichever result comes first is kept; both are the same bits. With a busy
-/// loop on one core, `paper.ron` ran 1.24 times as fast with this as without (8 pairs); 100 µs did less
-/// (0.948 of 200 µs).
+/// chunk takes about 50 µs, so by then the helper has most likely lost its core (to another process, or on
+/// a virtual machine to the hypervisor). Whichever result comes first is kept; both are the same bits.
+/// With another process busy on one core this makes a run markedly faster; a shorter wait does less.
 const TAKE_OVER_AFTER: std::time::Duration = std::time::Duration::from_micros(200);
 
 pub(super) fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -124,7 +122,7 @@ impl SharedBatch {
     }
 
     /// The batch's parts, chunk by chunk in queue order, once every chunk is forecast: the chunks left
-    /// forecast here, then a wait for the helper's, spent flight_plan_holds chunks of the `later` batches while
+    /// forecast here, then a wait for the helper's, spent forecasting chunks of the `later` batches while
     /// they have any left. `helper_gone` tells whether the helper has stopped; should it have stopped in
     /// the middle of a chunk (a panic), or be on it for longer than [`TAKE_OVER_AFTER`], that chunk is
     /// forecast here.

@@ -239,7 +239,7 @@ pub struct FlightPlan {
     /// forecasts them on another thread while the steps go on (`sharing`).
     pending: std::collections::VecDeque<std::sync::Arc<helper::SharedBatch>>,
     helper: helper::Helper,
-    /// What the forecasts read (made when flight_plan_holds starts).
+    /// What the forecasts read (made when forecasting starts).
     scene: Option<PlanScene>,
     /// The surface index the plans were made against ([`SurfaceIndex::revision`]).
     revision: u64,
@@ -278,7 +278,7 @@ impl FlightPlan {
         pool.safe_until_s.fill(f64::NEG_INFINITY);
     }
 
-    /// Starts flight_plan_holds at the clock's step: every particle in the pool is held and forecast at once.
+    /// Starts forecasting at the clock's step: every particle in the pool is held and forecast at once.
     fn start(
         &mut self,
         clock: &SimulationClock,
@@ -339,8 +339,8 @@ impl FlightPlan {
         }
     }
 
-    /// Finishes the oldest pending batch, if any (flight_plan_holds here what the helper has not taken, then
-    /// waiting for the helper's chunk, flight_plan_holds chunks of the later batches meanwhile), and adds it to
+    /// Finishes the oldest pending batch, if any (forecasting here what the helper has not taken, then
+    /// waiting for the helper's chunk, forecasting chunks of the later batches meanwhile), and adds it to
     /// the calendar.
     fn join_pending(&mut self) {
         if let Some(batch) = self.pending.pop_front() {
@@ -621,7 +621,7 @@ struct PlanScene {
     max_age_s: f64,
     dt_s: f64,
     /// Buffers of parts whose happenings are in the calendar, for the parts to come (shared by
-    /// the clones of a scene: the threads flight_plan_holds its batches).
+    /// the clones of a scene: the threads forecasting its batches).
     spare_parts: std::sync::Arc<SpareParts>,
 }
 
@@ -691,7 +691,7 @@ impl PlanScene {
 
 /// Queues the particles that arrived in the pool since the last step and forecasts them in batches. New
 /// particles wait until a third of the time the first of them can wait has passed; then the queue is
-/// forecast on another thread while the steps go on (the stepping thread flight_plan_holds what is left of it
+/// forecast on another thread while the steps go on (the stepping thread forecasting what is left of it
 /// when it is due, `sharing`), from the step the first may meet something, and scheduled in that step.
 /// Particles shed by cohesion failure or at the end of a forecast, and a queue that is due, are forecast
 /// at once, in parallel jobs. Runs in [`crate::ShotcreteSystems::Integrate`] instead of
