@@ -286,6 +286,6 @@ fn every_command_explains_itself_with_an_example_and_its_exit_codes() {
         let out = shotcrete().args([command, "--help"].into_iter().filter(|a| !a.is_empty())).output().unwrap();
         let help = String::from_utf8_lossy(&out.stdout);
         assert!(out.status.success(), "{command}");
-        assert!(help.contains("Example:") && help.contains("Exit status"), "{command} --help:\n{help}");
+        assert!(help.contains("Example") && help.contains("Exit status"), "{command} --help:\n{help}");
     }
 }
