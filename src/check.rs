@@ -3,18 +3,28 @@
 
 use std::path::Path;
 
+use std::mem::size_of;
+
 use bevy::ecs::name::Name;
+use bevy::math::DVec3;
+use bevy_shotcrete::particles::{Fate, PlannedParticle};
 use bevy_shotcrete::physics::heightfield::Heightfield;
 use bevy_shotcrete::surfaces::SpraySurface;
 
 use crate::Overrides;
 use crate::runner::{RunError, build_app, load};
 
-/// Bytes one airborne particle takes in the pool's arrays (state, end state, anchors, random state, fate,
-/// identity and the per-step lists).
-const BYTES_PER_PARTICLE: f64 = 180.0;
-/// Bytes one heightfield cell takes (thickness, hit count, deposit time, scan marks).
-const BYTES_PER_CELL: f64 = 17.0;
+/// Bytes one airborne particle can take: a slot in each of the pool's arrays (position, velocity and their
+/// end of step; mass, birth, collision-free time, anchor and step time; random state; fate; its entries in
+/// the retiring, candidate and identity lists), and a flight plan's record of it.
+const BYTES_PER_PARTICLE: f64 = (4 * size_of::<DVec3>()
+    + 5 * size_of::<f64>()
+    + size_of::<u64>()
+    + size_of::<Fate>()
+    + 3 * size_of::<u32>()
+    + size_of::<PlannedParticle>()) as f64;
+/// Bytes one heightfield cell takes: thickness, hit count, deposit time and one bit of the scan marks.
+const BYTES_PER_CELL: f64 = (size_of::<f64>() + size_of::<u32>() + size_of::<f32>()) as f64 + 1.0 / 8.0;
 
 /// Loads and validates the scene, builds its world without stepping it, and prints a summary.
 pub fn check(scene_path: &Path, overrides: &Overrides) -> Result<(), RunError> {

@@ -37,10 +37,11 @@ fn strip_comments(text: &str) -> String {
     text.lines().map(|l| l.find("//").map_or(l, |i| &l[..i])).collect::<Vec<_>>().join("\n")
 }
 
-/// The text between the bracket at `open` and its match.
+/// The text between the bracket at `open` (`(`, `{` or `[`) and its match.
 fn bracketed(text: &str, open: usize) -> &str {
     let (o, c) = match text.as_bytes()[open] {
         b'{' => (b'{', b'}'),
+        b'[' => (b'[', b']'),
         _ => (b'(', b')'),
     };
     let mut depth = 0;
@@ -75,7 +76,7 @@ fn members(body: &str, is_enum: bool) -> Vec<String> {
         let b = bytes[i];
         match b {
             b'#' if bytes.get(i + 1) == Some(&b'[') => {
-                let inner = bracketed_square(body, i + 1);
+                let inner = bracketed(body, i + 1);
                 attrs.push_str(inner);
                 i += inner.len() + 3;
                 continue;
@@ -119,23 +120,6 @@ fn members(body: &str, is_enum: bool) -> Vec<String> {
         i += 1;
     }
     out
-}
-
-fn bracketed_square(text: &str, open: usize) -> &str {
-    let mut depth = 0;
-    for (i, &b) in text.as_bytes().iter().enumerate().skip(open) {
-        match b {
-            b'[' => depth += 1,
-            b']' => {
-                depth -= 1;
-                if depth == 0 {
-                    return &text[open + 1..i];
-                }
-            }
-            _ => {}
-        }
-    }
-    panic!("unbalanced attribute");
 }
 
 /// Every type in `files` whose derive list names `derive`.
@@ -191,8 +175,15 @@ fn missing_from(doc: &str, types: &[SerdeType], headings: bool) -> BTreeSet<Stri
     missing
 }
 
-fn doc(name: &str) -> String {
-    std::fs::read_to_string(crate_dir().join("../../docs").join(name)).unwrap()
+/// Fails, listing what is missing, unless `docs/<name>` describes every member of `types`.
+fn assert_describes(name: &str, types: &[SerdeType], headings: bool) {
+    let doc = std::fs::read_to_string(crate_dir().join("../../docs").join(name)).unwrap();
+    let missing = missing_from(&doc, types, headings);
+    assert!(
+        missing.is_empty(),
+        "docs/{name} does not describe:\n{}",
+        missing.into_iter().collect::<Vec<_>>().join("\n")
+    );
 }
 
 #[test]
@@ -211,24 +202,14 @@ fn every_serde_field_of_the_scene_types_is_in_the_scene_reference() {
     }
     let settings = types.iter().find(|t| t.name == "SimulationSettings").unwrap();
     assert!(settings.members.iter().any(|m| m == "dt_s") && settings.members.len() >= 15, "{settings:?}");
-    let missing = missing_from(&doc("scene-format.md"), &types, true);
-    assert!(
-        missing.is_empty(),
-        "docs/scene-format.md does not describe:\n{}",
-        missing.into_iter().collect::<Vec<_>>().join("\n")
-    );
+    assert_describes("scene-format.md", &types, true);
 }
 
 #[test]
 fn every_field_of_the_report_is_in_the_outputs_reference() {
     let types = serde_types(&[crate_dir().join("src/export/report.rs")], "Serialize");
     assert!(types.iter().any(|t| t.name == "RunReport" && t.members.iter().any(|m| m == "process_time_s")));
-    let missing = missing_from(&doc("outputs.md"), &types, false);
-    assert!(
-        missing.is_empty(),
-        "docs/outputs.md does not describe:\n{}",
-        missing.into_iter().collect::<Vec<_>>().join("\n")
-    );
+    assert_describes("outputs.md", &types, false);
 }
 
 #[test]
