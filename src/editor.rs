@@ -677,6 +677,52 @@ fn legend(ui: &mut egui::Ui, scale: &HeatMapScale) {
     }
 }
 
+/// The targets' coverage and the waste split, live (the outlines are drawn on the surfaces).
+fn target_progress(
+    ui: &mut egui::Ui,
+    ledger: &MassLedger,
+    pool: &ParticlePool,
+    index: &bevy_shotcrete::SurfaceIndex,
+    targets: &Query<(
+        Entity,
+        &bevy_shotcrete::targets::SprayTargets,
+        &bevy_shotcrete::Heightfield,
+        Option<&Name>,
+    )>,
+) {
+    use bevy_shotcrete::targets::{WasteReport, metrics::coverage, timeline::declared_targets};
+    ui.label(egui::RichText::new("Targets").strong());
+    let declared = declared_targets(targets.iter(), index);
+    if declared.is_empty() {
+        ui.label("none declared: every shotcrete surface counts as target for the waste");
+    }
+    egui::Grid::new("targets").show(ui, |ui| {
+        for (t, rect, hf, surface) in &declared {
+            let c = coverage(hf, rect, t);
+            ui.label(format!("{} ({surface})", t.name));
+            ui.label(format!(
+                "{:.1} % covered, {:.1} % thin, mean {:.1} of {:.1} mm",
+                100.0 * c.coverage,
+                100.0 * c.under_share,
+                1000.0 * c.mean_thickness_m,
+                1000.0 * t.design_thickness_m
+            ));
+            ui.end_row();
+        }
+        let w = WasteReport::measure(ledger, pool);
+        ui.label("waste");
+        ui.label(format!(
+            "{:.1} %: rebound {:.2}, overspray {:.2}, fall-out {:.2}, on machine {:.2} kg",
+            100.0 * w.share_of_emitted,
+            w.rebound_kg,
+            w.overspray_kg,
+            w.fallout_kg,
+            w.on_machine_kg
+        ));
+        ui.end_row();
+    });
+}
+
 #[allow(clippy::too_many_arguments)]
 fn panels(
     mut contexts: EguiContexts,
@@ -688,6 +734,13 @@ fn panels(
     scale: Res<HeatMapScale>,
     mut render: ResMut<RenderSettings>,
     real: Res<Time<Real>>,
+    index: Res<bevy_shotcrete::SurfaceIndex>,
+    targets: Query<(
+        Entity,
+        &bevy_shotcrete::targets::SprayTargets,
+        &bevy_shotcrete::Heightfield,
+        Option<&Name>,
+    )>,
     mut commands: Commands,
 ) -> Result {
     let ctx = contexts.ctx_mut()?;
@@ -740,6 +793,8 @@ fn panels(
                 row("frame", format!("{:.1} ms", real.delta_secs_f64() * 1000.0));
             });
             ui.checkbox(&mut render.show_particles, "show particles");
+            ui.separator();
+            target_progress(ui, &ledger, &pool, &index, &targets);
             ui.separator();
             ui.label(egui::RichText::new("Heat map").strong());
             legend(ui, &scale);

@@ -3,6 +3,7 @@
 //! - `shotcrete run [SCENE] [--out DIR]` simulates a scene headless and writes its results;
 //! - `shotcrete bench [SCENE]` times a scene's simulation (release builds) without writing files;
 //! - `shotcrete sweep [SCENE]` charts speed against accuracy over the method choices;
+//! - `shotcrete compare OUT_A OUT_B` tabulates two runs' targets and waste side by side;
 //! - `shotcrete check SCENE` loads and validates a scene (robots and meshes included) without simulating;
 //! - `shotcrete edit [SCENE]` opens the interactive editor (feature `editor`: `--features editor`).
 //!
@@ -10,6 +11,7 @@
 //! 130 when Ctrl-C or SIGTERM stopped the run (its results so far are written, the report marked partial).
 
 mod check;
+mod compare;
 #[cfg(feature = "editor")]
 mod editor;
 mod runner;
@@ -127,6 +129,19 @@ enum Command {
         #[command(flatten)]
         overrides: Overrides,
     },
+    /// Compare two runs' results: per target the change in coverage, mean and p5 thickness and top-up
+    /// volume, and the change in each kind of waste, as a table.
+    #[command(after_help = concat!(
+        "Example:\n  shotcrete run scenes/wall.ron --out out/a\n  shotcrete run scenes/wall.ron --out out/b --seed 2\n",
+        "  shotcrete compare out/a out/b\n\n",
+        "Targets are matched by name. Exit status: 0 success; 2 a folder holds no readable report.json."
+    ))]
+    Compare {
+        /// The first run's output folder.
+        a: PathBuf,
+        /// The second run's output folder.
+        b: PathBuf,
+    },
     /// Open a scene in the interactive editor: a 3D view with live heat maps and panels to edit, run and
     /// save it.
     #[cfg(feature = "editor")]
@@ -154,6 +169,7 @@ fn main() -> ExitCode {
         Command::Run { scene, out, overrides, quiet } => runner::run(&scene, out, &overrides, quiet),
         Command::Bench { scene, repeat, overrides } => runner::bench(&scene, repeat, &overrides).map(|()| false),
         Command::Check { scene, overrides } => check::check(&scene, &overrides).map(|()| false),
+        Command::Compare { a, b } => compare::compare(&a, &b).map(|()| false),
         Command::Sweep { scene, out, quick } => sweep::sweep(&scene, &out, quick).map(|_| false),
         #[cfg(feature = "editor")]
         Command::Edit { scene, screenshot, after } => editor::edit(&scene, screenshot, after).map(|()| false),

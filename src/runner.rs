@@ -30,6 +30,9 @@ pub enum RunError {
     Export(#[from] ExportError),
     #[error("{scene}: {source}")]
     Robot { scene: PathBuf, source: bevy_shotcrete_robot::RobotError },
+    /// Other bad input (a folder without a report, say), the message naming what and where.
+    #[error("{0}")]
+    Input(String),
     /// The editor's window failed (no display, no graphics adapter, a screenshot not taken).
     #[error("{0}")]
     #[cfg_attr(not(feature = "editor"), allow(dead_code))]
@@ -39,7 +42,7 @@ pub enum RunError {
 impl RunError {
     pub fn exit_code(&self) -> u8 {
         match self {
-            RunError::Scene(_) | RunError::Robot { .. } => 2,
+            RunError::Scene(_) | RunError::Robot { .. } | RunError::Input(_) => 2,
             RunError::Export(_) | RunError::Editor(_) => 1,
         }
     }
@@ -180,6 +183,28 @@ pub fn run(scene_path: &Path, out: Option<PathBuf>, overrides: &Overrides, quiet
             deposited,
             report.rebound_events,
             out.display()
+        );
+        for t in &report.targets {
+            eprintln!(
+                "target {}: coverage {:.1} % ({:.1} % thin, {:.1} % thick), mean {:.2} mm (p5 {:.2}, p95 {:.2}), top-up {:.4} m3",
+                t.name,
+                100.0 * t.coverage,
+                100.0 * t.under_share,
+                100.0 * t.over_share,
+                1000.0 * t.mean_thickness_m,
+                1000.0 * t.p5_thickness_m,
+                1000.0 * t.p95_thickness_m,
+                t.top_up_volume_m3
+            );
+        }
+        let w = &report.waste;
+        eprintln!(
+            "waste {:.1} % of emitted: rebound {:.2} kg, overspray {:.2} kg, fall-out {:.2} kg, on machine {:.2} kg",
+            100.0 * w.share_of_emitted,
+            w.rebound_kg,
+            w.overspray_kg,
+            w.fallout_kg,
+            w.on_machine_kg
         );
     }
     Ok(false)

@@ -276,17 +276,6 @@ fn csv(points: &[Point]) -> String {
     s
 }
 
-/// A font for the PNG chart (SVG text needs none): DejaVu Sans from Debian's fonts-dejavu-core.
-fn register_font() -> bool {
-    let path = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
-    match std::fs::read(path) {
-        Ok(bytes) => {
-            plotters::style::register_font("sans-serif", FontStyle::Normal, Box::leak(bytes.into_boxed_slice())).is_ok()
-        }
-        Err(_) => false,
-    }
-}
-
 fn draw<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, points: &[Point]) -> Result<(), String>
 where
     DB::ErrorType: 'static,
@@ -341,7 +330,7 @@ where
 
 fn write_outputs(points: &[Point], out: &Path) -> Result<(), RunError> {
     write_atomic(&out.join("sweep.csv"), csv(points).as_bytes())?;
-    if !register_font() {
+    if !bevy_shotcrete::export::charts::register_font() {
         eprintln!("note: no DejaVu Sans font (Debian package fonts-dejavu-core): wrote sweep.csv but no charts");
         return Ok(());
     }

@@ -289,3 +289,42 @@ fn every_command_explains_itself_with_an_example_and_its_exit_codes() {
         assert!(help.contains("Example") && help.contains("Exit status"), "{command} --help:\n{help}");
     }
 }
+
+#[test]
+fn compare_tabulates_two_runs_and_refuses_a_folder_without_a_report() {
+    let (a, b) = (temp_dir("compare-a"), temp_dir("compare-b"));
+    // The second run sprays for twice as long: more on the target.
+    for (dir, seed, duration) in [(&a, "1", "1.0"), (&b, "2", "2.0")] {
+        let status = shotcrete()
+            .args(["run", "scenes/wall.ron", "--quiet", "--seed", seed, "--duration", duration, "--out"])
+            .arg(dir)
+            .status()
+            .unwrap();
+        assert!(status.success());
+    }
+    let out = shotcrete().arg("compare").arg(&a).arg(&b).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let table = String::from_utf8(out.stdout).unwrap();
+    let report = |d: &PathBuf| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(d.join("report.json")).unwrap()).unwrap()
+    };
+    let (ra, rb) = (report(&a), report(&b));
+    let mean = |r: &serde_json::Value| r["targets"][0]["mean_thickness_m"].as_f64().unwrap() * 1000.0;
+    let row = table.lines().find(|l| l.starts_with("rastered: mean thickness")).unwrap_or_else(|| panic!("{table}"));
+    let cells: Vec<&str> = row.split("  ").map(str::trim).filter(|c| !c.is_empty()).collect();
+    assert_eq!(cells[1], format!("{:.2} mm", mean(&ra)), "{row}");
+    assert_eq!(cells[2], format!("{:.2} mm", mean(&rb)), "{row}");
+    assert_eq!(cells[3], format!("{:+.2} mm", mean(&rb) - mean(&ra)), "{row}");
+    assert!(mean(&rb) > mean(&ra));
+    let total = |r: &serde_json::Value| r["waste"]["total_kg"].as_f64().unwrap();
+    let waste = table.lines().find(|l| l.starts_with("waste: total")).unwrap();
+    assert!(waste.contains(&format!("{:+.3} kg", total(&rb) - total(&ra))), "{waste}");
+    let missing = temp_dir("compare-missing");
+    let out = shotcrete().arg("compare").arg(&a).arg(&missing).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("report.json") && err.contains("compare-missing"), "{err}");
+    for d in [a, b] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}

@@ -25,14 +25,19 @@ fn a_negative_size_is_refused_with_the_field_and_the_scene_keeps_running() {
         "{:?}",
         s.refused
     );
-    // Correcting the value is accepted and rebuilds the world.
+    // Narrower than the target on it (u up to 2.4 m) is refused too, naming the target's region.
     let SurfaceShape::Rectangle { size_m } = &mut s.draft.surfaces[0].shape else { panic!() };
     size_m.0 = 2.0;
+    assert!(!s.settle());
+    assert!(s.refused.iter().any(|e| e.field == "targets[0].region"), "{:?}", s.refused);
+    // Correcting the value is accepted and rebuilds the world.
+    let SurfaceShape::Rectangle { size_m } = &mut s.draft.surfaces[0].shape else { panic!() };
+    size_m.0 = 2.8;
     assert!(s.settle());
     assert!(s.refused.is_empty());
     assert_eq!(s.generation, generation + 1);
     let SurfaceShape::Rectangle { size_m } = s.scene.surfaces[0].shape else { panic!() };
-    assert_eq!(size_m.0, 2.0);
+    assert_eq!(size_m.0, 2.8);
 }
 
 #[test]

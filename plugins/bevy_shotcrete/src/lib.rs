@@ -21,6 +21,7 @@
 //! - [`schedule`]: [`ShotcreteSchedule`], its chained [`ShotcreteSystems`] sets, the clock and the drive;
 //! - [`stages`]: one module per set in run order (prepare, emit, integrate, collide, deposit, detach,
 //!   retire), each with its plugin;
+//! - [`targets`]: spray targets on the surfaces, their thickness figures, the waste split and the timeline;
 //! - [`flight_plan`]: whole flights planned ahead where particles cannot affect one another, standing in
 //!   for the integrate and collide stages through [`schedule::StepwiseFlightSystems`];
 //! - [`scene`]: scene files (format, validation, spawning); [`export`]: report and images;
@@ -62,6 +63,7 @@ pub mod schedule;
 pub mod settings;
 pub mod stages;
 pub mod surfaces;
+pub mod targets;
 
 pub use particles::{MassLedger, ParticlePool};
 pub use physics::ballistics::{Drag, Gravity, Integrator};

@@ -4,6 +4,7 @@ use bevy::app::{PluginGroup, PluginGroupBuilder};
 
 use crate::flight_plan::FlightPlanPlugin;
 use crate::schedule::ShotcreteSchedulePlugin;
+use crate::targets::TargetsPlugin;
 use crate::stages::{
     CollidePlugin, DepositPlugin, DetachPlugin, EmitPlugin, IntegratePlugin, PreparePlugin, RetirePlugin,
 };
@@ -23,5 +24,6 @@ impl PluginGroup for ShotcretePlugins {
             .add(FlightPlanPlugin)
             .add(DetachPlugin)
             .add(RetirePlugin)
+            .add(TargetsPlugin)
     }
 }

@@ -311,6 +311,101 @@ fn update_particles(
     }
 }
 
+/// The outline view of a surface's targets (on the child entity that draws it).
+#[derive(Component, Clone, Debug)]
+pub struct TargetOutline;
+
+/// Points to a surface's target outline view.
+#[derive(Component, Clone, Debug)]
+pub struct HasTargetOutline(pub Entity);
+
+/// How far off the surface, on either side, target outlines are drawn (clear of the heat map).
+const OUTLINE_OFFSET_M: f64 = 0.004;
+
+/// The outline of `rect` on a surface of `shape`, as line segments in the surface's local frame, drawn a
+/// little off both sides of it.
+pub fn target_outline_segments(shape: &SurfaceShape, rect: &crate::physics::geometry::UvRect) -> Vec<Vec3> {
+    let extent = shape.extent();
+    let local = |uv: DVec2, side: f64| -> Vec3 {
+        let p = match *shape {
+            SurfaceShape::Rectangle { .. } => {
+                bevy::math::DVec3::new(uv.x - 0.5 * extent.x, uv.y - 0.5 * extent.y, side * OUTLINE_OFFSET_M)
+            }
+            SurfaceShape::Cylinder { radius_m, length_m, arc_deg } => {
+                let theta = arc_deg.0.to_radians() + uv.x / radius_m;
+                let r = radius_m + side * OUTLINE_OFFSET_M;
+                bevy::math::DVec3::new(r * theta.cos(), uv.y - 0.5 * length_m, -r * theta.sin())
+            }
+        };
+        p.as_vec3()
+    };
+    // Edges along u are curved on a cylinder: cut into pieces of at most 5 degrees.
+    let pieces_u = match *shape {
+        SurfaceShape::Cylinder { radius_m, .. } => (((rect.max.x - rect.min.x) / radius_m).to_degrees() / 5.0).ceil().max(1.0) as usize,
+        SurfaceShape::Rectangle { .. } => 1,
+    };
+    let (a, b) = (rect.min, rect.max);
+    let mut edges: Vec<(DVec2, DVec2)> = Vec::new();
+    for k in 0..pieces_u {
+        let (u0, u1) = (a.x + (b.x - a.x) * k as f64 / pieces_u as f64, a.x + (b.x - a.x) * (k + 1) as f64 / pieces_u as f64);
+        edges.push((DVec2::new(u0, a.y), DVec2::new(u1, a.y)));
+        edges.push((DVec2::new(u0, b.y), DVec2::new(u1, b.y)));
+    }
+    edges.push((DVec2::new(a.x, a.y), DVec2::new(a.x, b.y)));
+    edges.push((DVec2::new(b.x, a.y), DVec2::new(b.x, b.y)));
+    let mut points = Vec::with_capacity(edges.len() * 4);
+    for side in [1.0, -1.0] {
+        for &(p, q) in &edges {
+            points.push(local(p, side));
+            points.push(local(q, side));
+        }
+    }
+    points
+}
+
+/// Draws the outline of every declared target on its surface, and redraws it when the targets or the
+/// surface change.
+#[allow(clippy::type_complexity)]
+fn attach_target_outlines(
+    mut commands: Commands,
+    mut meshes: ResMut<Assets<Mesh>>,
+    mut materials: ResMut<Assets<StandardMaterial>>,
+    surfaces: Query<
+        (Entity, &SpraySurface, &crate::targets::SprayTargets, Option<&HasTargetOutline>),
+        Or<(Without<HasTargetOutline>, Changed<SpraySurface>, Changed<crate::targets::SprayTargets>)>,
+    >,
+) {
+    for (entity, surface, targets, existing) in &surfaces {
+        if let Some(HasTargetOutline(view)) = existing {
+            commands.entity(*view).despawn();
+        }
+        let points: Vec<Vec3> = targets
+            .0
+            .iter()
+            .filter_map(|t| t.region.uv_rect(&surface.shape).ok())
+            .flat_map(|rect| target_outline_segments(&surface.shape, &rect))
+            .collect();
+        let mesh = Mesh::new(PrimitiveTopology::LineList, RenderAssetUsages::default())
+            .with_inserted_attribute(Mesh::ATTRIBUTE_POSITION, points);
+        let material = materials.add(StandardMaterial {
+            base_color: Color::srgb(1.0, 0.15, 0.85),
+            unlit: true,
+            ..Default::default()
+        });
+        let view = commands
+            .spawn((
+                Name::new("target outlines"),
+                TargetOutline,
+                Mesh3d(meshes.add(mesh)),
+                MeshMaterial3d(material),
+                Transform::default(),
+                ChildOf(entity),
+            ))
+            .id();
+        commands.entity(entity).insert(HasTargetOutline(view));
+    }
+}
+
 /// Heat maps on the surfaces and the particle view.
 pub struct ShotcreteRenderPlugin;
 
@@ -320,7 +415,7 @@ impl Plugin for ShotcreteRenderPlugin {
             .init_resource::<HeatMapScale>()
             .init_resource::<HeatMapClock>()
             .init_resource::<ParticleAssets>()
-            .add_systems(Update, attach_views)
+            .add_systems(Update, (attach_views, attach_target_outlines))
             .add_systems(PostUpdate, (update_heat_maps, update_particles).after(crate::schedule::drive_simulation));
     }
 }

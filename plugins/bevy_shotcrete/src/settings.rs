@@ -52,6 +52,9 @@ pub struct SimulationSettings {
     pub detachment_interval_s: f64,
     /// Speed at which detached material leaves the layer, along its normal.
     pub detach_speed_m_s: f64,
+    /// Simulated time between rows of the timeline (targets' coverage and the waste, [`crate::targets::timeline`]);
+    /// 0 records none.
+    pub timeline_interval_s: f64,
     /// Spread the per-particle work over the compute task pool. Results are the same bits either way.
     pub parallel: bool,
     /// Work out each particle's flight ahead, in batches, where the scene allows ([`crate::flight_plan`]):
@@ -77,6 +80,7 @@ impl Default for SimulationSettings {
             skip_free_flight: true,
             detachment_interval_s: 0.01,
             detach_speed_m_s: 0.05,
+            timeline_interval_s: 1.0,
             parallel: true,
             forecast: true,
         }

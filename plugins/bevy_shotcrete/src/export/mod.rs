@@ -7,21 +7,35 @@
 //!   at its top), drawn as a picture: +u to the right, +v up; the colour bar's labels are in millimetres;
 //! - `<name>_hits.png`: the adhered-particle counts per cell as a 16-bit greyscale PNG (saturating at
 //!   65535), oriented like the heat map;
+//! - `<name>.vts`: the surface in world coordinates with its thickness and hit counts, for ParaView
+//!   ([`vtk`]);
 //!
+//! per declared target `<target>_deviation.png` ([`images::deviation_map`]); per nozzle `<nozzle>_path.csv`
+//! and `<nozzle>_path.vtp` (its sampled path); `timeline.csv` and `timeline.png` (when the timeline is
+//! recorded; the chart needs the DejaVu Sans font); `scene.pvd`, the ParaView collection of the `.vts` and
+//! `.vtp` files;
 //! and last `report.json` ([`RunReport`]). Every file is written to a temporary name in the same folder and
 //! renamed into place, so a reader sees each file whole or not at all, and a `report.json` only once the
 //! files it names are in place.
 
+pub mod charts;
 pub mod images;
 pub mod report;
+pub mod vtk;
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use bevy::ecs::prelude::*;
 
+use bevy::ecs::name::Name;
+
+use crate::particles::MassLedger;
 use crate::physics::heightfield::Heightfield;
+use crate::schedule::SimulationClock;
 use crate::surfaces::surface::SurfaceIndex;
+use crate::targets::SprayTargets;
+use crate::targets::timeline::{NozzlePaths, Timeline, declared_targets, timeline_row};
 
 pub use images::*;
 pub use report::*;
@@ -88,23 +102,129 @@ pub fn write_results(
     dir: &Path,
     started: Option<std::time::Instant>,
 ) -> Result<(), ExportError> {
-    let order: Vec<Entity> = world.resource::<SurfaceIndex>().surfaces.iter().map(|s| s.entity).collect();
-    let mut q = world.query::<&Heightfield>();
-    for (entity, s) in order.iter().zip(&report.surfaces) {
-        let Ok(hf) = q.get(world, *entity) else {
-            continue;
-        };
-        write_atomic(&dir.join(&s.heightfield), &npy_bytes(hf))?;
-        let path = dir.join(&s.heat_map);
-        write_atomic(&path, &png_rgb(&heat_map(hf), &path)?)?;
-        let path = dir.join(&s.hit_counts);
-        write_atomic(&path, &png_l16(&hit_count_image(hf), &path)?)?;
+    let index = world.resource::<SurfaceIndex>().clone();
+    let mut paraview = Vec::new();
+    {
+        let mut q = world.query::<&Heightfield>();
+        for (indexed, s) in index.surfaces.iter().zip(&report.surfaces) {
+            let Ok(hf) = q.get(world, indexed.entity) else {
+                continue;
+            };
+            write_atomic(&dir.join(&s.heightfield), &npy_bytes(hf))?;
+            let path = dir.join(&s.heat_map);
+            write_atomic(&path, &png_rgb(&heat_map(hf), &path)?)?;
+            let path = dir.join(&s.hit_counts);
+            write_atomic(&path, &png_l16(&hit_count_image(hf), &path)?)?;
+            let path = dir.join(&s.vtk);
+            write_atomic(&path, &vtk::surface_vts(&indexed.shape, hf, &s.name, &path)?)?;
+            paraview.push(s.vtk.clone());
+        }
+    }
+    {
+        let mut q = world.query::<(Entity, &SprayTargets, &Heightfield, Option<&Name>)>();
+        for (target, rect, hf, _) in declared_targets(q.iter(world), &index) {
+            let path = dir.join(format!("{}_deviation.png", target.name));
+            write_atomic(&path, &png_rgb(&deviation_map(hf, &rect, target), &path)?)?;
+        }
+    }
+    if let Some(paths) = world.get_resource::<NozzlePaths>() {
+        for (_, name, samples) in &paths.paths {
+            let path = dir.join(format!("{name}_path.csv"));
+            write_atomic(&path, &path_csv(samples, &path)?)?;
+            let file = format!("{name}_path.vtp");
+            let path = dir.join(&file);
+            write_atomic(&path, &vtk::path_vtp(samples, name, &path)?)?;
+            paraview.push(file);
+        }
+    }
+    write_atomic(&dir.join(&report.paraview), &vtk::collection_pvd(&paraview))?;
+    if let Some(file) = report.timeline.clone() {
+        let mut timeline = world.get_resource::<Timeline>().cloned().unwrap_or_default();
+        // The run's end, if the last row was due earlier.
+        let now = world.resource::<SimulationClock>().time_s;
+        if timeline.rows.last().is_none_or(|r| r.time_s < now) {
+            let mut q = world.query::<(Entity, &SprayTargets, &Heightfield, Option<&Name>)>();
+            let targets = declared_targets(q.iter(world), &index);
+            timeline.targets = targets.iter().map(|(t, ..)| t.name.clone()).collect();
+            let (clock, ledger, pool) = (
+                world.resource::<SimulationClock>(),
+                world.resource::<MassLedger>(),
+                world.resource::<crate::particles::ParticlePool>(),
+            );
+            timeline.rows.push(timeline_row(clock, ledger, pool, &targets));
+        }
+        let path = dir.join(&file);
+        write_atomic(&path, &timeline_csv(&timeline, &path)?)?;
+        report.timeline_chart = None;
+        if charts::register_font() {
+            let path = dir.join("timeline.png");
+            let img = charts::bitmap((1500, 460), |root| charts::draw_timeline(root, &timeline))
+                .map_err(|message| ExportError::Encode { path: path.clone(), message })?;
+            write_atomic(&path, &png_rgb(&img, &path)?)?;
+            report.timeline_chart = Some("timeline.png".into());
+        }
     }
     if let Some(started) = started {
         report.process_time_s = Some(started.elapsed().as_secs_f64());
     }
     let json = serde_json::to_vec_pretty(report).expect("report serialises");
     write_atomic(&dir.join("report.json"), &json)
+}
+
+/// A nozzle's sampled path as CSV: `time_s,x_m,y_m,z_m,dx,dy,dz` (world frame; `d` the spray axis).
+pub fn path_csv(samples: &[(f64, bevy::math::DVec3, bevy::math::DVec3)], path: &Path) -> Result<Vec<u8>, ExportError> {
+    let encode = |e: csv::Error| ExportError::Encode { path: path.to_owned(), message: e.to_string() };
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record(["time_s", "x_m", "y_m", "z_m", "dx", "dy", "dz"]).map_err(encode)?;
+    for (t, p, d) in samples {
+        w.serialize((t, p.x, p.y, p.z, d.x, d.y, d.z)).map_err(encode)?;
+    }
+    w.into_inner().map_err(|e| ExportError::Encode { path: path.to_owned(), message: e.to_string() })
+}
+
+/// The timeline as CSV: one row per record, the waste split in kg, then per target its coverage,
+/// mean thickness, and shares under and over tolerance (columns `<target>.coverage` and so on).
+pub fn timeline_csv(timeline: &Timeline, path: &Path) -> Result<Vec<u8>, ExportError> {
+    let encode = |e: csv::Error| ExportError::Encode { path: path.to_owned(), message: e.to_string() };
+    let mut w = csv::Writer::from_writer(Vec::new());
+    let mut header: Vec<String> = [
+        "time_s",
+        "emitted_kg",
+        "on_target_kg",
+        "rebound_kg",
+        "overspray_kg",
+        "fallout_kg",
+        "on_machine_kg",
+        "airborne_kg",
+        "waste_share",
+    ]
+    .map(String::from)
+    .to_vec();
+    for t in &timeline.targets {
+        for column in ["coverage", "mean_thickness_m", "under_share", "over_share"] {
+            header.push(format!("{t}.{column}"));
+        }
+    }
+    w.write_record(&header).map_err(encode)?;
+    for r in &timeline.rows {
+        let x = &r.waste;
+        let mut row = vec![
+            r.time_s,
+            r.emitted_kg,
+            x.on_target_kg,
+            x.rebound_kg,
+            x.overspray_kg,
+            x.fallout_kg,
+            x.on_machine_kg,
+            x.airborne_kg,
+            x.share_of_emitted,
+        ];
+        for c in &r.targets {
+            row.extend([c.coverage, c.mean_thickness_m, c.under_share, c.over_share]);
+        }
+        w.serialize(row).map_err(encode)?;
+    }
+    w.into_inner().map_err(|e| ExportError::Encode { path: path.to_owned(), message: e.to_string() })
 }
 
 #[cfg(test)]

@@ -11,6 +11,9 @@ use crate::physics::heightfield::{Heightfield, Splat};
 use crate::schedule::SimulationClock;
 use crate::settings::SimulationSettings;
 use crate::surfaces::surface::{SpraySurface, SurfaceIndex, SurfaceTally};
+use crate::targets::metrics::TargetReport;
+use crate::targets::timeline::declared_targets;
+use crate::targets::{SprayTargets, WasteReport};
 
 /// Emission totals.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -34,6 +37,10 @@ pub struct SurfaceReport {
     /// Cohesion failures on this surface and the mass they shed.
     pub detachment_events: u64,
     pub detached_mass_kg: f64,
+    /// The mass of its impacts (a particle striking twice counts twice) and the share of it that
+    /// rebounded.
+    pub impact_mass_kg: f64,
+    pub rebound_mass_share: f64,
     pub mean_thickness_m: f64,
     pub max_thickness_m: f64,
     /// Cells along u and v.
@@ -44,6 +51,8 @@ pub struct SurfaceReport {
     pub heightfield: String,
     pub heat_map: String,
     pub hit_counts: String,
+    /// The surface as a VTK structured grid in world coordinates (ParaView).
+    pub vtk: String,
 }
 
 /// What struck one obstacle (a robot link or a scene obstacle).
@@ -148,6 +157,19 @@ pub struct RunReport {
     /// Per scene obstacle (not part of a robot): what struck it.
     #[serde(default)]
     pub obstacles: Vec<ExposureReport>,
+    /// Where the emitted mass went: on the targets, rebound, overspray, fall-out, on the machine, airborne.
+    pub waste: WasteReport,
+    /// The declared targets' figures.
+    #[serde(default)]
+    pub targets: Vec<TargetReport>,
+    /// The timeline's CSV file, when one was recorded (`simulation.timeline_interval_s` > 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub timeline: Option<String>,
+    /// The timeline's chart (`None` without a timeline, or where the DejaVu Sans font is not installed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub timeline_chart: Option<String>,
+    /// The ParaView collection of every surface and nozzle path.
+    pub paraview: String,
 }
 
 impl RunReport {
@@ -179,6 +201,12 @@ impl RunReport {
                     rebounds: tally.rebounds,
                     detachment_events: tally.detachment_events,
                     detached_mass_kg: tally.detached_mass_kg,
+                    impact_mass_kg: tally.impact_mass_kg,
+                    rebound_mass_share: if tally.impact_mass_kg > 0.0 {
+                        tally.rebound_mass_kg / tally.impact_mass_kg
+                    } else {
+                        0.0
+                    },
                     mean_thickness_m: hf.mean_thickness(),
                     max_thickness_m: hf.max_thickness(),
                     grid: [hf.nu, hf.nv],
@@ -186,6 +214,7 @@ impl RunReport {
                     heightfield: format!("{name}.npy"),
                     heat_map: format!("{name}.png"),
                     hit_counts: format!("{name}_hits.png"),
+                    vtk: format!("{name}.vts"),
                     name,
                 }
             })
@@ -199,7 +228,22 @@ impl RunReport {
                     .collect()
             })
             .unwrap_or_default();
+        let waste = WasteReport::measure(&ledger, world.resource::<ParticlePool>());
+        let targets = {
+            let mut q = world.query::<(Entity, &SprayTargets, &Heightfield, Option<&Name>)>();
+            let index = world.resource::<SurfaceIndex>();
+            declared_targets(q.iter(world), index)
+                .into_iter()
+                .map(|(t, rect, hf, surface)| crate::targets::metrics::measure(hf, &rect, t, &surface))
+                .collect()
+        };
+        let timeline = (settings.timeline_interval_s > 0.0).then(|| "timeline.csv".to_owned());
         RunReport {
+            waste,
+            targets,
+            timeline,
+            timeline_chart: None,
+            paraview: "scene.pvd".to_owned(),
             scene: scene.to_owned(),
             partial: false,
             seed: settings.seed,

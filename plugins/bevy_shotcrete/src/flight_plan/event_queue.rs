@@ -125,7 +125,7 @@ mod tests {
     /// The happening an entry of `moved` stands for.
     fn happening(entry: Entry, moved: &[Moved]) -> FlightEvent {
         match entry {
-            Entry::Rebound { surface } => FlightEvent::Rebound { surface },
+            Entry::Rebound { surface, on_target } => FlightEvent::Rebound { surface, on_target },
             Entry::Moved { state } => {
                 let (position, velocity, rng) = moved[state as usize];
                 FlightEvent::Moved { position, velocity, rng }
@@ -149,7 +149,7 @@ mod tests {
             let happening = match k % 3 {
                 0 => FlightEvent::Moved { position: DVec3::splat(k as f64), velocity: DVec3::X, rng: state },
                 1 => FlightEvent::Adhered { surface: k as u32, uv: DVec2::splat(0.25), front: k % 2 == 0 },
-                _ => FlightEvent::Rebound { surface: k as u32 },
+                _ => FlightEvent::Rebound { surface: k as u32, on_target: false },
             };
             batches[k * parts / n.max(1)].record(step as usize, k as u32, happening);
             expected.push((first + step, k as u32, happening));
@@ -216,7 +216,7 @@ mod tests {
         assert!(std::mem::size_of::<Planned>() <= 32, "{} bytes", std::mem::size_of::<Planned>());
         let state = (DVec3::new(1.0, 2.0, 3.0), DVec3::new(-4.0, 5.0, -6.0), 77);
         let mut a = Batch::new(9, 4);
-        a.record(0, 1, FlightEvent::Rebound { surface: 2 });
+        a.record(0, 1, FlightEvent::Rebound { surface: 2, on_target: true });
         a.record(1, 1, FlightEvent::Moved { position: state.0, velocity: state.1, rng: state.2 });
         let mut b = Batch::new(9, 4);
         b.record(1, 5, FlightEvent::Moved { position: state.1, velocity: state.0, rng: 3 });

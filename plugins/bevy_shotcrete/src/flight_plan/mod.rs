@@ -56,7 +56,7 @@ use bevy::ecs::prelude::*;
 use bevy::math::{DVec2, DVec3};
 
 use crate::particles::MassLedger;
-use crate::particles::{Fate, ParticlePool};
+use crate::particles::{Fate, ParticleHistory, ParticlePool};
 use crate::physics::ballistics::{Drag, Flight, Gravity, Integrator, ballistic};
 use crate::physics::geometry::Aabb;
 use crate::physics::rng::ParticleRng;
@@ -81,8 +81,9 @@ const FORECAST_CHUNK: usize = 256;
 /// Something the forecast says happens to a particle in a step.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum FlightEvent {
-    /// It rebounds off this surface (one event per rebound; several in a step are possible).
-    Rebound { surface: u32 },
+    /// It rebounds off this surface (one event per rebound; several in a step are possible), on one of
+    /// its targets' regions or not.
+    Rebound { surface: u32, on_target: bool },
     /// After rebounding it ends the step in this state (anchored at the end of the step).
     Moved { position: DVec3, velocity: DVec3, rng: u64 },
     /// It adheres to the surface here.
@@ -102,6 +103,7 @@ pub enum FlightEvent {
 enum Entry {
     Rebound {
         surface: u32,
+        on_target: bool,
     },
     /// The state at [`Batch::moved`]`[state]`.
     Moved {
@@ -146,7 +148,7 @@ impl Batch {
 
     fn record(&mut self, step: usize, id: u32, happening: FlightEvent) {
         let entry = match happening {
-            FlightEvent::Rebound { surface } => Entry::Rebound { surface },
+            FlightEvent::Rebound { surface, on_target } => Entry::Rebound { surface, on_target },
             FlightEvent::Moved { position, velocity, rng } => {
                 self.moved.push((position, velocity, rng));
                 Entry::Moved { state: (self.moved.len() - 1) as u32 }
@@ -541,8 +543,8 @@ pub fn plan_flight(ctx: &PlanContext, flyer: Flyer, mut record: impl FnMut(usize
         // `resolve_step` leaves the step's end, `p1, v1`, as the quick test's answer would).
         let step = {
             let on_rebound = |contact: Contact, _speed: f64| {
-                if let Contact::Surface { surface, .. } = contact {
-                    record(k, FlightEvent::Rebound { surface });
+                if let Contact::Surface { surface, uv, .. } = contact {
+                    record(k, FlightEvent::Rebound { surface, on_target: index.on_target(surface, uv) });
                 }
                 rebounded = true;
             };
@@ -822,6 +824,8 @@ pub fn apply_flight_plan(
     let (forecast, pool, pending) = (&mut *forecast, &mut *pool, &mut *pending);
     pending.rebounds.clear();
     pending.rebounds.resize(index.surfaces.len(), 0);
+    pending.rebound_mass_kg.clear();
+    pending.rebound_mass_kg.resize(index.surfaces.len(), 0.0);
     let now = clock.steps;
     let t_end = clock.time_s + settings.dt_s;
     let step = forecast.calendar.take(now);
@@ -833,9 +837,13 @@ pub fn apply_flight_plan(
             pool.prefetch_held(next);
         }
         match entry {
-            Entry::Rebound { surface } => {
+            Entry::Rebound { surface, on_target } => {
                 pending.rebounds[surface as usize] += 1;
+                pending.rebound_mass_kg[surface as usize] += pool.held_mass_kg(id);
                 ledger.rebound_events += 1;
+                if on_target {
+                    pool.mark_held(id, ParticleHistory::STRUCK_TARGET);
+                }
             }
             Entry::Moved { state } => {
                 let (position, velocity, rng) = step.moved[state as usize];
@@ -843,13 +851,16 @@ pub fn apply_flight_plan(
                 (held.position, held.velocity, held.anchor_time_s, held.rng) = (position, velocity, t_end, rng);
             }
             Entry::Adhered { surface, uv, front } => {
+                let history = pool.held_history(id);
                 let mass_kg = pool.retire_held(id);
-                pending.deposits.push(Deposit { surface, uv, mass_kg, front });
+                pending.deposits.push(Deposit { surface, uv, mass_kg, front, history });
             }
             Entry::Retired { fate, non_finite } => {
                 ledger.faults.particles_non_finite += u64::from(non_finite);
+                let history = pool.held_history(id);
                 let mass_kg = pool.retire_held(id);
                 ledger.count_escape(fate, mass_kg);
+                ledger.count_off_target(history, mass_kg);
             }
             Entry::Continue { safe_until_s } => {
                 pool.held_mut(id).safe_until_s = safe_until_s;
@@ -882,6 +893,7 @@ impl bevy::app::Plugin for FlightPlanPlugin {
                 decide_flight_plan
                     .in_set(ShotcreteSystems::Prepare)
                     .after(crate::stages::prepare::sync_surfaces)
+                    .after(crate::targets::sync_targets)
                     .after(crate::stages::prepare::prepare_pool),
             )
             .add_systems(ShotcreteSchedule, plan_flights.in_set(ShotcreteSystems::Integrate).run_if(flight_plan_holds))

@@ -6,7 +6,7 @@
 //! gives the difference given the pool's airborne mass. Particles held back because the pool was full were
 //! never emitted and are counted apart.
 
-use crate::particles::Fate;
+use crate::particles::{Fate, ParticleHistory};
 use bevy::ecs::prelude::*;
 
 /// Non-finite or out-of-range values caught at the boundaries where they could enter the simulation
@@ -52,6 +52,13 @@ pub struct MassLedger {
     pub fallout_particles: u64,
     pub fallout_mass_kg: f64,
     pub faults: NumericFaults,
+    /// The waste split ([`crate::targets`]): mass lying on target regions (by where each particle came to
+    /// rest, less what cohesion failure shed from them), and of the mass that came to rest off the
+    /// targets or left the scene, what had struck a target and rebounded, and what was shed from one.
+    /// The rest of the mass off the targets, the machines' aside, never struck a target: overspray.
+    pub on_target_mass_kg: f64,
+    pub rebound_waste_kg: f64,
+    pub fallout_waste_kg: f64,
 }
 
 impl MassLedger {
@@ -68,6 +75,17 @@ impl MassLedger {
         *counter += 1;
         self.escaped_particles += 1;
         self.escaped_mass_kg += mass_kg;
+    }
+
+    /// Counts mass `mass_kg` of a particle with `history` that came to rest off the targets or left the
+    /// scene, in the waste split (see [`MassLedger::on_target_mass_kg`]).
+    #[inline]
+    pub fn count_off_target(&mut self, history: ParticleHistory, mass_kg: f64) {
+        if history.has(ParticleHistory::SHED_FROM_TARGET) {
+            self.fallout_waste_kg += mass_kg;
+        } else if history.has(ParticleHistory::STRUCK_TARGET) {
+            self.rebound_waste_kg += mass_kg;
+        }
     }
 
     /// `emitted - (deposited + on obstacles + airborne + escaped)`, in kg.

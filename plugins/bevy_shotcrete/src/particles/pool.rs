@@ -31,6 +31,31 @@ pub enum Fate {
     Unreachable = 4,
 }
 
+/// What a particle has been through, as far as the waste split asks ([`crate::targets`]): flags, set
+/// once and never cleared for the particle's flight.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub struct ParticleHistory(pub u8);
+
+impl ParticleHistory {
+    pub const NONE: Self = Self(0);
+    /// It struck a target's region and rebounded.
+    pub const STRUCK_TARGET: Self = Self(1);
+    /// It was shed from a target's region by cohesion failure.
+    pub const SHED_FROM_TARGET: Self = Self(2);
+
+    /// This history with `other`'s flags added.
+    #[inline]
+    pub fn with(self, other: Self) -> Self {
+        Self(self.0 | other.0)
+    }
+
+    /// Whether every flag of `other` is set.
+    #[inline]
+    pub fn has(self, other: Self) -> bool {
+        self.0 & other.0 == other.0 && other.0 != 0
+    }
+}
+
 /// The state of one new particle.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct NewParticle {
@@ -42,6 +67,7 @@ pub struct NewParticle {
     pub step_time_s: f64,
     /// Simulation time of emission.
     pub birth_s: f64,
+    pub history: ParticleHistory,
 }
 
 /// A particle the forecast holds out of the arrays: its state as the arrays would hold it (at its anchor
@@ -81,6 +107,7 @@ pub struct ParticlePool {
     /// Per-particle random stream ([`crate::physics::rng::ParticleRng`] state).
     pub rng: Vec<u64>,
     pub fate: Vec<Fate>,
+    pub history: Vec<ParticleHistory>,
     /// Simulation time until which the particle provably cannot reach any surface, bound or the end of
     /// its lifetime (see [`crate::surfaces::surface::SurfaceIndex::time_to_reach`]); it is not tested before.
     pub safe_until_s: Vec<f64>,
@@ -114,6 +141,8 @@ pub struct ParticlePool {
     /// next), by held identity.
     held_mass: Vec<f64>,
     held_live: Vec<bool>,
+    /// Each record's particle's history, by held identity.
+    held_history: Vec<ParticleHistory>,
     held_len: usize,
     held_cursor: usize,
     /// While the forecast holds, a step's emission goes straight into held records
@@ -138,6 +167,7 @@ impl ParticlePool {
             birth_s: Vec::new(),
             rng: Vec::new(),
             fate: Vec::new(),
+            history: Vec::new(),
             safe_until_s: Vec::new(),
             anchor_time_s: Vec::new(),
             end_position: Vec::new(),
@@ -152,6 +182,7 @@ impl ParticlePool {
             held: Vec::new(),
             held_mass: Vec::new(),
             held_live: Vec::new(),
+            held_history: Vec::new(),
             held_len: 0,
             held_cursor: 0,
             hold_emission: false,
@@ -196,6 +227,7 @@ impl ParticlePool {
         }
         self.rng.reserve_exact(extra);
         self.fate.reserve_exact(extra);
+        self.history.reserve_exact(extra);
         self.id.reserve_exact(extra);
     }
 
@@ -252,6 +284,7 @@ impl ParticlePool {
         self.birth_s.extend(particles.iter().map(|p| p.birth_s));
         self.rng.extend(particles.iter().map(|p| p.rng));
         self.fate.extend(particles.iter().map(|_| Fate::Flying));
+        self.history.extend(particles.iter().map(|p| p.history));
         self.safe_until_s.extend(particles.iter().map(|_| f64::NEG_INFINITY));
         self.anchor_time_s.extend(particles.iter().map(|p| p.birth_s));
         self.end_position.extend(particles.iter().map(|p| p.position));
@@ -288,6 +321,7 @@ impl ParticlePool {
             h.safe_until_s = f64::NEG_INFINITY;
             h.rng = p.rng;
             self.held_mass[id as usize] = p.mass_kg;
+            self.held_history[id as usize] = p.history;
             self.emitted_held.push((id, p.step_time_s));
         }
         particles.len()
@@ -318,6 +352,7 @@ impl ParticlePool {
             h.safe_until_s = self.safe_until_s[i];
             h.rng = self.rng[i];
             self.held_mass[id as usize] = self.mass[i];
+            self.held_history[id as usize] = self.history[i];
             ids.push(id);
         }
         for v in [&mut self.position, &mut self.velocity, &mut self.end_position, &mut self.end_velocity] {
@@ -328,6 +363,7 @@ impl ParticlePool {
         }
         self.rng.clear();
         self.fate.clear();
+        self.history.clear();
         self.id.clear();
         self.slot_of.clear();
         self.free_ids.clear();
@@ -352,10 +388,12 @@ impl ParticlePool {
                 self.held.reserve_exact(more);
                 self.held_mass.reserve_exact(more);
                 self.held_live.reserve_exact(more);
+                self.held_history.reserve_exact(more);
             }
             self.held.push(PlannedParticle::EMPTY);
             self.held_mass.push(0.0);
             self.held_live.push(true);
+            self.held_history.push(ParticleHistory::NONE);
             return (self.held.len() - 1) as u32;
         }
         loop {
@@ -383,6 +421,41 @@ impl ParticlePool {
     #[inline]
     pub fn held_mass_kg(&self, id: u32) -> f64 {
         self.held_mass[id as usize]
+    }
+
+    /// The history of held particle `id` (which must be held).
+    #[inline]
+    pub fn held_history(&self, id: u32) -> ParticleHistory {
+        self.held_history[id as usize]
+    }
+
+    /// Adds `flags` to held particle `id`'s history.
+    #[inline]
+    pub(crate) fn mark_held(&mut self, id: u32, flags: ParticleHistory) {
+        let h = &mut self.held_history[id as usize];
+        *h = h.with(flags);
+    }
+
+    /// The airborne mass (held particles included) struck on a target and not shed from one, and shed
+    /// from a target, in kg.
+    pub fn airborne_waste_mass(&self) -> (f64, f64) {
+        let mut split = (0.0, 0.0);
+        let mut add = |h: ParticleHistory, m: f64| {
+            if h.has(ParticleHistory::SHED_FROM_TARGET) {
+                split.1 += m;
+            } else if h.has(ParticleHistory::STRUCK_TARGET) {
+                split.0 += m;
+            }
+        };
+        for (&h, &m) in self.history.iter().zip(&self.mass) {
+            add(h, m);
+        }
+        for ((&h, &m), &live) in self.held_history.iter().zip(&self.held_mass).zip(&self.held_live) {
+            if live {
+                add(h, m);
+            }
+        }
+        split
     }
 
     /// Whether held identity `id` names a held particle now.
@@ -422,14 +495,20 @@ impl ParticlePool {
         self.hold_emission = false;
         self.emitted_held.clear();
         let back: Vec<NewParticle> = self
-            .live_held()
-            .map(|(h, mass_kg)| NewParticle {
+            .held
+            .iter()
+            .zip(&self.held_mass)
+            .zip(&self.held_history)
+            .zip(&self.held_live)
+            .filter(|(_, live)| **live)
+            .map(|(((h, &mass_kg), &history), _)| NewParticle {
                 position: h.position,
                 velocity: h.velocity,
                 mass_kg,
                 rng: h.rng,
                 step_time_s: 0.0,
                 birth_s: h.birth_s,
+                history,
             })
             .collect();
         // Pushed as anchored at their birth; their anchor is that of their last rebound.
@@ -438,6 +517,7 @@ impl ParticlePool {
         self.held.clear();
         self.held_mass.clear();
         self.held_live.clear();
+        self.held_history.clear();
         // They took room already: the arrays have it for all of them.
         let first = self.len();
         let pushed = self.push_all(&back);
@@ -546,6 +626,7 @@ impl ParticlePool {
         apply(&mut self.birth_s, &moves, len);
         apply(&mut self.rng, &moves, len);
         apply(&mut self.fate, &moves, len);
+        apply(&mut self.history, &moves, len);
         apply(&mut self.safe_until_s, &moves, len);
         apply(&mut self.anchor_time_s, &moves, len);
         apply(&mut self.id, &moves, len);
@@ -600,6 +681,7 @@ mod tests {
             rng: 0,
             step_time_s: 0.0,
             birth_s: 0.0,
+            history: ParticleHistory::NONE,
         }
     }
 

@@ -32,6 +32,42 @@ use serde::{Deserialize, Serialize};
 /// starts strictly on the side it came from.
 pub const CONTACT_OFFSET: f64 = 1e-6;
 
+/// An axis-aligned rectangle in a surface's heightfield coordinates `(u, v)`, in metres: a region of the
+/// surface (a spray target's, say). Lower bounds inclusive, upper exclusive.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct UvRect {
+    pub min: DVec2,
+    pub max: DVec2,
+}
+
+impl UvRect {
+    /// Whether `uv` lies in the rectangle.
+    #[inline]
+    pub fn contains(&self, uv: DVec2) -> bool {
+        uv.x >= self.min.x && uv.x < self.max.x && uv.y >= self.min.y && uv.y < self.max.y
+    }
+
+    /// The share of the cell `[i du, (i+1) du) x [j dv, (j+1) dv)` that lies in the rectangle, in [0, 1].
+    #[inline]
+    pub fn cell_share(&self, i: usize, j: usize, du: f64, dv: f64) -> f64 {
+        let overlap = |lo: f64, hi: f64, k: usize, d: f64| {
+            let (a, b) = (k as f64 * d, (k + 1) as f64 * d);
+            ((hi.min(b) - lo.max(a)) / d).clamp(0.0, 1.0)
+        };
+        overlap(self.min.x, self.max.x, i, du) * overlap(self.min.y, self.max.y, j, dv)
+    }
+
+    /// The cell index ranges `(i0..i1, j0..j1)` of an `nu` x `nv` grid that the rectangle touches.
+    pub fn cell_ranges(&self, nu: usize, nv: usize, du: f64, dv: f64) -> (std::ops::Range<usize>, std::ops::Range<usize>) {
+        let range = |lo: f64, hi: f64, d: f64, n: usize| {
+            let a = ((lo / d).floor().max(0.0) as usize).min(n);
+            let b = ((hi / d).ceil().max(0.0) as usize).min(n);
+            a..b.max(a)
+        };
+        (range(self.min.x, self.max.x, du, nu), range(self.min.y, self.max.y, dv, nv))
+    }
+}
+
 /// The geometry of a spray surface, in its local frame.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

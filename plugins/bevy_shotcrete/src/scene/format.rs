@@ -12,6 +12,7 @@ use crate::physics::geometry::SurfaceShape;
 use crate::physics::material::{Cohesion, Cushion, MaterialPreset, Rebound, Restitution, SurfaceMaterial};
 use crate::settings::SimulationSettings;
 use crate::stages::emit::{Nozzle, NozzleMotion};
+use crate::targets::{SprayTarget, TargetRegion};
 
 use super::pose::Pose;
 
@@ -32,6 +33,9 @@ pub struct Scene {
     pub rebar_grids: Vec<RebarGridSpec>,
     #[serde(default)]
     pub nozzles: Vec<NozzleSpec>,
+    /// What the lining must be, where ([`crate::targets`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub targets: Vec<TargetSpec>,
     /// Robots from URDF, spawned by `bevy_shotcrete_robot` ([`crate::scene::robots`]).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub robots: Vec<RobotSpec>,
@@ -160,6 +164,38 @@ impl RebarGridSpec {
             push(format!("{}_h{k}", self.name), DVec3::new(0.0, y0 + k as f64 * sy, 2.0 * r), along_x, w);
         }
         bars
+    }
+}
+
+/// A spray target: a region of a surface, the design thickness of the lining there and its tolerance.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TargetSpec {
+    /// Unique among the targets; also the base of its output file names (letters, digits, `_`, `-`).
+    pub name: String,
+    /// The surface's name (a rebar bar's too: `<grid>_v<k>`, `<grid>_h<k>`).
+    pub surface: String,
+    #[serde(default = "whole_surface")]
+    pub region: TargetRegion,
+    /// The design thickness, in metres.
+    pub design_thickness_m: f64,
+    /// `(minus, plus)`: how far below and above the design thickness still counts as covered, in metres.
+    pub tolerance_m: (f64, f64),
+}
+
+fn whole_surface() -> TargetRegion {
+    TargetRegion::Whole
+}
+
+impl TargetSpec {
+    /// The target as the component holds it.
+    pub fn target(&self) -> SprayTarget {
+        SprayTarget {
+            name: self.name.clone(),
+            region: self.region.clone(),
+            design_thickness_m: self.design_thickness_m,
+            tolerance_m: self.tolerance_m,
+        }
     }
 }
 

@@ -167,7 +167,38 @@ impl Scene {
             validate_motion(&mut v, &format!("{f}.motion"), &n.motion);
         }
         self.validate_rigs(&mut v);
+        self.validate_targets(&mut v);
         if v.errors.is_empty() { Ok(()) } else { Err(v.errors) }
+    }
+
+    fn validate_targets(&self, v: &mut Validator) {
+        let surfaces = self.all_surfaces();
+        let mut names = BTreeSet::new();
+        for (i, t) in self.targets.iter().enumerate() {
+            let f = format!("targets[{i}]");
+            v.name(&format!("{f}.name"), &t.name);
+            if !names.insert(t.name.clone()) {
+                v.push(&format!("{f}.name"), format!("\"{}\" is used by another target", t.name));
+            }
+            v.range(&format!("{f}.design_thickness_m"), t.design_thickness_m, 1e-4, 10.0, "m");
+            v.range(&format!("{f}.tolerance_m.0"), t.tolerance_m.0, 0.0, t.design_thickness_m.max(0.0), "m");
+            v.range(&format!("{f}.tolerance_m.1"), t.tolerance_m.1, 0.0, 10.0, "m");
+            match surfaces.iter().find(|s| s.name == t.surface) {
+                None => {
+                    let mut known: Vec<_> = surfaces.iter().map(|s| format!("\"{}\"", s.name)).collect();
+                    known.truncate(12);
+                    v.push(
+                        &format!("{f}.surface"),
+                        format!("no surface is named \"{}\" (surfaces: {})", t.surface, known.join(", ")),
+                    );
+                }
+                Some(s) => {
+                    if let Err(e) = t.region.uv_rect(&s.shape) {
+                        v.push(&format!("{f}.region"), e);
+                    }
+                }
+            }
+        }
     }
 
     fn material_known(&self, v: &mut Validator, field: &str, key: &str) {
@@ -325,6 +356,7 @@ impl Scene {
         v.range("simulation.duration_s", s.duration_s, 0.0, 1e6, "s");
         v.range("simulation.max_lifetime_s", s.max_lifetime_s, 1e-3, 1e6, "s");
         v.range("simulation.detachment_interval_s", s.detachment_interval_s, 0.0, 1e3, "s");
+        v.range("simulation.timeline_interval_s", s.timeline_interval_s, 0.0, 1e6, "s");
         v.range("simulation.detach_speed_m_s", s.detach_speed_m_s, 0.0, 100.0, "m/s");
         v.range("simulation.rest_speed_m_s", s.rest_speed_m_s, 0.0, 100.0, "m/s");
         if s.pool_capacity < 1 || s.pool_capacity > MAX_POOL_CAPACITY {

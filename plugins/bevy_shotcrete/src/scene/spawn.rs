@@ -13,6 +13,7 @@ use crate::physics::heightfield::Heightfield;
 use crate::physics::material::SurfaceMaterial;
 use crate::stages::emit::Nozzle;
 use crate::surfaces::surface::SpraySurface;
+use crate::targets::SprayTargets;
 
 use super::format::*;
 
@@ -41,10 +42,18 @@ pub fn spawn_scene(world: &mut World, scene: &Scene) -> SpawnedScene {
         };
         // Its grid built now rather than in the first step (validated scenes have usable surfaces).
         let heightfield = if surface.is_usable() { surface.empty_heightfield() } else { Heightfield::default() };
-        let entity = world
-            .spawn((Name::new(s.name.clone()), surface, heightfield, transform, GlobalTransform::from(transform)))
-            .id();
-        spawned.surfaces.push(entity);
+        let mut entity = world.spawn((
+            Name::new(s.name.clone()),
+            surface,
+            heightfield,
+            transform,
+            GlobalTransform::from(transform),
+        ));
+        let targets: Vec<_> = scene.targets.iter().filter(|t| t.surface == s.name).map(|t| t.target()).collect();
+        if !targets.is_empty() {
+            entity.insert(SprayTargets(targets));
+        }
+        spawned.surfaces.push(entity.id());
     }
     for (i, n) in scene.nozzles.iter().enumerate() {
         let transform = n.pose.transform();
@@ -75,6 +84,8 @@ pub fn clear_scene(world: &mut World) {
     world.insert_resource(crate::surfaces::contact::PendingDeposits::default());
     world.insert_resource(crate::surfaces::obstacle::ObstacleSet::default());
     world.insert_resource(crate::flight_plan::FlightPlan::default());
+    world.insert_resource(crate::targets::timeline::Timeline::default());
+    world.insert_resource(crate::targets::timeline::NozzlePaths::default());
 }
 
 /// A headless app (`MinimalPlugins`, `TransformPlugin`, [`ShotcretePlugins`](crate::ShotcretePlugins))

@@ -8,7 +8,7 @@ use bevy::ecs::prelude::*;
 use bevy::math::{DVec2, DVec3};
 
 use crate::parallel::{MIN_HEAVY_PARALLEL_JOBS, MIN_PARALLEL_JOBS, run_in_order, split_lengths};
-use crate::particles::{Fate, MassLedger, ParticlePool};
+use crate::particles::{Fate, MassLedger, ParticleHistory, ParticlePool};
 use crate::physics::ballistics::{Drag, Flight, Gravity, Integrator, ballistic};
 use crate::physics::heightfield::Heightfield;
 use crate::physics::rng::ParticleRng;
@@ -30,8 +30,8 @@ const COLLIDE_CHUNK_CAST: usize = 256;
 #[derive(Default)]
 struct ChunkOutcome {
     deposits: Vec<Deposit>,
-    /// The surface of each rebound on a surface.
-    rebounds: Vec<u32>,
+    /// The surface of each rebound on a surface, and the particle's mass.
+    rebounds: Vec<(u32, f64)>,
     /// Every impact on an obstacle.
     obstacle_impacts: Vec<ObstacleImpact>,
     retiring: Vec<u32>,
@@ -80,6 +80,8 @@ pub fn collide_particles_with<O: ObstacleCaster + ?Sized>(world: CollisionWorld,
     let pending = &mut *pending;
     pending.rebounds.clear();
     pending.rebounds.resize(index.surfaces.len(), 0);
+    pending.rebound_mass_kg.clear();
+    pending.rebound_mass_kg.resize(index.surfaces.len(), 0.0);
     let dt = settings.dt_s;
     let limits = settings.contact_limits();
     let (lo, hi) = settings.bounds_box().unwrap_or((DVec3::NEG_INFINITY, DVec3::INFINITY));
@@ -134,8 +136,9 @@ pub fn collide_particles_with<O: ObstacleCaster + ?Sized>(world: CollisionWorld,
         .zip(split_lengths(&mut pool.fate, &lengths))
         .zip(split_lengths(&mut pool.safe_until_s, &lengths))
         .zip(split_lengths(&mut pool.anchor_time_s, &lengths))
+        .zip(split_lengths(&mut pool.history, &lengths))
         .zip(chunks.iter().zip(&starts))
-        .map(|((((((position, velocity), rngs), fates), safe), anchor), (&chunk, &start))| {
+        .map(|(((((((position, velocity), rngs), fates), safe), anchor), histories), (&chunk, &start))| {
             move || {
                 let mut out = ChunkOutcome::default();
                 for &i in chunk {
@@ -156,6 +159,7 @@ pub fn collide_particles_with<O: ObstacleCaster + ?Sized>(world: CollisionWorld,
                         StepOutcome { position: p1, velocity: end_velocity[i], adhered: None }
                     } else {
                         let mut rng = ParticleRng(rngs[j]);
+                        let mut struck_target = false;
                         let step = resolve_step(
                             &flight,
                             index,
@@ -169,7 +173,10 @@ pub fn collide_particles_with<O: ObstacleCaster + ?Sized>(world: CollisionWorld,
                             limits,
                             thickness_at,
                             |contact, speed| match contact {
-                                Contact::Surface { surface, .. } => out.rebounds.push(surface),
+                                Contact::Surface { surface, uv, .. } => {
+                                    struck_target |= index.on_target(surface, uv);
+                                    out.rebounds.push((surface, mass[i]));
+                                }
                                 Contact::Obstacle { obstacle } => out.obstacle_impacts.push(ObstacleImpact {
                                     obstacle,
                                     mass_kg: mass[i],
@@ -179,6 +186,9 @@ pub fn collide_particles_with<O: ObstacleCaster + ?Sized>(world: CollisionWorld,
                             },
                         );
                         rngs[j] = rng.0;
+                        if struck_target {
+                            histories[j] = histories[j].with(ParticleHistory::STRUCK_TARGET);
+                        }
                         step
                     };
                     // An anchored particle that struck nothing keeps its anchor: its flight goes on along
@@ -198,7 +208,7 @@ pub fn collide_particles_with<O: ObstacleCaster + ?Sized>(world: CollisionWorld,
                     let fate = if let Some(contact) = step.adhered {
                         match contact {
                             Contact::Surface { surface, uv, front } => {
-                                out.deposits.push(Deposit { surface, uv, mass_kg: mass[i], front })
+                                out.deposits.push(Deposit { surface, uv, mass_kg: mass[i], front, history: histories[j] })
                             }
                             Contact::Obstacle { obstacle } => out.obstacle_impacts.push(ObstacleImpact {
                                 obstacle,
@@ -229,8 +239,9 @@ pub fn collide_particles_with<O: ObstacleCaster + ?Sized>(world: CollisionWorld,
         .collect();
     for out in run_in_order(jobs, settings.parallel, min_jobs) {
         pending.deposits.extend(out.deposits);
-        for k in &out.rebounds {
-            pending.rebounds[*k as usize] += 1;
+        for &(k, mass_kg) in &out.rebounds {
+            pending.rebounds[k as usize] += 1;
+            pending.rebound_mass_kg[k as usize] += mass_kg;
         }
         ledger.rebound_events += out.rebounds.len() as u64;
         for hit in &out.obstacle_impacts {

@@ -27,8 +27,11 @@ pub fn deposit_particles(
         if rebounds > 0
             && let Ok((_, mut tally)) = surfaces.get_mut(index.surfaces[k].entity)
         {
+            let mass_kg = pending.rebound_mass_kg.get(k).copied().unwrap_or(0.0);
             tally.rebounds += rebounds;
             tally.impacts += rebounds;
+            tally.rebound_mass_kg += mass_kg;
+            tally.impact_mass_kg += mass_kg;
         }
     }
     if pending.deposits.is_empty() {
@@ -51,11 +54,17 @@ pub fn deposit_particles(
             d.surface = u32::MAX;
         } else if pending.alive[d.surface as usize] {
             ledger.deposited_mass_kg += d.mass_kg;
+            if index.on_target(d.surface, d.uv) {
+                ledger.on_target_mass_kg += d.mass_kg;
+            } else {
+                ledger.count_off_target(d.history, d.mass_kg);
+            }
             starts[d.surface as usize + 1] += 1;
         } else {
             // The surface went away between collision and deposition: the mass is not lost, it is escaped.
             ledger.escaped_mass_kg += d.mass_kg;
             ledger.escaped_particles += 1;
+            ledger.count_off_target(d.history, d.mass_kg);
         }
     }
     for k in 0..n {
@@ -63,7 +72,8 @@ pub fn deposit_particles(
     }
     let mut by_surface = std::mem::take(&mut pending.by_surface);
     by_surface.clear();
-    by_surface.resize(starts[n], Deposit { surface: 0, uv: DVec2::ZERO, mass_kg: 0.0, front: true });
+    let blank = Deposit { surface: 0, uv: DVec2::ZERO, mass_kg: 0.0, front: true, history: Default::default() };
+    by_surface.resize(starts[n], blank);
     let mut next = std::mem::take(&mut pending.next);
     next.clear();
     next.extend_from_slice(&starts);
@@ -91,6 +101,7 @@ pub fn deposit_particles(
             tally.impacts += 1;
             tally.deposited_particles += 1;
             tally.deposited_mass_kg += d.mass_kg;
+            tally.impact_mass_kg += d.mass_kg;
         }
     }
     pending.by_surface = by_surface;

@@ -35,7 +35,7 @@ use bevy::ecs::prelude::*;
 use bevy::math::{DVec2, DVec3};
 
 use crate::particles::MassLedger;
-use crate::particles::{NewParticle, ParticlePool};
+use crate::particles::{NewParticle, ParticleHistory, ParticlePool};
 use crate::physics::ballistics::Gravity;
 use crate::physics::geometry::{CONTACT_OFFSET, PlacedShape};
 use crate::physics::heightfield::Heightfield;
@@ -353,14 +353,26 @@ pub fn detach_layers(
                     continue;
                 }
                 let mut centre = DVec2::ZERO;
+                let mut on_target = 0.0;
                 for (&x, &r) in cells.iter().zip(removed) {
                     hf.thickness[x] -= r;
-                    centre += DVec2::new((x % nu) as f64 + 0.5, (x / nu) as f64 + 0.5) * (r * area);
+                    let cell = DVec2::new((x % nu) as f64 + 0.5, (x / nu) as f64 + 0.5);
+                    centre += cell * (r * area);
+                    if index.on_target(k as u32, cell * DVec2::new(hf.du, hf.dv)) {
+                        on_target += r * area;
+                    }
                 }
                 let uv = centre / volume * DVec2::new(hf.du, hf.dv);
                 let (point, normal) = indexed.shape.point_at(uv);
                 let outward = normal * side;
                 let mass = volume * density;
+                // Shed from a target (most of its mass from cells whose centres lie on one): fall-out.
+                ledger.on_target_mass_kg -= on_target * density;
+                let history = if 2.0 * on_target > volume {
+                    ParticleHistory::SHED_FROM_TARGET
+                } else {
+                    ParticleHistory::NONE
+                };
                 let seed =
                     mix64(settings.seed ^ mix64(0xFA11_0000 + k as u64) ^ mix64(tally.detachment_events) ^ g as u64);
                 pool.push(NewParticle {
@@ -370,6 +382,7 @@ pub fn detach_layers(
                     rng: seed,
                     step_time_s: 0.0,
                     birth_s: now,
+                    history,
                 });
                 mass_total += mass;
                 ledger.fallout_particles += 1;

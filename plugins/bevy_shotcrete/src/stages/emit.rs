@@ -521,6 +521,7 @@ pub fn emit_particles(
                 rng: seed,
                 step_time_s: remaining,
                 birth_s: t_end - remaining,
+                history: crate::particles::ParticleHistory::NONE,
             });
             room -= 1;
             emitted_mass += mass;

@@ -14,6 +14,9 @@ pub fn retire_particles(mut pool: ResMut<ParticlePool>, mut ledger: ResMut<MassL
     for &i in &pool.retiring {
         let i = i as usize;
         ledger.count_escape(pool.fate[i], pool.mass[i]);
+        if pool.fate[i] != crate::particles::Fate::Adhered {
+            ledger.count_off_target(pool.history[i], pool.mass[i]);
+        }
     }
     pool.remove_retiring();
 }

@@ -35,14 +35,17 @@ pub struct Deposit {
     pub mass_kg: f64,
     /// Struck the surface's front.
     pub front: bool,
+    /// The particle's history (for the waste split of a deposit off the targets).
+    pub history: crate::particles::ParticleHistory,
 }
 
 /// This step's adhesions and per-surface impact counts, filled by collision and drained by deposition.
 #[derive(Resource, Clone, Debug, Default)]
 pub struct PendingDeposits {
     pub deposits: Vec<Deposit>,
-    /// Rebounds per indexed surface this step.
+    /// Rebounds per indexed surface this step, and the mass that rebounded.
     pub rebounds: Vec<u64>,
+    pub rebound_mass_kg: Vec<f64>,
     /// Scratch of the deposit stage: the step's deposits surface by surface.
     pub(crate) by_surface: Vec<Deposit>,
     pub(crate) starts: Vec<usize>,

@@ -7,10 +7,10 @@
 //! the tests (and with it every tie between equal hits) does not depend on query order.
 
 use bevy::ecs::prelude::*;
-use bevy::math::DVec3;
+use bevy::math::{DVec2, DVec3};
 use bevy::transform::components::{GlobalTransform, Transform};
 
-use crate::physics::geometry::{Aabb, Frame, PlacedShape, SurfaceShape};
+use crate::physics::geometry::{Aabb, Frame, PlacedShape, SurfaceShape, UvRect};
 use crate::physics::heightfield::Heightfield;
 use crate::physics::material::SurfaceMaterial;
 use crate::surfaces::bar_layer::{BarGrid, BarLayer};
@@ -81,6 +81,10 @@ pub struct SurfaceTally {
     /// Cohesion failures and the mass they shed.
     pub detachment_events: u64,
     pub detached_mass_kg: f64,
+    /// The mass of every impact (adhered or rebounded; a particle striking twice counts twice), and of
+    /// the rebounding ones.
+    pub impact_mass_kg: f64,
+    pub rebound_mass_kg: f64,
 }
 
 impl SurfaceTally {
@@ -141,6 +145,10 @@ pub struct SurfaceIndex {
     /// Changes with every rebuild of the index, and is never the same for two rebuilds (of any index) in
     /// one process: what the forecast's plans were made against.
     pub revision: u64,
+    /// Per surface (in the order of `surfaces`), the regions of its spray targets in its heightfield
+    /// coordinates, kept by [`crate::targets::sync_targets`]: where an impact or a deposit counts as on
+    /// target ([`SurfaceIndex::on_target`]).
+    pub target_rects: Vec<Vec<UvRect>>,
     /// The free-flight bound's view of `planes`, in their order (made with them).
     bound_planes: Vec<BoundPlane>,
     /// Per axis, whether the low and the high face of `all` lie on a plane square to that axis: that
@@ -187,6 +195,12 @@ pub(crate) fn next_revision() -> u64 {
 }
 
 impl SurfaceIndex {
+    /// Whether the point `uv` of surface `k` (an index into `surfaces`) lies in one of its targets.
+    #[inline]
+    pub fn on_target(&self, k: u32, uv: DVec2) -> bool {
+        self.target_rects.get(k as usize).is_some_and(|rects| rects.iter().any(|r| r.contains(uv)))
+    }
+
     /// True when the segment `p0 -> p1` cannot hit any surface: it crosses no rectangle's plane (signed
     /// distances computed exactly as the full test computes them) and overlaps no cylinder's box.
     #[inline]

@@ -146,7 +146,11 @@ fn no_cushion_and_infinite_h_max_reproduce_the_core_model_bit_for_bit() {
         let mut scene = quick(scene("overspray.ron"), 0.5, 0.3);
         scene.materials.insert("wet_mix".into(), material);
         let mut app = simulated(&scene);
-        (heightfield_bits(app.world_mut()), app.world().resource::<MassLedger>().clone())
+        let mut ledger = app.world().resource::<MassLedger>().clone();
+        // Without declared targets a surface with a cohesion model counts as target and one without does
+        // not: the waste split differs by design, the physics must not.
+        (ledger.on_target_mass_kg, ledger.rebound_waste_kg, ledger.fallout_waste_kg) = (0.0, 0.0, 0.0);
+        (heightfield_bits(app.world_mut()), ledger)
     };
     let infinite = Cohesion { h_max_wall_m: f64::INFINITY, h_max_overhead_m: f64::INFINITY, hardening_per_s: 0.0 };
     let core = run(wet_mix_with(None, None));

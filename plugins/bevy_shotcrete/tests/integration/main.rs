@@ -9,3 +9,4 @@ mod flight_plan;
 mod hardening;
 mod physics;
 mod scene_files;
+mod targets;
