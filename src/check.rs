@@ -7,7 +7,7 @@ use std::mem::size_of;
 
 use bevy::ecs::name::Name;
 use bevy::math::DVec3;
-use bevy_shotcrete::particles::{Fate, PlannedParticle};
+use bevy_shotcrete::particles::{Fate, ParticleHistory, PlannedParticle};
 use bevy_shotcrete::physics::heightfield::Heightfield;
 use bevy_shotcrete::surfaces::SpraySurface;
 
@@ -15,12 +15,13 @@ use crate::Overrides;
 use crate::runner::{RunError, build_app, load};
 
 /// Bytes one airborne particle can take: a slot in each of the pool's arrays (position, velocity and their
-/// end of step; mass, birth, collision-free time, anchor and step time; random state; fate; its entries in
+/// end of step; mass, birth, collision-free time, anchor and step time; random state; fate; history (in the arrays and held); its entries in
 /// the retiring, candidate and identity lists), and a flight plan's record of it.
 const BYTES_PER_PARTICLE: f64 = (4 * size_of::<DVec3>()
     + 5 * size_of::<f64>()
     + size_of::<u64>()
     + size_of::<Fate>()
+    + 2 * size_of::<ParticleHistory>()
     + 3 * size_of::<u32>()
     + size_of::<PlannedParticle>()) as f64;
 /// Bytes one heightfield cell takes: thickness, hit count, deposit time and one bit of the scan marks.
@@ -79,6 +80,27 @@ pub fn check(scene_path: &Path, overrides: &Overrides) -> Result<(), RunError> {
     }
     if !scene.obstacles.is_empty() {
         lines.push(format!("obstacles: {}", scene.obstacles.len()));
+    }
+    let all_surfaces = scene.all_surfaces();
+    lines.push(match scene.targets.len() {
+        0 => "targets: none declared (every shotcrete surface counts as target for the waste)".to_owned(),
+        n => format!("targets: {n}"),
+    });
+    for t in &scene.targets {
+        // Validated: the surface exists and the region fits it.
+        let area = all_surfaces
+            .iter()
+            .find(|s| s.name == t.surface)
+            .and_then(|s| t.region.uv_rect(&s.shape).ok())
+            .map_or(0.0, |r| (r.max - r.min).x * (r.max - r.min).y);
+        lines.push(format!(
+            "  {} on {}: {area:.2} m2 at {:.1} mm ({:.1} to {:.1} mm accepted)",
+            t.name,
+            t.surface,
+            t.design_thickness_m * 1e3,
+            (t.design_thickness_m - t.tolerance_m.0) * 1e3,
+            (t.design_thickness_m + t.tolerance_m.1) * 1e3
+        ));
     }
     let airborne = airborne_bound.min(sim.pool_capacity as f64).min(to_emit);
     let memory_mb = (cells as f64 * BYTES_PER_CELL + airborne * BYTES_PER_PARTICLE) / 1e6;
