@@ -6,7 +6,7 @@
 use bevy::ecs::prelude::*;
 use bevy::math::DVec2;
 
-use crate::particles::MassLedger;
+use crate::particles::{MassLedger, ParticleHistory};
 use crate::physics::heightfield::Heightfield;
 use crate::schedule::SimulationClock;
 use crate::settings::SimulationSettings;
@@ -54,11 +54,6 @@ pub fn deposit_particles(
             d.surface = u32::MAX;
         } else if pending.alive[d.surface as usize] {
             ledger.deposited_mass_kg += d.mass_kg;
-            if index.on_target(d.surface, d.uv) {
-                ledger.on_target_mass_kg += d.mass_kg;
-            } else {
-                ledger.count_off_target(d.history, d.mass_kg);
-            }
             starts[d.surface as usize + 1] += 1;
         } else {
             // The surface went away between collision and deposition: the mass is not lost, it is escaped.
@@ -91,6 +86,22 @@ pub fn deposit_particles(
             continue;
         }
         let Ok((mut heightfield, mut tally)) = surfaces.get_mut(s.entity) else { continue };
+        // The waste split: on one of the surface's targets, or off them by the particle's history (summed
+        // here, in the deposits' order, and counted once per surface).
+        let rects = index.target_rects.get(k).map_or(&[][..], Vec::as_slice);
+        let (mut on_target, mut struck, mut shed) = (0.0, 0.0, 0.0);
+        for d in mine {
+            if rects.iter().any(|r| r.contains(d.uv)) {
+                on_target += d.mass_kg;
+            } else if d.history.has(ParticleHistory::SHED_FROM_TARGET) {
+                shed += d.mass_kg;
+            } else if d.history.has(ParticleHistory::STRUCK_TARGET) {
+                struck += d.mass_kg;
+            }
+        }
+        ledger.on_target_mass_kg += on_target;
+        ledger.count_off_target(ParticleHistory::SHED_FROM_TARGET, shed);
+        ledger.count_off_target(ParticleHistory::STRUCK_TARGET, struck);
         heightfield.deposit_all(mine.iter().map(|d| (d.uv, d.mass_kg * s.volume_per_kg)), settings.splat, clock.time_s);
         for d in mine {
             if d.front {
