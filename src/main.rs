@@ -10,6 +10,7 @@
 //! Exit status: 0 on success, 2 for bad input (arguments or scene), 1 when results cannot be written,
 //! 130 when Ctrl-C or SIGTERM stopped the run (its results so far are written, the report marked partial).
 
+mod batch;
 mod check;
 mod compare;
 #[cfg(feature = "editor")]
@@ -62,6 +63,13 @@ pub struct Overrides {
     /// Time step in seconds (overrides simulation.dt_s).
     #[arg(long)]
     pub dt: Option<f64>,
+    /// Any scene field by its path, before --seed, --duration and --dt (repeatable):
+    /// `--set nozzles[0].nozzle.speed_m_s.max=30`.
+    #[arg(long = "set", value_name = "PATH=VALUE")]
+    pub set: Vec<bevy_shotcrete::scene::Override>,
+    /// Threads of the simulation's task pool [default: one per core].
+    #[arg(long, value_parser = clap::value_parser!(u16).range(1..=1024))]
+    pub threads: Option<u16>,
 }
 
 #[derive(Subcommand, Debug)]
@@ -129,6 +137,46 @@ enum Command {
         #[command(flatten)]
         overrides: Overrides,
     },
+    /// Run every row of a plan into its own folder and tabulate them (DIR/batch.csv). PLAN is a CSV file whose
+    /// columns are --set paths (plus optional name, seed and scene columns), or a RON cartesian product.
+    #[command(after_help = concat!(
+        "Example:\n  shotcrete batch docs/study/plan.csv --out out/study --jobs 2\n\n",
+        "A plan.csv:\n  name,nozzles[0].motion.Raster.pass_spacing_m,seed\n  narrow,0.2,1\n  wide,0.3,1\n\n",
+        "Each row runs as `shotcrete run` in a child process (--threads 1 unless --threads is given) into DIR/<name> ",
+        "(row-0001, ... without a name column); a row whose report.json is there with the same scene hash and ",
+        "tool version is skipped; a row that crashes is tried once more. Exit status: 0 every row ran or was ",
+        "skipped; 3 some rows failed (their folders hold failed.txt); 2 bad input."
+    ))]
+    Batch {
+        plan: PathBuf,
+        /// The folder of the rows' folders and batch.csv.
+        #[arg(long, required_unless_present = "list")]
+        out: Option<PathBuf>,
+        /// Rows run at once.
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=256))]
+        jobs: u16,
+        /// Threads per row.
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=1024))]
+        threads: u16,
+        /// The scene of rows that name none (no scene column).
+        #[arg(long, default_value = DEFAULT_SCENE)]
+        scene: PathBuf,
+        /// Run only this row (1-based) and write no table: for a cluster's workers (python/).
+        #[arg(long)]
+        row: Option<usize>,
+        /// Print the plan's row names, one a line, and run nothing.
+        #[arg(long, conflicts_with = "row")]
+        list: bool,
+    },
+    /// Rebuild the batch table from finished outputs: one row per folder holding report.json (or failed.txt).
+    #[command(after_help = "Example:\n  shotcrete collect out/study\n\nExit status: 0 success; 2 no finished run found.")]
+    Collect {
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// Where the table goes [default: DIR/batch.csv for one folder].
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Compare two runs' results: per target the change in coverage, mean and p5 thickness and top-up
     /// volume, and the change in each kind of waste, as a table.
     #[command(after_help = concat!(
@@ -163,13 +211,35 @@ enum Command {
     },
 }
 
+/// Sizes the simulation's task pool before any app is built (Bevy's task pool plugin keeps a pool that exists).
+fn set_threads(threads: Option<u16>) {
+    if let Some(n) = threads {
+        bevy::tasks::ComputeTaskPool::get_or_init(|| {
+            bevy::tasks::TaskPoolBuilder::new().num_threads(n as usize).thread_name("Compute Task Pool".into()).build()
+        });
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if let Command::Run { overrides, .. } | Command::Bench { overrides, .. } | Command::Check { overrides, .. } = &cli.command {
+        set_threads(overrides.threads);
+    }
     let result = match cli.command {
         Command::Run { scene, out, overrides, quiet } => runner::run(&scene, out, &overrides, quiet),
         Command::Bench { scene, repeat, overrides } => runner::bench(&scene, repeat, &overrides).map(|()| false),
         Command::Check { scene, overrides } => check::check(&scene, &overrides).map(|()| false),
         Command::Compare { a, b } => compare::compare(&a, &b).map(|()| false),
+        Command::Batch { plan, scene, list: true, .. } => batch::list(&plan, &scene).map(|()| false),
+        Command::Batch { plan, out, jobs, threads, scene, row, .. } => {
+            let out = out.expect("clap requires --out without --list");
+            match batch::batch(&plan, &scene, &out, jobs as usize, threads as usize, row) {
+                Ok(true) => Ok(false),
+                Ok(false) => return ExitCode::from(3),
+                Err(e) => Err(e),
+            }
+        }
+        Command::Collect { dirs, out } => batch::collect(&dirs, out.as_deref()).map(|()| false),
         Command::Sweep { scene, out, quick } => sweep::sweep(&scene, &out, quick).map(|_| false),
         #[cfg(feature = "editor")]
         Command::Edit { scene, screenshot, after } => editor::edit(&scene, screenshot, after).map(|()| false),

@@ -63,6 +63,11 @@ pub(crate) fn resolve(path: &Path) -> PathBuf {
 pub fn load(path: &Path, overrides: &Overrides) -> Result<Scene, SceneError> {
     let path = resolve(path);
     let mut scene = Scene::parse_unvalidated(&Scene::read(&path)?, &path)?;
+    if !overrides.set.is_empty() {
+        scene = bevy_shotcrete::scene::apply_overrides(&scene, &overrides.set).map_err(|message| {
+            SceneError::Invalid { path: path.clone(), errors: vec![FieldError { field: "--set".into(), message }] }
+        })?;
+    }
     let sim = &mut scene.simulation;
     if let Some(seed) = overrides.seed {
         sim.seed = seed;
@@ -159,6 +164,7 @@ pub fn run(scene_path: &Path, out: Option<PathBuf>, overrides: &Overrides, quiet
         bar.finish_and_clear();
     }
     let mut report = RunReport::from_world(app.world_mut(), &scene_path.display().to_string(), wall);
+    report.set_provenance(&scene, &overrides.set, env!("CARGO_PKG_VERSION"));
     let interrupted = report.steps < scene.simulation.step_count();
     report.partial = interrupted;
     write_results(app.world_mut(), &mut report, &out, Some(started))?;

@@ -328,3 +328,105 @@ fn compare_tabulates_two_runs_and_refuses_a_folder_without_a_report() {
         let _ = std::fs::remove_dir_all(d);
     }
 }
+
+#[test]
+fn set_overrides_any_field_and_the_report_records_it() {
+    let report = |args: &[&str], name: &str| -> serde_json::Value {
+        let out = temp_dir(name);
+        let status = shotcrete()
+            .args(["run", "scenes/wall.ron", "--quiet", "--duration", "0.2"])
+            .args(args)
+            .arg("--out")
+            .arg(&out)
+            .status()
+            .unwrap();
+        assert!(status.success(), "{args:?}");
+        let r = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+        let _ = std::fs::remove_dir_all(&out);
+        r
+    };
+    let plain = report(&[], "set-plain");
+    let again = report(&[], "set-again");
+    let slower = report(&["--set", "nozzles[0].nozzle.rate_per_s=20000"], "set-rate");
+    assert_eq!(plain["schema_version"], 2);
+    assert_eq!(plain["tool_version"], env!("CARGO_PKG_VERSION"));
+    assert_eq!(plain["scene_hash"], again["scene_hash"], "the same input, the same hash");
+    assert_ne!(plain["scene_hash"], slower["scene_hash"]);
+    assert_eq!(slower["overrides"], serde_json::json!(["nozzles[0].nozzle.rate_per_s=20000"]));
+    // 0.2 s at 20000 particles/s instead of 100000.
+    assert_eq!(slower["emitted"]["particles"].as_u64().unwrap() * 5, plain["emitted"]["particles"].as_u64().unwrap());
+    // A wrong path: the nearest valid one, exit status 2, no output.
+    for (set, expected) in [
+        ("nozzles[0].nozzle.sped_m_s.max=30", "the nearest valid path is nozzles[0].nozzle.speed_m_s"),
+        ("nozzles[2].nozzle.rate_per_s=1", "indices 0 to 0"),
+        ("simulation.dt_s=0.5", "simulation.dt_s"),
+    ] {
+        let out = shotcrete().args(["check", "scenes/wall.ron", "--set", set]).output().unwrap();
+        assert_eq!(out.status.code(), Some(2), "{set}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(expected), "{set}: {err}");
+    }
+}
+
+/// The cluster route (`python/`): its pytest test starts a Dask scheduler and two workers on 127.0.0.1 and runs
+/// a plan with this binary. Skipped where Python lacks dask and pytest, unless SHOTCRETE_PYTHON_TESTS=required.
+#[test]
+fn a_plan_runs_on_a_dask_cluster_like_a_local_batch() {
+    let python = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
+    let required = std::env::var("SHOTCRETE_PYTHON_TESTS").is_ok_and(|v| v == "required");
+    let probe = Command::new(&python).args(["-c", "import distributed, pytest"]).output();
+    if !probe.as_ref().is_ok_and(|o| o.status.success()) {
+        assert!(!required, "{python} with dask[distributed] and pytest is needed: {probe:?}");
+        eprintln!("skipped: {python} with dask[distributed] and pytest not found");
+        return;
+    }
+    let out = Command::new(&python)
+        .args(["-m", "pytest", "-q", "-p", "no:cacheprovider", "python/tests"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .env("SHOTCRETE_BIN", env!("CARGO_BIN_EXE_shotcrete"))
+        .output()
+        .unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{text}");
+    assert!(text.contains("1 passed") && !text.contains("skipped"), "{text}");
+}
+
+#[test]
+fn batch_runs_a_plan_skips_finished_rows_and_collect_rebuilds_the_table() {
+    let dir = temp_dir("batch");
+    std::fs::create_dir_all(&dir).unwrap();
+    let plan = dir.join("plan.csv");
+    std::fs::write(
+        &plan,
+        "name,seed,simulation.duration_s,nozzles[0].motion.Raster.pass_spacing_m\nnarrow,1,0.3,0.2\nwide,1,0.3,0.3\nbad,1,0.3,-1\n",
+    )
+    .unwrap();
+    let out = dir.join("out");
+    let run = || shotcrete().arg("batch").arg(&plan).arg("--out").arg(&out).args(["--jobs", "2"]).output().unwrap();
+    let first = run();
+    // The negative spacing is refused: that row fails (exit status 3), the others run.
+    assert_eq!(first.status.code(), Some(3), "{}", String::from_utf8_lossy(&first.stderr));
+    let csv = std::fs::read_to_string(out.join("batch.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert!(lines[0].starts_with("name,status,simulation.duration_s,nozzles[0].motion.Raster.pass_spacing_m,seed,"), "{}", lines[0]);
+    assert!(lines[0].contains("rastered.coverage"), "{}", lines[0]);
+    // Rows by folder name, as `collect` lists them.
+    assert!(lines[2].starts_with("narrow,ok,0.3,0.2,1,") && lines[3].starts_with("wide,ok,0.3,0.3,1,"), "{csv}");
+    assert!(lines[1].starts_with("bad,invalid,"), "{csv}");
+    assert!(std::fs::read_to_string(out.join("bad/failed.txt")).unwrap().contains("pass_spacing_m"));
+    // The rows' reports are those of single runs with the same overrides.
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("narrow/report.json")).unwrap()).unwrap();
+    assert_eq!(report["overrides"], serde_json::json!(["simulation.duration_s=0.3", "nozzles[0].motion.Raster.pass_spacing_m=0.2"]));
+    // Again: the finished rows are skipped.
+    let second = run();
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert!(err.contains("narrow: skipped") && err.contains("wide: skipped"), "{err}");
+    // collect rebuilds the same table from the folders.
+    let copy = dir.join("again.csv");
+    let status = shotcrete().arg("collect").arg(&out).arg("--out").arg(&copy).status().unwrap();
+    assert!(status.success());
+    assert_eq!(std::fs::read_to_string(&copy).unwrap(), std::fs::read_to_string(out.join("batch.csv")).unwrap());
+    let listed = shotcrete().arg("batch").arg(&plan).arg("--list").output().unwrap();
+    assert_eq!(String::from_utf8_lossy(&listed.stdout), "narrow\nwide\nbad\n");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -101,9 +101,23 @@ pub struct RobotReport {
 #[derive(bevy::ecs::resource::Resource, Clone, Debug, Default, PartialEq)]
 pub struct RobotReports(pub Vec<RobotReport>);
 
+/// The version of `report.json`'s layout: it changes whenever a field is added, renamed or removed.
+pub const REPORT_SCHEMA_VERSION: u32 = 2;
+
 /// The run's report.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunReport {
+    /// [`REPORT_SCHEMA_VERSION`] of the program that wrote it.
+    pub schema_version: u32,
+    /// The version of the program that wrote it (`shotcrete`'s, or this crate's for an embedding app).
+    pub tool_version: String,
+    /// The fingerprint of the scene as simulated, overrides applied ([`crate::scene::scene_hash`]): two
+    /// reports with the same hash, tool version and schema come from the same input.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scene_hash: Option<String>,
+    /// The `--set PATH=VALUE` overrides, in order.
+    #[serde(default)]
+    pub overrides: Vec<String>,
     /// The scene file.
     pub scene: String,
     /// True when the run was interrupted: the figures cover the `steps` simulated before it stopped,
@@ -173,6 +187,14 @@ pub struct RunReport {
 }
 
 impl RunReport {
+    /// Records where the run came from: the scene as simulated (its hash), the overrides and the tool's
+    /// version.
+    pub fn set_provenance(&mut self, scene: &crate::scene::Scene, overrides: &[crate::scene::Override], tool_version: &str) {
+        self.scene_hash = Some(crate::scene::scene_hash(scene));
+        self.overrides = overrides.iter().map(|o| o.to_string()).collect();
+        self.tool_version = tool_version.to_owned();
+    }
+
     /// Gathers the report from a simulated world.
     pub fn from_world(world: &mut World, scene: &str, wall_time_s: f64) -> RunReport {
         let settings = world.resource::<SimulationSettings>().clone();
@@ -239,6 +261,10 @@ impl RunReport {
         };
         let timeline = (settings.timeline_interval_s > 0.0).then(|| "timeline.csv".to_owned());
         RunReport {
+            schema_version: REPORT_SCHEMA_VERSION,
+            tool_version: env!("CARGO_PKG_VERSION").to_owned(),
+            scene_hash: None,
+            overrides: Vec::new(),
             waste,
             targets,
             timeline,

@@ -10,16 +10,19 @@
 //! - [`pose`]: placements (translation, rotation or a point to look at);
 //! - [`robots`]: what a scene says about robots, their paths, and obstacles (the robot crate acts on it);
 //! - [`load`]: reading, the limits, and validation with field paths;
+//! - [`overrides`]: any field set by its path (`--set`), and the scene's fingerprint;
 //! - [`spawn`]: a scene into a world.
 
 pub mod format;
 pub mod load;
+pub mod overrides;
 pub mod pose;
 pub mod robots;
 pub mod spawn;
 
 pub use format::*;
 pub use load::*;
+pub use overrides::{Override, apply_overrides, scene_hash};
 pub use pose::Pose;
 pub use robots::*;
 pub use spawn::*;
