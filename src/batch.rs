@@ -169,7 +169,10 @@ fn run_row(row: &PlanRow, out: &Path, threads: usize) -> Outcome {
         return Outcome::Skipped;
     }
     let _ = std::fs::remove_file(dir.join("failed.txt"));
-    let exe = std::env::current_exe().unwrap_or_else(|_| PathBuf::from("shotcrete"));
+    // The program a row runs: this one, or SHOTCRETE_BATCH_RUNNER (a wrapper that sets up each run, say).
+    let exe = std::env::var_os("SHOTCRETE_BATCH_RUNNER")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| std::env::current_exe().unwrap_or_else(|_| PathBuf::from("shotcrete")));
     let mut last = String::new();
     for _attempt in 0..2 {
         let mut command = std::process::Command::new(&exe);

@@ -94,6 +94,17 @@ pub fn load(path: &Path, overrides: &Overrides) -> Result<Scene, SceneError> {
     Ok(scene)
 }
 
+/// The scene to simulate: with `--threads 1`, no work handed to other threads (the flight plan's helper
+/// included), so that a run keeps to one core, as a batch's rows do; the results are the same bits. The
+/// report's scene hash is of the scene as loaded, so it does not depend on the thread count.
+fn one_core_if_asked(scene: &Scene, overrides: &Overrides) -> Scene {
+    let mut scene = scene.clone();
+    if overrides.threads == Some(1) {
+        scene.simulation.parallel = false;
+    }
+    scene
+}
+
 /// Builds the scene's app: robots and obstacles loaded (their files relative to the scene's folder) and
 /// their paths planned. Unreachable path targets are reported on stderr (and in report.json).
 pub fn build_app(scene: &Scene, scene_path: &Path, quiet: bool) -> Result<bevy::app::App, RunError> {
@@ -158,7 +169,7 @@ pub fn run(scene_path: &Path, out: Option<PathBuf>, overrides: &Overrides, quiet
         );
         bar
     });
-    let app = build_app(&scene, scene_path, quiet)?;
+    let app = build_app(&one_core_if_asked(&scene, overrides), scene_path, quiet)?;
     let (mut app, wall) = simulate(app, &scene, bar.as_ref());
     if let Some(bar) = &bar {
         bar.finish_and_clear();
@@ -230,7 +241,7 @@ pub fn bench(scene_path: &Path, repeat: u32, overrides: &Overrides) -> Result<()
     let scene = load(scene_path, overrides)?;
     let mut factors = Vec::new();
     for k in 0..repeat.max(1) {
-        let app = build_app(&scene, scene_path, k > 0)?;
+        let app = build_app(&one_core_if_asked(&scene, overrides), scene_path, k > 0)?;
         let (mut app, wall) = simulate(app, &scene, None);
         let report = RunReport::from_world(app.world_mut(), &scene_path.display().to_string(), wall);
         drop(app);

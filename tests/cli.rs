@@ -430,3 +430,83 @@ fn batch_runs_a_plan_skips_finished_rows_and_collect_rebuilds_the_table() {
     assert_eq!(String::from_utf8_lossy(&listed.stdout), "narrow\nwide\nbad\n");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn one_thread_or_two_give_the_same_bits() {
+    let run = |threads: &str| {
+        let out = temp_dir(&format!("threads-{threads}"));
+        let status = shotcrete()
+            .args(["run", "scenes/paper.ron", "--quiet", "--duration", "0.5", "--threads", threads, "--out"])
+            .arg(&out)
+            .status()
+            .unwrap();
+        assert!(status.success());
+        let mut files: Vec<(String, Vec<u8>)> = std::fs::read_dir(&out)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|x| x == "npy"))
+            .map(|p| (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(&p).unwrap()))
+            .collect();
+        files.sort();
+        let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+        let _ = std::fs::remove_dir_all(&out);
+        (files, report)
+    };
+    let (one, r1) = run("1");
+    let (two, r2) = run("2");
+    assert!(!one.is_empty());
+    assert_eq!(one, two, "heightfields differ between 1 and 2 threads");
+    for key in ["emitted", "waste", "targets", "surfaces", "scene_hash", "rebound_events"] {
+        assert_eq!(r1[key], r2[key], "{key}");
+    }
+}
+
+#[test]
+fn a_product_plan_makes_every_combination_and_a_crashed_row_is_tried_once_more() {
+    let dir = temp_dir("product");
+    std::fs::create_dir_all(&dir).unwrap();
+    let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/wall.ron");
+    let plan = dir.join("plan.ron");
+    std::fs::write(
+        &plan,
+        format!(
+            "(scene: {:?}, product: [(\"simulation.duration_s\", [\"0.1\", \"0.2\"]), (\"nozzles[0].nozzle.rate_per_s\", [\"20000\", \"40000\"])], seeds: [3])",
+            scene.display().to_string()
+        ),
+    )
+    .unwrap();
+    // A runner that crashes on its first call for each row and runs the real binary on the second.
+    let runner = dir.join("flaky.sh");
+    std::fs::write(
+        &runner,
+        format!(
+            "#!/bin/sh\nfor a in \"$@\"; do case \"$prev\" in --out) out=\"$a\";; esac; prev=\"$a\"; done\n\
+             mark=\"$out.first\"\nif [ ! -e \"$mark\" ]; then mkdir -p \"$(dirname \"$mark\")\"; touch \"$mark\"; kill -SEGV $$; fi\n\
+             exec {:?} \"$@\"\n",
+            env!("CARGO_BIN_EXE_shotcrete")
+        ),
+    )
+    .unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&runner, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let out = dir.join("out");
+    let done = shotcrete()
+        .arg("batch")
+        .arg(&plan)
+        .arg("--out")
+        .arg(&out)
+        .env("SHOTCRETE_BATCH_RUNNER", &runner)
+        .output()
+        .unwrap();
+    assert!(done.status.success(), "{}", String::from_utf8_lossy(&done.stderr));
+    let table = std::fs::read_to_string(out.join("batch.csv")).unwrap();
+    let rows: Vec<&str> = table.lines().skip(1).collect();
+    // 2 x 2 combinations, the last path varying fastest, every row run after its crash.
+    let expected = [("0.1", "20000"), ("0.1", "40000"), ("0.2", "20000"), ("0.2", "40000")];
+    assert_eq!(rows.len(), 4, "{table}");
+    for (k, (row, (d, r))) in rows.iter().zip(expected).enumerate() {
+        assert!(row.starts_with(&format!("row-{:04},ok,{d},{r},3,", k + 1)), "{row}");
+        assert!(out.join(format!("row-{:04}.first", k + 1)).exists(), "row {} did not crash first", k + 1);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
