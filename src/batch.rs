@@ -165,10 +165,11 @@ fn run_row(row: &PlanRow, out: &Path, threads: usize) -> Outcome {
         Ok(scene) => bevy_shotcrete::scene::scene_hash(&scene),
         Err(e) => return record_failure(&dir, Outcome::Invalid(e.to_string())),
     };
+    // A failure of an earlier attempt no longer stands (the row is done, or about to be tried again).
+    let _ = std::fs::remove_file(dir.join("failed.txt"));
     if finished(&dir, &hash) {
         return Outcome::Skipped;
     }
-    let _ = std::fs::remove_file(dir.join("failed.txt"));
     // The program a row runs: this one, or SHOTCRETE_BATCH_RUNNER (a wrapper that sets up each run, say).
     let exe = std::env::var_os("SHOTCRETE_BATCH_RUNNER")
         .map(PathBuf::from)

@@ -46,9 +46,9 @@ def list_rows(binary: str, plan: str, scene: Optional[str] = None) -> list[str]:
     return [line for line in done.stdout.splitlines() if line]
 
 
-def run_row(binary: str, plan: str, out: str, row: int, threads: int = 1, scene: Optional[str] = None,
+def run_row(binary: str, plan: str, out: str, row: int, name: str, threads: int = 1, scene: Optional[str] = None,
             log: Optional[str] = None) -> RowResult:
-    """Runs row `row` (1-based) of `plan` into `out`; the task Dask runs on a worker."""
+    """Runs row `row` (1-based, named `name`) of `plan` into `out`; the task Dask runs on a worker."""
     from distributed import get_worker
 
     try:
@@ -59,11 +59,15 @@ def run_row(binary: str, plan: str, out: str, row: int, threads: int = 1, scene:
     if scene:
         cmd += ["--scene", scene]
     done = subprocess.run(cmd, capture_output=True, text=True, preexec_fn=_die_with_parent)
-    # The binary says, on standard error, "<name>: ran", "<name>: skipped (...)", "<name>: invalid: ...".
-    line = next((x for x in done.stderr.splitlines() if ": " in x), ": failed")
-    name, said = line.split(": ", 1)
-    status = said.split(" ")[0].rstrip(":")
-    if status == "failed":
+    # The binary says, on standard error, "<name>: ran", "<name>: skipped (...)", "<name>: invalid: ...",
+    # "<name>: failed twice: ..."; anything else (it could not read the plan, say) is a failure of the row.
+    status = "failed"
+    for line in done.stderr.splitlines():
+        if line.startswith(f"{name}: "):
+            word = line[len(name) + 2:].split(" ")[0].rstrip(":")
+            if word in ("ran", "skipped", "invalid", "failed"):
+                status = word
+    if status in ("ran", "skipped") and done.returncode != 0:
         status = "failed"
     report_path = Path(out) / name / "report.json"
     report = json.loads(report_path.read_text()) if report_path.exists() and status in ("ran", "skipped") else None
@@ -88,7 +92,7 @@ def run_plan(plan: str, out: str, scheduler: str, binary: str = "shotcrete", thr
     client = client or Client(scheduler)
     try:
         futures = [
-            client.submit(run_row, binary, plan, out, k + 1, threads, scene, log,
+            client.submit(run_row, binary, plan, out, k + 1, names[k], threads, scene, log,
                           key=f"shotcrete-row-{k + 1}-{abs(hash((plan, out))) % 10**12}", retries=1)
             for k in range(len(names))
         ]

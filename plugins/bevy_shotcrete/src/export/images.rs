@@ -160,7 +160,7 @@ pub fn deviation_map(hf: &Heightfield, rect: &crate::physics::geometry::UvRect, 
         for x in 0..w {
             let i = (x / scale) as usize;
             let c = deviation_colour(hf.thickness[j * hf.nu + i], lo, hi, top);
-            let inside = rect.cell_share(i, j, hf.du, hf.dv) > 0.0;
+            let inside = rect.cell_share(i, j, hf.du, hf.dv) > crate::targets::metrics::SLIVER;
             img.put_pixel(x, y + margin, Rgb(if inside { c } else { wash(c) }));
         }
     }

@@ -54,6 +54,9 @@ fn parse_path(path: &str) -> Result<Vec<Step>, String> {
         if name.is_empty() && steps.is_empty() {
             return Err(format!("`{path}` must start with a field name (simulation, nozzles[0], ...)"));
         }
+        if part.is_empty() || (name.is_empty() && !part.starts_with('[')) || part.starts_with('[') {
+            return Err(format!("`{path}`: an empty field name (two dots, or a dot before `[` or at the end)"));
+        }
         if !name.is_empty() {
             steps.push(Step::Field(name.to_owned()));
         }
@@ -258,5 +261,10 @@ mod tests {
         let e = apply_overrides(&scene, &[o("simulation.integrator=Leapfrog")]).unwrap_err();
         assert!(e.contains("Leapfrog"), "{e}");
         assert!("simulation.dt_s".parse::<Override>().unwrap_err().contains("PATH=VALUE"));
+        for bad in ["simulation..dt_s=1", "simulation.dt_s.=1", "nozzles.[0].nozzle.rate_per_s=1"] {
+            assert!(apply_overrides(&scene, &[o(bad)]).unwrap_err().contains("empty field name"), "{bad}");
+        }
+        let nested = apply_overrides(&scene, &[o("targets[0].tolerance_m[0]=0.001")]).unwrap();
+        assert_eq!(nested.targets[0].tolerance_m.0, 0.001);
     }
 }

@@ -63,6 +63,9 @@ pub struct Coverage {
     pub top_up_volume_m3: f64,
 }
 
+/// Shares of a cell below this are rounding at a region's edge, not area of the region.
+pub const SLIVER: f64 = 1e-9;
+
 /// The cells of `hf` that `rect` touches, as `(cell index, area inside the region)`, in cell order.
 pub fn region_cells(hf: &Heightfield, rect: &UvRect) -> Vec<(usize, f64)> {
     let (is, js) = rect.cell_ranges(hf.nu, hf.nv, hf.du, hf.dv);
@@ -71,7 +74,8 @@ pub fn region_cells(hf: &Heightfield, rect: &UvRect) -> Vec<(usize, f64)> {
     for j in js {
         for i in is.clone() {
             let share = rect.cell_share(i, j, hf.du, hf.dv);
-            if share > 0.0 {
+            // A region's edge on a cell boundary leaves the neighbour a rounding sliver: not a cell of it.
+            if share > SLIVER {
                 cells.push((j * hf.nu + i, share * area));
             }
         }
@@ -187,6 +191,17 @@ mod tests {
         // Top-up: the thin quarter of the area, 0.01 short.
         assert!((r.top_up_volume_m3 - 0.005 * 0.01).abs() < 1e-15);
         assert!((r.design_volume_m3 - 0.02 * 0.02).abs() < 1e-15);
+    }
+
+    #[test]
+    fn an_edge_on_a_cell_boundary_takes_no_sliver_of_the_neighbour() {
+        // 0.3 / 0.1 rounds below 3: cell 2 would get a share of about 1e-16.
+        let mut hf = Heightfield::new(DVec2::new(1.0, 0.1), 0.1);
+        hf.thickness = vec![0.0, 0.0, 0.0, 0.01, 0.01, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let rect = UvRect { min: DVec2::new(0.3, 0.0), max: DVec2::new(0.5, 0.1) };
+        assert_eq!(region_cells(&hf, &rect).iter().map(|c| c.0).collect::<Vec<_>>(), vec![3, 4]);
+        let r = measure(&hf, &rect, &target(0.01), "s");
+        assert_eq!((r.cells, r.min_thickness_m, r.coverage), (2, 0.01, 1.0));
     }
 
     #[test]

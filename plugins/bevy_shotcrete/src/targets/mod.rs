@@ -159,7 +159,13 @@ pub fn sync_targets(
         .surfaces
         .iter()
         .map(|s| match targets.get(s.entity) {
-            Ok((surface, Some(t))) => t.0.iter().filter_map(|t| t.region.uv_rect(&surface.shape).ok()).collect(),
+            // One rectangle per target, in order (a region that does not fit its surface, which only an app
+            // can set, covers nothing), so that the rectangles pair with the targets by position.
+            Ok((surface, Some(t))) => t
+                .0
+                .iter()
+                .map(|t| t.region.uv_rect(&surface.shape).unwrap_or(UvRect { min: DVec2::ZERO, max: DVec2::ZERO }))
+                .collect(),
             Ok((surface, None)) if !declared && surface.material.cohesion.is_some() => {
                 TargetRegion::Whole.uv_rect(&surface.shape).into_iter().collect()
             }
