@@ -47,7 +47,9 @@ fn bad(path: &Path, message: String) -> RunError {
 }
 
 fn valid_name(name: &str) -> bool {
-    !name.is_empty() && name.len() <= 100 && name.chars().all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c))
+    !name.is_empty()
+        && name.len() <= 100
+        && name.chars().all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c))
         && !name.starts_with('.')
 }
 
@@ -75,7 +77,8 @@ pub fn read_plan(path: &Path, default_scene: &Path) -> Result<Vec<PlanRow>, RunE
                 })
                 .collect();
         }
-        let seeds: Vec<Option<u64>> = if plan.seeds.is_empty() { vec![None] } else { plan.seeds.iter().map(|&s| Some(s)).collect() };
+        let seeds: Vec<Option<u64>> =
+            if plan.seeds.is_empty() { vec![None] } else { plan.seeds.iter().map(|&s| Some(s)).collect() };
         let mut rows = Vec::new();
         for c in &combos {
             for &seed in &seeds {
@@ -85,12 +88,14 @@ pub fn read_plan(path: &Path, default_scene: &Path) -> Result<Vec<PlanRow>, RunE
         rows
     } else {
         let mut reader = csv::ReaderBuilder::new().trim(csv::Trim::All).from_reader(text.as_bytes());
-        let header: Vec<String> = reader.headers().map_err(|e| bad(path, e.to_string()))?.iter().map(String::from).collect();
+        let header: Vec<String> =
+            reader.headers().map_err(|e| bad(path, e.to_string()))?.iter().map(String::from).collect();
         let mut rows = Vec::new();
         for (k, record) in reader.records().enumerate() {
             let line = k + 2;
             let record = record.map_err(|e| bad(path, format!("line {line}: {e}")))?;
-            let mut row = PlanRow { name: String::new(), scene: default_scene.to_owned(), seed: None, overrides: Vec::new() };
+            let mut row =
+                PlanRow { name: String::new(), scene: default_scene.to_owned(), seed: None, overrides: Vec::new() };
             for (column, cell) in header.iter().zip(record.iter()) {
                 match column.as_str() {
                     "name" => row.name = cell.to_owned(),
@@ -119,7 +124,10 @@ pub fn read_plan(path: &Path, default_scene: &Path) -> Result<Vec<PlanRow>, RunE
             row.name = format!("row-{:04}", k + 1);
         }
         if !valid_name(&row.name) {
-            return Err(bad(path, format!("row {}: name \"{}\" must be 1-100 letters, digits, '_', '-' or '.'", k + 1, row.name)));
+            return Err(bad(
+                path,
+                format!("row {}: name \"{}\" must be 1-100 letters, digits, '_', '-' or '.'", k + 1, row.name),
+            ));
         }
         if !seen.insert(row.name.clone()) {
             return Err(bad(path, format!("row {}: name \"{}\" is used by another row", k + 1, row.name)));
@@ -214,7 +222,14 @@ fn record_failure(dir: &Path, outcome: Outcome) -> Outcome {
 /// `shotcrete batch`: runs the rows (all, or only `only`, 1-based), `jobs` at a time, each with `threads`
 /// threads; then writes `DIR/batch.csv` (unless a single row was asked for). Returns whether every row ran
 /// or was skipped.
-pub fn batch(plan: &Path, scene: &Path, out: &Path, jobs: usize, threads: usize, only: Option<usize>) -> Result<bool, RunError> {
+pub fn batch(
+    plan: &Path,
+    scene: &Path,
+    out: &Path,
+    jobs: usize,
+    threads: usize,
+    only: Option<usize>,
+) -> Result<bool, RunError> {
     let rows = read_plan(plan, scene)?;
     bevy_shotcrete::export::prepare_output_dir(out)?;
     let chosen: Vec<&PlanRow> = match only {
@@ -247,10 +262,13 @@ pub fn batch(plan: &Path, scene: &Path, out: &Path, jobs: usize, threads: usize,
         names.sort();
         let table = table(&[out.to_owned()], Some(&names))?;
         write_atomic(&out.join("batch.csv"), table.as_bytes())?;
-        eprintln!("{} rows: {} run, {} skipped, {bad_rows} failed; table in {}", outcomes.len(),
+        eprintln!(
+            "{} rows: {} run, {} skipped, {bad_rows} failed; table in {}",
+            outcomes.len(),
             outcomes.iter().filter(|(_, o)| *o == Outcome::Ran).count(),
             outcomes.iter().filter(|(_, o)| *o == Outcome::Skipped).count(),
-            out.join("batch.csv").display());
+            out.join("batch.csv").display()
+        );
     }
     Ok(bad_rows == 0)
 }
@@ -288,7 +306,9 @@ fn find_rows(dir: &Path, names: Option<&[String]>) -> Result<Vec<Found>, RunErro
     let mut found = Vec::new();
     for name in folders {
         let row = dir.join(&name);
-        let report = std::fs::read_to_string(row.join("report.json")).ok().and_then(|t| serde_json::from_str::<RunReport>(&t).ok());
+        let report = std::fs::read_to_string(row.join("report.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<RunReport>(&t).ok());
         let failed = std::fs::read_to_string(row.join("failed.txt")).ok();
         let status = match (&report, &failed) {
             (_, Some(f)) => f.lines().next().unwrap_or("failed").to_owned(),
@@ -361,15 +381,28 @@ pub fn table(dirs: &[PathBuf], names: Option<&[String]>) -> Result<String, RunEr
             Some(r) => {
                 let x = &r.waste;
                 row.push(r.seed.to_string());
-                for n in [r.sim_time_s, r.wall_time_s, r.realtime_factor, r.emitted.mass_kg, r.deposited_mass_kg,
-                    x.on_target_kg, x.rebound_kg, x.overspray_kg, x.fallout_kg, x.on_machine_kg, x.share_of_emitted] {
+                for n in [
+                    r.sim_time_s,
+                    r.wall_time_s,
+                    r.realtime_factor,
+                    r.emitted.mass_kg,
+                    r.deposited_mass_kg,
+                    x.on_target_kg,
+                    x.rebound_kg,
+                    x.overspray_kg,
+                    x.fallout_kg,
+                    x.on_machine_kg,
+                    x.share_of_emitted,
+                ] {
                     row.push(n.to_string());
                 }
                 row.push(r.scene_hash.clone().unwrap_or_default());
                 for t in &targets {
                     match r.targets.iter().find(|u| &u.name == t) {
                         Some(u) => {
-                            for n in [u.coverage, u.mean_thickness_m, u.p5_thickness_m, u.under_share, u.top_up_volume_m3] {
+                            for n in
+                                [u.coverage, u.mean_thickness_m, u.p5_thickness_m, u.under_share, u.top_up_volume_m3]
+                            {
                                 row.push(n.to_string());
                             }
                         }
@@ -391,12 +424,17 @@ pub fn collect(dirs: &[PathBuf], out: Option<&Path>) -> Result<(), RunError> {
     let file = match (out, dirs) {
         (Some(f), _) => f.to_owned(),
         (None, [one]) => one.join("batch.csv"),
-        _ => return Err(RunError::Input("collect: with several folders, say where the table goes (--out FILE)".into())),
+        _ => {
+            return Err(RunError::Input("collect: with several folders, say where the table goes (--out FILE)".into()));
+        }
     };
     let table = table(dirs, None)?;
     if table.lines().count() <= 1 {
         let list: Vec<String> = dirs.iter().map(|d| d.display().to_string()).collect();
-        return Err(RunError::Input(format!("collect: no finished run (a folder with report.json) in {}", list.join(", "))));
+        return Err(RunError::Input(format!(
+            "collect: no finished run (a folder with report.json) in {}",
+            list.join(", ")
+        )));
     }
     write_atomic(&file, table.as_bytes())?;
     eprintln!("{} rows into {}", table.lines().count() - 1, file.display());

@@ -42,7 +42,12 @@ pub fn table(a: &RunReport, b: &RunReport, names: (&str, &str)) -> String {
     for ta in &a.targets {
         let Some(tb) = b.targets.iter().find(|t| t.name == ta.name) else { continue };
         let n = &ta.name;
-        rows.push([format!("{n}: coverage"), pct(ta.coverage), pct(tb.coverage), signed(tb.coverage - ta.coverage, "pp", 100.0, 1)]);
+        rows.push([
+            format!("{n}: coverage"),
+            pct(ta.coverage),
+            pct(tb.coverage),
+            signed(tb.coverage - ta.coverage, "pp", 100.0, 1),
+        ]);
         rows.push([
             format!("{n}: mean thickness"),
             mm(ta.mean_thickness_m),

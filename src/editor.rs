@@ -683,12 +683,7 @@ fn target_progress(
     ledger: &MassLedger,
     pool: &ParticlePool,
     index: &bevy_shotcrete::SurfaceIndex,
-    targets: &Query<(
-        Entity,
-        &bevy_shotcrete::targets::SprayTargets,
-        &bevy_shotcrete::Heightfield,
-        Option<&Name>,
-    )>,
+    targets: &Query<(Entity, &bevy_shotcrete::targets::SprayTargets, &bevy_shotcrete::Heightfield, Option<&Name>)>,
 ) {
     use bevy_shotcrete::targets::{WasteReport, metrics::coverage, timeline::declared_targets};
     ui.label(egui::RichText::new("Targets").strong());
@@ -735,12 +730,7 @@ fn panels(
     mut render: ResMut<RenderSettings>,
     real: Res<Time<Real>>,
     index: Res<bevy_shotcrete::SurfaceIndex>,
-    targets: Query<(
-        Entity,
-        &bevy_shotcrete::targets::SprayTargets,
-        &bevy_shotcrete::Heightfield,
-        Option<&Name>,
-    )>,
+    targets: Query<(Entity, &bevy_shotcrete::targets::SprayTargets, &bevy_shotcrete::Heightfield, Option<&Name>)>,
     mut commands: Commands,
 ) -> Result {
     let ctx = contexts.ctx_mut()?;

@@ -169,7 +169,9 @@ enum Command {
         list: bool,
     },
     /// Rebuild the batch table from finished outputs: one row per folder holding report.json (or failed.txt).
-    #[command(after_help = "Example:\n  shotcrete collect out/study\n\nExit status: 0 success; 2 no finished run found.")]
+    #[command(
+        after_help = "Example:\n  shotcrete collect out/study\n\nExit status: 0 success; 2 no finished run found."
+    )]
     Collect {
         #[arg(required = true)]
         dirs: Vec<PathBuf>,
@@ -222,7 +224,9 @@ fn set_threads(threads: Option<u16>) {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    if let Command::Run { overrides, .. } | Command::Bench { overrides, .. } | Command::Check { overrides, .. } = &cli.command {
+    if let Command::Run { overrides, .. } | Command::Bench { overrides, .. } | Command::Check { overrides, .. } =
+        &cli.command
+    {
         set_threads(overrides.threads);
     }
     let result = match cli.command {

@@ -408,15 +408,23 @@ fn batch_runs_a_plan_skips_finished_rows_and_collect_rebuilds_the_table() {
     assert_eq!(first.status.code(), Some(3), "{}", String::from_utf8_lossy(&first.stderr));
     let csv = std::fs::read_to_string(out.join("batch.csv")).unwrap();
     let lines: Vec<&str> = csv.lines().collect();
-    assert!(lines[0].starts_with("name,status,simulation.duration_s,nozzles[0].motion.Raster.pass_spacing_m,seed,"), "{}", lines[0]);
+    assert!(
+        lines[0].starts_with("name,status,simulation.duration_s,nozzles[0].motion.Raster.pass_spacing_m,seed,"),
+        "{}",
+        lines[0]
+    );
     assert!(lines[0].contains("rastered.coverage"), "{}", lines[0]);
     // Rows by folder name, as `collect` lists them.
     assert!(lines[2].starts_with("narrow,ok,0.3,0.2,1,") && lines[3].starts_with("wide,ok,0.3,0.3,1,"), "{csv}");
     assert!(lines[1].starts_with("bad,invalid,"), "{csv}");
     assert!(std::fs::read_to_string(out.join("bad/failed.txt")).unwrap().contains("pass_spacing_m"));
     // The rows' reports are those of single runs with the same overrides.
-    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("narrow/report.json")).unwrap()).unwrap();
-    assert_eq!(report["overrides"], serde_json::json!(["simulation.duration_s=0.3", "nozzles[0].motion.Raster.pass_spacing_m=0.2"]));
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("narrow/report.json")).unwrap()).unwrap();
+    assert_eq!(
+        report["overrides"],
+        serde_json::json!(["simulation.duration_s=0.3", "nozzles[0].motion.Raster.pass_spacing_m=0.2"])
+    );
     // Again: the finished rows are skipped.
     let second = run();
     let err = String::from_utf8_lossy(&second.stderr);
@@ -448,7 +456,8 @@ fn one_thread_or_two_give_the_same_bits() {
             .map(|p| (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(&p).unwrap()))
             .collect();
         files.sort();
-        let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+        let report: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
         let _ = std::fs::remove_dir_all(&out);
         (files, report)
     };

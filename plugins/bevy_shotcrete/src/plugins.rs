@@ -4,10 +4,10 @@ use bevy::app::{PluginGroup, PluginGroupBuilder};
 
 use crate::flight_plan::FlightPlanPlugin;
 use crate::schedule::ShotcreteSchedulePlugin;
-use crate::targets::TargetsPlugin;
 use crate::stages::{
     CollidePlugin, DepositPlugin, DetachPlugin, EmitPlugin, IntegratePlugin, PreparePlugin, RetirePlugin,
 };
+use crate::targets::TargetsPlugin;
 
 /// All of the simulation's plugins. Leave out [`FlightPlanPlugin`] to run every scene step by step.
 pub struct ShotcretePlugins;

@@ -341,13 +341,16 @@ pub fn target_outline_segments(shape: &SurfaceShape, rect: &crate::physics::geom
     };
     // Edges along u are curved on a cylinder: cut into pieces of at most 5 degrees.
     let pieces_u = match *shape {
-        SurfaceShape::Cylinder { radius_m, .. } => (((rect.max.x - rect.min.x) / radius_m).to_degrees() / 5.0).ceil().max(1.0) as usize,
+        SurfaceShape::Cylinder { radius_m, .. } => {
+            (((rect.max.x - rect.min.x) / radius_m).to_degrees() / 5.0).ceil().max(1.0) as usize
+        }
         SurfaceShape::Rectangle { .. } => 1,
     };
     let (a, b) = (rect.min, rect.max);
     let mut edges: Vec<(DVec2, DVec2)> = Vec::new();
     for k in 0..pieces_u {
-        let (u0, u1) = (a.x + (b.x - a.x) * k as f64 / pieces_u as f64, a.x + (b.x - a.x) * (k + 1) as f64 / pieces_u as f64);
+        let (u0, u1) =
+            (a.x + (b.x - a.x) * k as f64 / pieces_u as f64, a.x + (b.x - a.x) * (k + 1) as f64 / pieces_u as f64);
         edges.push((DVec2::new(u0, a.y), DVec2::new(u1, a.y)));
         edges.push((DVec2::new(u0, b.y), DVec2::new(u1, b.y)));
     }

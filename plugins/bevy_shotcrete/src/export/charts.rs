@@ -86,7 +86,9 @@ pub fn draw_timeline(
             .targets
             .iter()
             .enumerate()
-            .map(|(k, name)| (name.clone(), rows.iter().filter_map(|r| r.targets.get(k).map(|c| (r.time_s, f(c)))).collect()))
+            .map(|(k, name)| {
+                (name.clone(), rows.iter().filter_map(|r| r.targets.get(k).map(|c| (r.time_s, f(c)))).collect())
+            })
             .collect()
     };
     panel(&panels[0], "coverage (within tolerance)", "share of area (%)", per_target(&|c| 100.0 * c.coverage))?;

@@ -144,7 +144,11 @@ pub fn deviation_colour(h: f64, lo: f64, hi: f64, top: f64) -> [u8; 3] {
 /// The deviation map of a target: the whole surface coloured by [`deviation_colour`] (cells outside the
 /// target's region washed out), the region outlined in black, and a colour bar of thickness in
 /// millimetres with the band's edges and the design thickness marked.
-pub fn deviation_map(hf: &Heightfield, rect: &crate::physics::geometry::UvRect, target: &crate::targets::SprayTarget) -> RgbImage {
+pub fn deviation_map(
+    hf: &Heightfield,
+    rect: &crate::physics::geometry::UvRect,
+    target: &crate::targets::SprayTarget,
+) -> RgbImage {
     let (lo, hi) = target.band_m();
     let top = (hi + (hi - lo).max(target.design_thickness_m * 0.5)).max(hf.max_thickness());
     let scale = (480 / hf.nu.max(hf.nv).max(1)).clamp(1, 64) as u32;

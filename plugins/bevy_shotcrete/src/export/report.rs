@@ -189,7 +189,12 @@ pub struct RunReport {
 impl RunReport {
     /// Records where the run came from: the scene as simulated (its hash), the overrides and the tool's
     /// version.
-    pub fn set_provenance(&mut self, scene: &crate::scene::Scene, overrides: &[crate::scene::Override], tool_version: &str) {
+    pub fn set_provenance(
+        &mut self,
+        scene: &crate::scene::Scene,
+        overrides: &[crate::scene::Override],
+        tool_version: &str,
+    ) {
         self.scene_hash = Some(crate::scene::scene_hash(scene));
         self.overrides = overrides.iter().map(|o| o.to_string()).collect();
         self.tool_version = tool_version.to_owned();

@@ -28,7 +28,12 @@ fn file(title: &str, data: DataSet) -> Vtk {
 }
 
 /// A surface as a structured grid (see the module's documentation).
-pub fn surface_vts(shape: &PlacedShape, hf: &Heightfield, title: &str, path: &std::path::Path) -> Result<Vec<u8>, ExportError> {
+pub fn surface_vts(
+    shape: &PlacedShape,
+    hf: &Heightfield,
+    title: &str,
+    path: &std::path::Path,
+) -> Result<Vec<u8>, ExportError> {
     let mut points = Vec::with_capacity(3 * (hf.nu + 1) * (hf.nv + 1));
     for j in 0..=hf.nv {
         for i in 0..=hf.nu {

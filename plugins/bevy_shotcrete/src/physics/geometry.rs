@@ -58,7 +58,13 @@ impl UvRect {
     }
 
     /// The cell index ranges `(i0..i1, j0..j1)` of an `nu` x `nv` grid that the rectangle touches.
-    pub fn cell_ranges(&self, nu: usize, nv: usize, du: f64, dv: f64) -> (std::ops::Range<usize>, std::ops::Range<usize>) {
+    pub fn cell_ranges(
+        &self,
+        nu: usize,
+        nv: usize,
+        du: f64,
+        dv: f64,
+    ) -> (std::ops::Range<usize>, std::ops::Range<usize>) {
         let range = |lo: f64, hi: f64, d: f64, n: usize| {
             let a = ((lo / d).floor().max(0.0) as usize).min(n);
             let b = ((hi / d).ceil().max(0.0) as usize).min(n);

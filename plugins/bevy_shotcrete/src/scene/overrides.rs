@@ -62,7 +62,8 @@ fn parse_path(path: &str) -> Result<Vec<Step>, String> {
         }
         while !rest.is_empty() {
             let (index, after) = rest.split_once(']').ok_or_else(|| format!("`{path}`: a `[` without its `]`"))?;
-            let index = index.trim().parse().map_err(|_| format!("`{path}`: `[{index}]` is not an index (0, 1, ...)"))?;
+            let index =
+                index.trim().parse().map_err(|_| format!("`{path}`: `[{index}]` is not an index (0, 1, ...)"))?;
             steps.push(Step::Index(index));
             rest = after.strip_prefix('[').unwrap_or(after);
             if !after.is_empty() && !after.starts_with('[') {
@@ -128,8 +129,9 @@ fn new_value(old: &Value, text: &str, path: &str) -> Result<Value, String> {
             _ => Err(bad("must be true or false")),
         },
         Value::String(_) => Ok(Value::String(text.trim_matches('"').to_owned())),
-        Value::Null | Value::Array(_) | Value::Object(_) => serde_json::from_str(text)
-            .map_err(|e| bad(&format!("a structure, list or option is given in JSON ({e})"))),
+        Value::Null | Value::Array(_) | Value::Object(_) => {
+            serde_json::from_str(text).map_err(|e| bad(&format!("a structure, list or option is given in JSON ({e})")))
+        }
     }
 }
 
@@ -155,7 +157,11 @@ fn set(root: &mut Value, steps: &[Step], text: &str, path: &str) -> Result<(), S
                 let n = list.len();
                 list.get_mut(*i).ok_or_else(|| match n {
                     0 => format!("{path}: {at} is empty"),
-                    _ => format!("{path}: {at} has {n} element{} (indices 0 to {})", if n == 1 { "" } else { "s" }, n - 1),
+                    _ => format!(
+                        "{path}: {at} has {n} element{} (indices 0 to {})",
+                        if n == 1 { "" } else { "s" },
+                        n - 1
+                    ),
                 })?
             }
             (Step::Field(name), Value::Null) => {

@@ -42,13 +42,8 @@ pub fn spawn_scene(world: &mut World, scene: &Scene) -> SpawnedScene {
         };
         // Its grid built now rather than in the first step (validated scenes have usable surfaces).
         let heightfield = if surface.is_usable() { surface.empty_heightfield() } else { Heightfield::default() };
-        let mut entity = world.spawn((
-            Name::new(s.name.clone()),
-            surface,
-            heightfield,
-            transform,
-            GlobalTransform::from(transform),
-        ));
+        let mut entity =
+            world.spawn((Name::new(s.name.clone()), surface, heightfield, transform, GlobalTransform::from(transform)));
         let targets: Vec<_> = scene.targets.iter().filter(|t| t.surface == s.name).map(|t| t.target()).collect();
         if !targets.is_empty() {
             entity.insert(SprayTargets(targets));

@@ -207,9 +207,13 @@ pub fn collide_particles_with<O: ObstacleCaster + ?Sized>(world: CollisionWorld,
                     }
                     let fate = if let Some(contact) = step.adhered {
                         match contact {
-                            Contact::Surface { surface, uv, front } => {
-                                out.deposits.push(Deposit { surface, uv, mass_kg: mass[i], front, history: histories[j] })
-                            }
+                            Contact::Surface { surface, uv, front } => out.deposits.push(Deposit {
+                                surface,
+                                uv,
+                                mass_kg: mass[i],
+                                front,
+                                history: histories[j],
+                            }),
                             Contact::Obstacle { obstacle } => out.obstacle_impacts.push(ObstacleImpact {
                                 obstacle,
                                 mass_kg: mass[i],

@@ -368,11 +368,8 @@ pub fn detach_layers(
                 let mass = volume * density;
                 // Shed from a target (most of its mass from cells whose centres lie on one): fall-out.
                 ledger.on_target_mass_kg -= on_target * density;
-                let history = if 2.0 * on_target > volume {
-                    ParticleHistory::SHED_FROM_TARGET
-                } else {
-                    ParticleHistory::NONE
-                };
+                let history =
+                    if 2.0 * on_target > volume { ParticleHistory::SHED_FROM_TARGET } else { ParticleHistory::NONE };
                 let seed =
                     mix64(settings.seed ^ mix64(0xFA11_0000 + k as u64) ^ mix64(tally.detachment_events) ^ g as u64);
                 pool.push(NewParticle {

@@ -169,7 +169,12 @@ mod tests {
     use bevy::math::DVec2;
 
     fn target(design: f64) -> SprayTarget {
-        SprayTarget { name: "t".into(), region: TargetRegion::Whole, design_thickness_m: design, tolerance_m: (0.002, 0.004) }
+        SprayTarget {
+            name: "t".into(),
+            region: TargetRegion::Whole,
+            design_thickness_m: design,
+            tolerance_m: (0.002, 0.004),
+        }
     }
 
     #[test]

@@ -123,7 +123,8 @@ impl WasteReport {
         let (rebound_kg, fallout_kg, on_target_kg) =
             (ledger.rebound_waste_kg, ledger.fallout_waste_kg, ledger.on_target_mass_kg);
         // What is left once everything else is accounted for never struck a target.
-        let overspray_kg = ledger.emitted_mass_kg - on_target_kg - on_machine_kg - airborne_kg - rebound_kg - fallout_kg;
+        let overspray_kg =
+            ledger.emitted_mass_kg - on_target_kg - on_machine_kg - airborne_kg - rebound_kg - fallout_kg;
         let total_kg = rebound_kg + overspray_kg + fallout_kg + on_machine_kg;
         let emitted = ledger.emitted_mass_kg;
         WasteReport {
@@ -161,11 +162,11 @@ pub fn sync_targets(
         .map(|s| match targets.get(s.entity) {
             // One rectangle per target, in order (a region that does not fit its surface, which only an app
             // can set, covers nothing), so that the rectangles pair with the targets by position.
-            Ok((surface, Some(t))) => t
-                .0
-                .iter()
-                .map(|t| t.region.uv_rect(&surface.shape).unwrap_or(UvRect { min: DVec2::ZERO, max: DVec2::ZERO }))
-                .collect(),
+            Ok((surface, Some(t))) => {
+                t.0.iter()
+                    .map(|t| t.region.uv_rect(&surface.shape).unwrap_or(UvRect { min: DVec2::ZERO, max: DVec2::ZERO }))
+                    .collect()
+            }
             Ok((surface, None)) if !declared && surface.material.cohesion.is_some() => {
                 TargetRegion::Whole.uv_rect(&surface.shape).into_iter().collect()
             }

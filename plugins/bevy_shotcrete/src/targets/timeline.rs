@@ -109,12 +109,15 @@ pub fn record_nozzle_paths(
     settings: Res<SimulationSettings>,
     clock: Res<SimulationClock>,
     mut paths: ResMut<NozzlePaths>,
-    nozzles: Query<(
-        Entity,
-        Option<&Name>,
-        &bevy::transform::components::GlobalTransform,
-        Option<&crate::stages::emit::NozzleMotion>,
-    ), With<crate::stages::emit::Nozzle>>,
+    nozzles: Query<
+        (
+            Entity,
+            Option<&Name>,
+            &bevy::transform::components::GlobalTransform,
+            Option<&crate::stages::emit::NozzleMotion>,
+        ),
+        With<crate::stages::emit::Nozzle>,
+    >,
 ) {
     if clock.time_s + 0.5 * settings.dt_s < paths.next_s {
         return;

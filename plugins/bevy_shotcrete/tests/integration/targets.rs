@@ -177,7 +177,9 @@ fn targets_that_do_not_fit_their_surface_are_refused() {
 fn check_with_python(scene: &Scene, scene_file: &str, name: &str) {
     let python = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
     let required = std::env::var("SHOTCRETE_PYTHON_TESTS").is_ok_and(|v| v == "required");
-    let probe = std::process::Command::new(&python).args(["-c", "import numpy, vtkmodules.vtkIOXML, vtkmodules.vtkIOImage"]).output();
+    let probe = std::process::Command::new(&python)
+        .args(["-c", "import numpy, vtkmodules.vtkIOXML, vtkmodules.vtkIOImage"])
+        .output();
     if !probe.as_ref().is_ok_and(|o| o.status.success()) {
         assert!(!required, "{python} with numpy and vtk is needed (pip install numpy vtk): {probe:?}");
         eprintln!("skipped: {python} with numpy and vtk not found (SHOTCRETE_PYTHON_TESTS=required makes this fail)");
