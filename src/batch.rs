@@ -195,7 +195,8 @@ fn run_row(row: &PlanRow, out: &Path, threads: usize) -> Outcome {
         }
         match command.output() {
             Ok(o) if o.status.success() => return Outcome::Ran,
-            Ok(o) if o.status.code() == Some(2) => {
+            // Bad input, or a path out of reach under --require-reach: the same again on a second try.
+            Ok(o) if matches!(o.status.code(), Some(2 | 4)) => {
                 return record_failure(&dir, Outcome::Invalid(String::from_utf8_lossy(&o.stderr).trim().to_owned()));
             }
             Ok(o) => {

@@ -30,7 +30,7 @@ const BYTES_PER_CELL: f64 = (size_of::<f64>() + size_of::<u32>() + size_of::<f32
 /// Loads and validates the scene, builds its world without stepping it, and prints a summary.
 pub fn check(scene_path: &Path, overrides: &Overrides) -> Result<(), RunError> {
     let scene = load(scene_path, overrides)?;
-    let mut app = build_app(&scene, scene_path, false)?;
+    let mut app = build_app(&scene, scene_path, overrides.require_reach)?;
     let world = app.world_mut();
     let sim = &scene.simulation;
     let mut lines = vec![format!(

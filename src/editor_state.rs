@@ -150,6 +150,7 @@ impl EditorState {
             pose: Pose { translation: (0.0, 1.0, 1.5), rotation_deg: (0.0, 0.0, 0.0), look_at: Some((0.0, 1.0, 0.0)) },
             nozzle: Default::default(),
             motion: Default::default(),
+            toolpath: None,
         });
         self.selected = Selection::Nozzle(self.draft.nozzles.len() - 1);
     }

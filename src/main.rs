@@ -70,6 +70,9 @@ pub struct Overrides {
     /// Threads of the simulation's task pool [default: one per core].
     #[arg(long, value_parser = clap::value_parser!(u16).range(1..=1024))]
     pub threads: Option<u16>,
+    /// Refuse a robot path with targets out of reach (exit status 4) instead of warning and running it.
+    #[arg(long)]
+    pub require_reach: bool,
 }
 
 #[derive(Subcommand, Debug)]
@@ -78,7 +81,8 @@ enum Command {
     #[command(after_help = concat!(
         "Example:\n  shotcrete run scenes/wall.ron --out out/wall --duration 2\n\n",
         "Outputs: docs/outputs.md. Exit status: 0 success; 2 bad input; 1 results could not be written ",
-        "(checked before simulating); 130 interrupted (partial results written)."
+        "(checked before simulating); 4 a robot path out of reach with --require-reach (nothing written); ",
+        "130 interrupted (partial results written)."
     ))]
     Run {
         /// Scene file (RON).
@@ -130,7 +134,7 @@ enum Command {
     #[command(after_help = concat!(
         "Example:\n  shotcrete check scenes/robot_wall.ron\n\n",
         "Exit status: 0 the scene is valid; 2 bad input (the message names the file, line and column, or ",
-        "the field and its allowed range)."
+        "the field and its allowed range); 4 a robot path out of reach with --require-reach."
     ))]
     Check {
         scene: PathBuf,

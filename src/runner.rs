@@ -33,6 +33,9 @@ pub enum RunError {
     /// Other bad input (a folder without a report, say), the message naming what and where.
     #[error("{0}")]
     Input(String),
+    /// `--require-reach` and a robot path with targets out of reach.
+    #[error("{0}")]
+    Unreachable(String),
     /// The editor's window failed (no display, no graphics adapter, a screenshot not taken).
     #[error("{0}")]
     #[cfg_attr(not(feature = "editor"), allow(dead_code))]
@@ -44,6 +47,7 @@ impl RunError {
         match self {
             RunError::Scene(_) | RunError::Robot { .. } | RunError::Input(_) => 2,
             RunError::Export(_) | RunError::Editor(_) => 1,
+            RunError::Unreachable(_) => EXIT_UNREACHABLE,
         }
     }
 }
@@ -105,28 +109,47 @@ fn one_core_if_asked(scene: &Scene, overrides: &Overrides) -> Scene {
     scene
 }
 
+/// Exit status of a run refused by `--require-reach` because a robot's path leaves targets out of reach.
+pub const EXIT_UNREACHABLE: u8 = 4;
+
 /// Builds the scene's app: robots and obstacles loaded (their files relative to the scene's folder) and
-/// their paths planned. Unreachable path targets are reported on stderr (and in report.json).
-pub fn build_app(scene: &Scene, scene_path: &Path, quiet: bool) -> Result<bevy::app::App, RunError> {
+/// their paths planned. Joints started at a limit and unreachable path targets are reported on stderr
+/// always (and in report.json); with `require_reach`, unreachable targets are an error.
+pub fn build_app(scene: &Scene, scene_path: &Path, require_reach: bool) -> Result<bevy::app::App, RunError> {
     let path = resolve(scene_path);
     let dir = path.parent().map(Path::to_owned).unwrap_or_default();
     let app = bevy_shotcrete_robot::headless_app(scene, &dir)
         .map_err(|source| RunError::Robot { scene: path.clone(), source })?;
-    if !quiet && let Some(reports) = app.world().get_resource::<bevy_shotcrete::export::RobotReports>() {
+    let mut out_of_reach = Vec::new();
+    if let Some(reports) = app.world().get_resource::<bevy_shotcrete::export::RobotReports>() {
         for r in &reports.0 {
-            if let Some(worst) = r.unreachable.iter().max_by(|a, b| a.position_error_m.total_cmp(&b.position_error_m)) {
+            for c in &r.clamped_initial_joints {
                 eprintln!(
-                    "warning: robot \"{}\": {} of {} path targets are out of reach (worst: waypoint {} at t = {:.2} s, {:.3} m and {:.1} deg off); see report.json",
+                    "note: robot \"{}\": joint \"{}\" is not in initial_joints and 0 is outside its limits: it starts at {}",
+                    r.name, c.joint, c.position
+                );
+            }
+            if let Some(worst) = r.unreachable.iter().max_by(|a, b| a.position_error_m.total_cmp(&b.position_error_m)) {
+                let line = format!(
+                    "robot \"{}\": {} of {} path targets are out of reach (worst: waypoint {} at t = {:.2} s, {:.3} m and {:.1} deg off; first at t = {:.2} s)",
                     r.name,
                     r.unreachable.len(),
                     r.waypoints,
                     worst.waypoint,
                     worst.time_s,
                     worst.position_error_m,
-                    worst.angle_error_deg
+                    worst.angle_error_deg,
+                    r.unreachable[0].time_s,
                 );
+                if !require_reach {
+                    eprintln!("warning: {line}; see report.json (--require-reach makes this an error)");
+                }
+                out_of_reach.push(line);
             }
         }
+    }
+    if require_reach && !out_of_reach.is_empty() {
+        return Err(RunError::Unreachable(format!("{}: {}", path.display(), out_of_reach.join("; "))));
     }
     Ok(app)
 }
@@ -169,7 +192,7 @@ pub fn run(scene_path: &Path, out: Option<PathBuf>, overrides: &Overrides, quiet
         );
         bar
     });
-    let app = build_app(&one_core_if_asked(&scene, overrides), scene_path, quiet)?;
+    let app = build_app(&one_core_if_asked(&scene, overrides), scene_path, overrides.require_reach)?;
     let (mut app, wall) = simulate(app, &scene, bar.as_ref());
     if let Some(bar) = &bar {
         bar.finish_and_clear();
@@ -241,7 +264,7 @@ pub fn bench(scene_path: &Path, repeat: u32, overrides: &Overrides) -> Result<()
     let scene = load(scene_path, overrides)?;
     let mut factors = Vec::new();
     for k in 0..repeat.max(1) {
-        let app = build_app(&one_core_if_asked(&scene, overrides), scene_path, k > 0)?;
+        let app = build_app(&one_core_if_asked(&scene, overrides), scene_path, overrides.require_reach)?;
         let (mut app, wall) = simulate(app, &scene, None);
         let report = RunReport::from_world(app.world_mut(), &scene_path.display().to_string(), wall);
         drop(app);

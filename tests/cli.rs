@@ -3,6 +3,10 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+#[path = "../plugins/bevy_shotcrete_robot/tests/robots/data.rs"]
+mod data;
+use data::robot_data;
+
 fn shotcrete() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_shotcrete"));
     c.current_dir(env!("CARGO_MANIFEST_DIR"));
@@ -348,7 +352,7 @@ fn set_overrides_any_field_and_the_report_records_it() {
     let plain = report(&[], "set-plain");
     let again = report(&[], "set-again");
     let slower = report(&["--set", "nozzles[0].nozzle.rate_per_s=20000"], "set-rate");
-    assert_eq!(plain["schema_version"], 2);
+    assert_eq!(plain["schema_version"], 3);
     assert_eq!(plain["tool_version"], env!("CARGO_PKG_VERSION"));
     assert_eq!(plain["scene_hash"], again["scene_hash"], "the same input, the same hash");
     assert_ne!(plain["scene_hash"], slower["scene_hash"]);
@@ -518,4 +522,120 @@ fn a_product_plan_makes_every_combination_and_a_crashed_row_is_tried_once_more()
         assert!(out.join(format!("row-{:04}.first", k + 1)).exists(), "row {} did not crash first", k + 1);
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A scene with a UR10 facing a wall, its URDF at `urdf`.
+fn ur10_scene(urdf: &Path) -> String {
+    let text = std::fs::read_to_string("scenes/robot_wall.ron").unwrap();
+    let start = text.find("robots: [").unwrap();
+    let end = text.find("obstacles: [").unwrap();
+    let robot = format!(
+        r#"robots: [(name: "arm", urdf: "{}", base: (translation: (0.0, 0.6, 1.2), rotation_deg: (0.0, 90.0, 0.0)),
+        material: "steel", tool: Some((nozzle: "nozzle", link: "tool0", xyz: (0.0, 0.0, 0.1))),
+        path: Raster((surface: "wall", u_m: (1.3, 1.7), v_m: (0.5, 0.9), standoff_m: 0.5, spacing: Overlap(0.5), speed_m_s: 0.5)))],
+    "#,
+        urdf.display()
+    );
+    format!("{}{robot}{}", &text[..start], &text[end..])
+}
+
+#[test]
+fn a_published_urdf_runs_and_its_broken_variants_exit_2_with_their_message() {
+    let Some(data) = robot_data() else { return };
+    let urdf = data.join("ur_description/urdf/ur10_robot.urdf");
+    let dir = temp_dir("published");
+    std::fs::create_dir_all(&dir).unwrap();
+    // As published: checked, then run briefly; the trajectory files come out.
+    std::fs::write(dir.join("ur10.ron"), ur10_scene(&urdf)).unwrap();
+    let out = dir.join("out");
+    let o = shotcrete()
+        .arg("run")
+        .arg(dir.join("ur10.ron"))
+        .args(["--duration", "0.3", "--quiet", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(out.join("arm_trajectory.csv")).unwrap();
+    assert!(
+        csv.starts_with(
+            "time_s,shoulder_pan_joint,shoulder_lift_joint,elbow_joint,wrist_1_joint,wrist_2_joint,wrist_3_joint\n"
+        ),
+        "{csv}"
+    );
+    let ros: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("arm_trajectory.json")).unwrap()).unwrap();
+    assert_eq!(ros["joint_names"].as_array().unwrap().len(), 6);
+    assert_eq!(ros["points"].as_array().unwrap().len(), csv.lines().count() - 1);
+    assert!(ros["points"][1]["time_from_start"]["nanosec"].as_u64().unwrap() > 0);
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["robots"][0]["trajectory_csv"], "arm_trajectory.csv");
+    // Broken copies beside their meshes (`package://` resolved to the installed files).
+    let mesh_dir = data.join("ur_description/meshes/ur10/collision");
+    let text = std::fs::read_to_string(&urdf).unwrap().replace(
+        "package://example-robot-data/robots/ur_description/meshes/ur10/collision/",
+        &format!("{}/", mesh_dir.display()),
+    );
+    std::fs::write(dir.join("lfs.stl"), "version https://git-lfs.github.com/spec/v1\noid sha256:1\nsize 9\n").unwrap();
+    let limit = text.find("<limit").unwrap();
+    let velocity = limit + text[limit..].find("velocity=").unwrap();
+    let velocity_end = velocity + text[velocity..][10..].find('"').unwrap() + 11;
+    let variants: Vec<(&str, String, &str)> = vec![
+        ("missing_mesh", text.replacen("forearm.stl", "no_forearm.stl", 1), "no_forearm.stl\" not found"),
+        (
+            "unknown_link",
+            text.replacen("<child link=\"forearm_link\"/>", "<child link=\"fore_arm\"/>", 1),
+            "child link \"fore_arm\" is not defined",
+        ),
+        ("no_velocity", format!("{}{}", &text[..velocity], &text[velocity_end..]), "has no velocity"),
+        (
+            "lfs_pointer",
+            text.replacen(
+                &format!("{}/forearm.stl", mesh_dir.display()),
+                &dir.join("lfs.stl").display().to_string(),
+                1,
+            ),
+            "Git LFS pointer",
+        ),
+        ("xacro", text.replacen("<link ", "<xacro:arg name=\"prefix\" default=\"\"/>\n<link ", 1), "is a xacro file"),
+    ];
+    for (name, urdf_text, message) in variants {
+        let file = dir.join(format!("{name}.urdf"));
+        std::fs::write(&file, urdf_text).unwrap();
+        let scene = dir.join(format!("{name}.ron"));
+        std::fs::write(&scene, ur10_scene(&file)).unwrap();
+        let o = shotcrete().arg("check").arg(&scene).output().unwrap();
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{name}: {stderr}");
+        assert!(stderr.contains(message) && stderr.contains(&format!("{name}.urdf")), "{name}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{name}: {stderr}");
+    }
+}
+
+#[test]
+fn an_unreachable_path_warns_even_when_quiet_and_is_an_error_with_require_reach() {
+    let out = temp_dir("reach");
+    // The arm 2 m further from the wall than its reach.
+    let far = ["--set", "robots[0].base.translation=[0.0, 0.8, 3.35]", "--duration", "0.05"];
+    let o =
+        shotcrete().args(["run", "scenes/robot_wall.ron", "--quiet", "--out"]).arg(&out).args(far).output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        o.status.success() && stderr.contains("warning: robot \"arm\"") && stderr.contains("out of reach"),
+        "{stderr}"
+    );
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert!(report["robots"][0]["max_position_error_m"].as_f64().unwrap() > 1.0, "the worst error covers every target");
+    let out = temp_dir("reach_required");
+    let o = shotcrete()
+        .args(["run", "scenes/robot_wall.ron", "--quiet", "--require-reach", "--out"])
+        .arg(&out)
+        .args(far)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(4), "{stderr}");
+    assert!(stderr.contains("out of reach") && !out.join("report.json").exists(), "{stderr}");
+    let o = shotcrete().args(["check", "scenes/robot_wall.ron", "--require-reach"]).output().unwrap();
+    assert!(o.status.success(), "the bundled path is in reach: {}", String::from_utf8_lossy(&o.stderr));
 }

@@ -72,6 +72,27 @@ pub struct JointState {
     pub upper: f64,
 }
 
+/// A free nozzle following a toolpath file (scene `nozzles[..].toolpath`): put at the path's pose for
+/// the middle of every step, as a carried nozzle is.
+#[derive(Component, Clone, Debug, PartialEq)]
+pub struct FollowedToolpath(pub Arc<bevy_shotcrete::scene::toolpath::Toolpath>);
+
+/// Moves every [`FollowedToolpath`] nozzle to its pose for the middle of this step.
+pub fn follow_toolpaths(
+    clock: Res<SimulationClock>,
+    settings: Res<SimulationSettings>,
+    mut nozzles: Query<(&FollowedToolpath, &mut Transform, &mut GlobalTransform)>,
+) {
+    let t = clock.time_s + 0.5 * settings.dt_s;
+    for (path, mut transform, mut global) in &mut nozzles {
+        let (position, direction) = path.0.pose_at(t);
+        // A `Nozzle` sprays along its local -Z.
+        let rotation = DQuat::from_rotation_arc(DVec3::NEG_Z, direction);
+        *transform = Transform { translation: position.as_vec3(), rotation: rotation.as_quat(), scale: Vec3::ONE };
+        *global = GlobalTransform::from(*transform);
+    }
+}
+
 /// A nozzle carried by a robot.
 #[derive(Component, Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ToolMount {
@@ -405,7 +426,7 @@ impl bevy::app::Plugin for RobotMotionPlugin {
         }
         app.init_resource::<ColliderLookup>().init_resource::<RapierSynced>().add_systems(
             ShotcreteSchedule,
-            (register_obstacles, drive_robots)
+            (register_obstacles, drive_robots, follow_toolpaths)
                 .chain()
                 .in_set(ShotcreteSystems::Prepare)
                 .before(bevy_shotcrete::stages::prepare::sync_surfaces),

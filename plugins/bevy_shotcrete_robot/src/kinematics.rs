@@ -85,14 +85,23 @@ impl ToolChain {
         }
         let nozzle = t.mul(&self.offset);
         let (p, a) = (nozzle.translation, nozzle.rotation * DVec3::Z);
-        let columns = frames
-            .into_iter()
-            .filter_map(|(j, origin, axis)| match model.joints[j].kind {
-                JointKind::Revolute | JointKind::Continuous => Some((j, axis.cross(p - origin), axis.cross(a))),
-                JointKind::Prismatic => Some((j, axis, DVec3::ZERO)),
-                JointKind::Fixed => None,
-            })
-            .collect();
+        let mut columns: Vec<(usize, DVec3, DVec3)> = Vec::with_capacity(frames.len());
+        for (j, origin, axis) in frames {
+            let (dp, da) = match model.joints[j].kind {
+                JointKind::Revolute | JointKind::Continuous => (axis.cross(p - origin), axis.cross(a)),
+                JointKind::Prismatic => (axis, DVec3::ZERO),
+                JointKind::Fixed => continue,
+            };
+            // A mimic joint moves with the joint it follows: its column adds to that joint's, scaled.
+            let (driver, scale) = model.joints[j].mimic.map_or((j, 1.0), |m| (m.joint, m.multiplier));
+            match columns.iter_mut().find(|c| c.0 == driver) {
+                Some(c) => {
+                    c.1 += scale * dp;
+                    c.2 += scale * da;
+                }
+                None => columns.push((driver, scale * dp, scale * da)),
+            }
+        }
         (p, a, columns)
     }
 
@@ -107,6 +116,7 @@ impl ToolChain {
         let axis = axis.normalize();
         let mut q = q0.to_vec();
         clamp_to_limits(model, &mut q);
+        model.apply_mimics(&mut q);
         // Iterate well past the tolerance so that consecutive path samples stay smooth.
         let fine = IkTolerance { position_m: 0.05 * tol.position_m, angle_deg: 0.05 * tol.angle_deg };
         let cost = |e: (f64, f64)| e.0 * e.0 + (e.1.to_radians()).powi(2);
@@ -146,6 +156,7 @@ impl ToolChain {
                     trial[*j] += dq;
                 }
                 clamp_to_limits(model, &mut trial);
+                model.apply_mimics(&mut trial);
                 let e = self.errors(model, &trial, target, axis);
                 if cost(e) < cost(err) {
                     q = trial;
@@ -193,10 +204,10 @@ impl ToolChain {
     }
 }
 
-/// Clamps every limited joint into its limits.
+/// Clamps every limited joint that moves on its own into its limits (mimic joints follow theirs).
 pub fn clamp_to_limits(model: &RobotModel, q: &mut [f64]) {
     for (j, joint) in model.joints.iter().enumerate() {
-        if joint.kind != JointKind::Fixed {
+        if joint.is_actuated() {
             q[j] = q[j].clamp(joint.lower, joint.upper);
         }
     }
@@ -220,6 +231,7 @@ pub fn spread_starts(model: &RobotModel, base: &[f64], count: usize) -> Vec<Vec<
                     _ => joint.lower + u * (joint.upper - joint.lower),
                 };
             }
+            model.apply_mimics(&mut q);
             q
         })
         .collect()

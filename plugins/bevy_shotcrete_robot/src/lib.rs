@@ -5,7 +5,7 @@
 //! (`robot_exposure` in the report: the figure that tells a robot designer where rebound hits the machine).
 //!
 //! - [`model`]: URDF (via `urdf-rs`) into a checked tree of links and joints with collision geometry
-//!   (box, cylinder, capsule, sphere, STL mesh); [`stl`] reads the meshes.
+//!   (box, cylinder, capsule, sphere, STL, COLLADA or OBJ mesh); [`mesh`] reads the meshes.
 //! - [`kinematics`]: forward kinematics, and damped-least-squares inverse kinematics for a nozzle position
 //!   and spray axis with joint limits.
 //! - [`path`]: joint waypoints, and Cartesian rasters over a wall or a tunnel band (stand-off, pass
@@ -31,12 +31,13 @@
 pub mod cast;
 pub mod drive;
 pub mod kinematics;
+pub mod mesh;
 pub mod model;
 pub mod path;
 #[cfg(feature = "render")]
 pub mod render;
 pub mod spawn;
-pub mod stl;
+pub mod trajectory;
 
 use std::path::{Path, PathBuf};
 

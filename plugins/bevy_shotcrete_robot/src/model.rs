@@ -1,12 +1,18 @@
 //! Robot models from URDF: links, joints and collision geometry, checked into a tree.
 //!
-//! [`RobotModel::load`] reads a URDF with `urdf-rs` and checks what the parser does not: every joint's
-//! parent and child link exists, each link has at most one parent joint, there is exactly one root and no
-//! cycle, joint types are ones a serial spraying machine has (revolute, continuous, prismatic, fixed),
-//! revolute and prismatic limits are finite with `lower <= upper`, axes are non-zero, and every mesh file
-//! exists. Errors name the element (`joint "elbow"`, `link "tool0"`). `package://name/...` and relative mesh
-//! paths resolve against the URDF's folder (for `package://`, the folder of the URDF and its parents are
-//! searched for a folder called `name`, as a ROS workspace lays them out).
+//! [`RobotModel::load`] reads a URDF as robot makers publish it: `<transmission>`, `<gazebo>` and
+//! `<ros2_control>` blocks, comments, `<safety_controller>`, `<calibration>` and `<dynamics>` are read past,
+//! `<mimic>` joints follow their joint (`multiplier * q + offset`). The file is first walked as an XML tree
+//! (the `<robot>` element's own `<link>`s and `<joint>`s, nothing inside other blocks) so that what is
+//! missing is named with its joint or link and line; then `urdf-rs` parses it, and what the parser does
+//! not check is checked here: every joint's parent and child link exists, each link has at most one
+//! parent joint, there is exactly one root and no cycle, joint types are ones a serial spraying machine
+//! has (revolute, continuous, prismatic, fixed), revolute and prismatic limits are finite with
+//! `lower <= upper`, axes are non-zero, mimicked joints exist and move, and every mesh file exists and
+//! reads. Errors name the file and the element (`joint "elbow"`, `link "tool0"`). A xacro file is refused
+//! with the advice to expand it. `package://name/...` and relative mesh paths resolve against the URDF's
+//! folder (for `package://`, the folder of the URDF and its parents are searched for a folder called
+//! `name`, as a ROS workspace lays them out).
 //!
 //! Everything here is in the URDF's own Z-up frame; the Y-up turn happens at the robot's root entity.
 
@@ -97,6 +103,17 @@ pub struct JointModel {
     /// Position limits in rad or m (infinite for continuous joints).
     pub lower: f64,
     pub upper: f64,
+    /// A joint that follows another (URDF `<mimic>`): not driven on its own.
+    pub mimic: Option<Mimic>,
+}
+
+/// `position = multiplier * position of joint + offset`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Mimic {
+    /// Index of the followed joint.
+    pub joint: usize,
+    pub multiplier: f64,
+    pub offset: f64,
 }
 
 impl JointModel {
@@ -110,6 +127,11 @@ impl JointModel {
             JointKind::Prismatic => self.origin.mul(&Isometry::new(self.axis * q, DQuat::IDENTITY)),
             JointKind::Fixed => self.origin,
         }
+    }
+
+    /// Moves on its own: movable and not a mimic.
+    pub fn is_actuated(&self) -> bool {
+        self.kind.is_movable() && self.mimic.is_none()
     }
 
     pub fn within_limits(&self, q: f64) -> bool {
@@ -175,6 +197,8 @@ pub fn placed_bounds(pose: &Isometry, (min, max): (DVec3, DVec3)) -> (DVec3, DVe
 /// One collision element.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Collision {
+    /// The element's `name`, if it has one.
+    pub name: Option<String>,
     pub origin: Isometry,
     pub shape: CollisionShape,
 }
@@ -205,6 +229,9 @@ pub struct RobotModel {
 /// The joint types urdf-rs parses, as written in URDF.
 const KNOWN_TYPES: [&str; 7] = ["revolute", "continuous", "prismatic", "fixed", "floating", "planar", "spherical"];
 
+/// The URDF version from which `<limit>` attributes may be left out (they then mean no limit).
+const OPTIONAL_LIMITS_SINCE: (u32, u32) = (1, 2);
+
 impl RobotModel {
     /// Reads and checks a URDF file; mesh paths resolve against its folder.
     pub fn load(path: &Path) -> Result<RobotModel, RobotError> {
@@ -215,8 +242,9 @@ impl RobotModel {
 
     /// Parses and checks URDF text; `path` names it in errors and anchors relative mesh paths.
     pub fn parse(text: &str, path: &Path) -> Result<RobotModel, RobotError> {
-        check_joint_types(text, path)?;
-        let urdf = urdf_rs::read_from_string(text).map_err(|e| RobotError::urdf(path, format!("{e}")))?;
+        check_structure(text, path)?;
+        let urdf = urdf_rs::read_from_string(text)
+            .map_err(|e| RobotError::urdf(path, format!("the URDF parser (urdf-rs) refused it: {e}")))?;
         let folder = path.parent().unwrap_or(Path::new("."));
         let mut index = HashMap::new();
         let mut links = Vec::new();
@@ -227,7 +255,11 @@ impl RobotModel {
             let mut collisions = Vec::new();
             for c in &l.collision {
                 let shape = collision_shape(&c.geometry, folder, path, &l.name)?;
-                collisions.push(Collision { origin: Isometry::from_xyz_rpy(c.origin.xyz.0, c.origin.rpy.0), shape });
+                collisions.push(Collision {
+                    name: c.name.clone(),
+                    origin: Isometry::from_xyz_rpy(c.origin.xyz.0, c.origin.rpy.0),
+                    shape,
+                });
             }
             links.push(LinkModel { name: l.name.clone(), collisions, parent_joint: None });
         }
@@ -312,8 +344,10 @@ impl RobotModel {
                 axis: if kind.is_movable() { axis.normalize() } else { DVec3::Z },
                 lower,
                 upper,
+                mimic: None,
             });
         }
+        resolve_mimics(&urdf, &mut joints, path)?;
         let roots: Vec<usize> = (0..links.len()).filter(|&k| links[k].parent_joint.is_none()).collect();
         // With one parent joint per link, n links and n - 1 joints form a tree exactly when one link has
         // no parent; a cycle leaves no root at all (or a second root beside the cycle).
@@ -365,13 +399,18 @@ impl RobotModel {
         self.links.iter().map(|l| format!("\"{}\"", l.name)).collect::<Vec<_>>().join(", ")
     }
 
+    /// Names of the joints that move on their own (movable, not mimics), for error messages.
     pub fn joint_names(&self) -> String {
-        self.joints
-            .iter()
-            .filter(|j| j.kind.is_movable())
-            .map(|j| format!("\"{}\"", j.name))
-            .collect::<Vec<_>>()
-            .join(", ")
+        self.joints.iter().filter(|j| j.is_actuated()).map(|j| format!("\"{}\"", j.name)).collect::<Vec<_>>().join(", ")
+    }
+
+    /// Sets every mimic joint from the joint it follows.
+    pub fn apply_mimics(&self, q: &mut [f64]) {
+        for (k, j) in self.joints.iter().enumerate() {
+            if let Some(m) = j.mimic {
+                q[k] = m.multiplier * q[m.joint] + m.offset;
+            }
+        }
     }
 
     /// The joints from the root to `link`, root first.
@@ -387,50 +426,154 @@ impl RobotModel {
     }
 }
 
-/// Finds `type="..."` of every `<joint>` element and rejects the unknown ones by name before the parser,
-/// whose message for them does not say which joint it was.
-fn check_joint_types(text: &str, path: &Path) -> Result<(), RobotError> {
-    let mut rest = text;
-    while let Some(at) = rest.find("<joint") {
-        rest = &rest[at + 6..];
-        // `<joint_limits ...>` and the like are other elements.
-        if !rest.starts_with(|c: char| c.is_whitespace()) {
-            continue;
+/// Walks the file as an XML tree before the parser so that what is missing is named with its element and
+/// line (the parser's own messages do not say which joint they were about): a xacro file, a root other than
+/// `<robot>`, links and joints without a name, joints without a type, parent or child, a moving joint
+/// without `<limit>` or a `<limit>` without `velocity`, a `<mimic>` without its joint. Only the
+/// `<robot>` element's own children are looked at: the `<joint>`s inside `<transmission>` or
+/// `<ros2_control>` blocks and anything in comments are other things.
+fn check_structure(text: &str, path: &Path) -> Result<(), RobotError> {
+    let xacro = || {
+        RobotError::urdf(
+            path,
+            "is a xacro file, not a URDF: expand it first (`xacro FILE.urdf.xacro > FILE.urdf`, ROS's xacro \
+             package, with the arguments the robot's launch files pass) and give the .urdf"
+                .into(),
+        )
+    };
+    if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("xacro")) {
+        return Err(xacro());
+    }
+    let doc = roxmltree::Document::parse(text).map_err(|e| {
+        if text.contains("<xacro:") { xacro() } else { RobotError::urdf(path, format!("is not well-formed XML: {e}")) }
+    })?;
+    // Generated URDFs often keep the xacro namespace declaration; unexpanded ones still hold its
+    // elements (macros, includes, properties) or `${...}` / `$(arg ...)` substitutions.
+    let unexpanded = doc.descendants().any(|n| {
+        n.tag_name().namespace().is_some_and(|ns| ns.contains("xacro"))
+            || n.attributes().any(|a| a.value().contains("${") || a.value().contains("$("))
+    });
+    if unexpanded {
+        return Err(xacro());
+    }
+    let line = |n: roxmltree::Node| doc.text_pos_at(n.range().start).row;
+    let root = doc.root_element();
+    if root.tag_name().name() != "robot" {
+        return Err(RobotError::urdf(
+            path,
+            format!("the root element is <{}> (line {}): a URDF's is <robot>", root.tag_name().name(), line(root)),
+        ));
+    }
+    let version = root
+        .attribute("version")
+        .and_then(|v| v.trim().split_once('.'))
+        .and_then(|(a, b)| Some((a.parse::<u32>().ok()?, b.parse::<u32>().ok()?)))
+        .unwrap_or((1, 0));
+    for link in root.children().filter(|c| c.has_tag_name("link")) {
+        if link.attribute("name").is_none_or(|n| n.trim().is_empty()) {
+            return Err(RobotError::urdf(path, format!("the <link> at line {} has no name", line(link))));
         }
-        let end = rest.find('>').unwrap_or(rest.len());
-        let tag = &rest[..end];
-        let attribute = |key: &str| {
-            let mut search = tag;
-            while let Some(k) = search.find(key) {
-                let before_ok = k == 0 || search[..k].ends_with(|c: char| c.is_whitespace());
-                let after = search[k + key.len()..].trim_start();
-                if before_ok && let Some(value) = after.strip_prefix('=') {
-                    let value = value.trim_start();
-                    let quote = value.chars().next()?;
-                    if quote == '"' || quote == '\'' {
-                        let inner = &value[1..];
-                        return inner.find(quote).map(|e| inner[..e].to_owned());
-                    }
-                }
-                search = &search[k + key.len()..];
-            }
-            None
+    }
+    for joint in root.children().filter(|c| c.has_tag_name("joint")) {
+        let at = line(joint);
+        let Some(name) = joint.attribute("name").filter(|n| !n.trim().is_empty()) else {
+            return Err(RobotError::urdf(path, format!("the <joint> at line {at} has no name")));
         };
-        let name = attribute("name").unwrap_or_else(|| "?".into());
-        match attribute("type") {
-            Some(t) if KNOWN_TYPES.contains(&t.as_str()) => {}
+        let kind = match joint.attribute("type") {
+            Some(t) if KNOWN_TYPES.contains(&t) => t,
             Some(t) => {
                 return Err(RobotError::urdf(
                     path,
-                    format!("joint \"{name}\": unknown type \"{t}\" (revolute, continuous, prismatic or fixed)"),
+                    format!(
+                        "joint \"{name}\" (line {at}): unknown type \"{t}\" (revolute, continuous, prismatic or fixed)"
+                    ),
                 ));
             }
-            None => return Err(RobotError::urdf(path, format!("joint \"{name}\" has no type"))),
+            None => return Err(RobotError::urdf(path, format!("joint \"{name}\" (line {at}) has no type"))),
+        };
+        for role in ["parent", "child"] {
+            if child_element(joint, role).and_then(|e| e.attribute("link")).is_none() {
+                return Err(RobotError::urdf(
+                    path,
+                    format!("joint \"{name}\" (line {at}) has no <{role} link=\"...\"/>"),
+                ));
+            }
+        }
+        let limit = child_element(joint, "limit");
+        if matches!(kind, "revolute" | "prismatic") && limit.is_none() {
+            return Err(RobotError::urdf(
+                path,
+                format!(
+                    "joint \"{name}\" (line {at}): a {kind} joint needs a <limit> (lower, upper, effort, velocity)"
+                ),
+            ));
+        }
+        if let Some(limit) = limit
+            && version < OPTIONAL_LIMITS_SINCE
+            && limit.attribute("velocity").is_none()
+        {
+            return Err(RobotError::urdf(
+                path,
+                format!(
+                    "joint \"{name}\": the <limit> at line {} has no velocity (URDF before 1.2 requires it on every limit)",
+                    line(limit)
+                ),
+            ));
+        }
+        if let Some(mimic) = child_element(joint, "mimic")
+            && mimic.attribute("joint").is_none()
+        {
+            return Err(RobotError::urdf(
+                path,
+                format!("joint \"{name}\": the <mimic> at line {} does not say which joint it follows", line(mimic)),
+            ));
         }
     }
     Ok(())
 }
 
+/// The first child element of `n` called `name`.
+fn child_element<'a, 'input>(n: roxmltree::Node<'a, 'input>, name: &str) -> Option<roxmltree::Node<'a, 'input>> {
+    n.children().find(|c| c.has_tag_name(name))
+}
+
+/// Links each `<mimic>` joint to the joint it follows: that joint must exist, move, and not be a mimic
+/// itself (chains are not followed).
+fn resolve_mimics(urdf: &urdf_rs::Robot, joints: &mut [JointModel], path: &Path) -> Result<(), RobotError> {
+    for j in &urdf.joints {
+        let Some(m) = &j.mimic else { continue };
+        let name = &j.name;
+        let k = joints.iter().position(|x| &x.name == name).expect("every parsed joint is in the model");
+        if !joints[k].kind.is_movable() {
+            continue;
+        }
+        let Some(master) = joints.iter().position(|x| x.name == m.joint) else {
+            return Err(RobotError::urdf(
+                path,
+                format!("joint \"{name}\": <mimic joint=\"{}\"> names no joint of the robot", m.joint),
+            ));
+        };
+        let followed = &urdf.joints.iter().find(|x| x.name == m.joint).expect("found above");
+        if master == k || !joints[master].kind.is_movable() || followed.mimic.is_some() {
+            return Err(RobotError::urdf(
+                path,
+                format!(
+                    "joint \"{name}\": <mimic joint=\"{}\"> must name another moving joint that is not a mimic itself",
+                    m.joint
+                ),
+            ));
+        }
+        let (multiplier, offset) = (m.multiplier.unwrap_or(1.0), m.offset.unwrap_or(0.0));
+        if !(multiplier.is_finite() && offset.is_finite()) {
+            return Err(RobotError::urdf(
+                path,
+                format!("joint \"{name}\": <mimic> multiplier and offset must be finite"),
+            ));
+        }
+        joints[k].mimic = Some(Mimic { joint: master, multiplier, offset });
+    }
+    Ok(())
+}
 /// Resolves a mesh file name against the URDF's folder.
 pub fn resolve_mesh(filename: &str, folder: &Path) -> Option<PathBuf> {
     if let Some(rest) = filename.strip_prefix("package://") {
@@ -494,9 +637,19 @@ fn collision_shape(
                 )
             })?;
             let scale = scale.as_ref().map_or(DVec3::ONE, |s| DVec3::from(s.0));
-            let (vertices, triangles) = crate::stl::read_stl(&file)
-                .map_err(|e| RobotError::urdf(path, format!("link \"{link}\": mesh \"{}\": {e}", file.display())))?;
-            CollisionShape::Mesh { vertices: vertices.into_iter().map(|v| v * scale).collect(), triangles, file }
+            if !(scale.is_finite() && scale.cmpgt(DVec3::ZERO).all()) {
+                return Err(RobotError::urdf(
+                    path,
+                    format!(
+                        "link \"{link}\": mesh \"{filename}\": scale {:?} must be > 0 on every axis",
+                        scale.to_array()
+                    ),
+                ));
+            }
+            let mesh = crate::mesh::read_mesh(&file)
+                .map_err(|e| RobotError::urdf(path, format!("link \"{link}\": mesh \"{}\": {e}", file.display())))?
+                .scaled(scale);
+            CollisionShape::Mesh { vertices: mesh.vertices, triangles: mesh.triangles, file }
         }
     })
 }

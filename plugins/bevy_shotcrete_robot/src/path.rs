@@ -174,10 +174,9 @@ pub fn solve_targets(
         let p = to_root.transform_point(target.position);
         let a = to_root.rotation * target.axis;
         let sol = tool.solve_with_restarts(model, &q, &starts, p, a, tol);
-        if sol.reached {
-            plan.max_position_error_m = plan.max_position_error_m.max(sol.position_error_m);
-            plan.max_angle_error_deg = plan.max_angle_error_deg.max(sol.angle_error_deg);
-        } else {
+        plan.max_position_error_m = plan.max_position_error_m.max(sol.position_error_m);
+        plan.max_angle_error_deg = plan.max_angle_error_deg.max(sol.angle_error_deg);
+        if !sol.reached {
             plan.unreachable.push(UnreachableTarget {
                 waypoint: k,
                 time_s: target.time_s,

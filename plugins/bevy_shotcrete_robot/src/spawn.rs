@@ -16,16 +16,17 @@ use bevy::math::{DQuat, DVec3, Vec3};
 use bevy::prelude::{ChildOf, Name};
 use bevy::transform::components::{GlobalTransform, Transform};
 use bevy_rapier3d::prelude::Collider;
-use bevy_shotcrete::export::{RobotReport, RobotReports};
+use bevy_shotcrete::export::{ClampedJoint, RobotReport, RobotReports, RobotTrajectories, TrajectoryRecord};
 use bevy_shotcrete::physics::geometry::Aabb;
 use bevy_shotcrete::scene::robots::{ObstacleShape, RobotPath, RobotSpec};
+use bevy_shotcrete::scene::toolpath::read_toolpath;
 use bevy_shotcrete::scene::{Scene, SpawnedScene};
 
 use crate::RobotError;
-use crate::drive::{JointState, Robot, RobotLink, SprayObstacle, ToolMount, padded};
+use crate::drive::{FollowedToolpath, JointState, Robot, RobotLink, SprayObstacle, ToolMount, padded};
 use crate::kinematics::{IkTolerance, ToolChain, link_poses, z_up_to_y_up};
 use crate::model::{CollisionShape, Isometry, JointKind, RobotModel, placed_bounds};
-use crate::path::{JointTrajectory, PlannedPath, placed_shape, raster_targets, solve_targets};
+use crate::path::{JointTrajectory, NozzleTarget, PlannedPath, placed_shape, raster_targets, solve_targets};
 
 /// Margin around a link's swept volume.
 const REACH_MARGIN_M: f64 = 0.05;
@@ -101,8 +102,8 @@ pub fn collider_for(shape: &CollisionShape) -> Result<(Collider, DQuat), String>
     })
 }
 
-/// Joint positions from a name map, checked against the model: unknown and fixed joints and positions
-/// outside the limits are errors naming `field[joint]`.
+/// Joint positions from a name map, checked against the model: unknown, fixed and mimic joints and
+/// positions outside the limits are errors naming `field[joint]`. Mimic joints are then set from theirs.
 fn joint_vector(
     model: &RobotModel,
     base: &[f64],
@@ -119,6 +120,12 @@ fn joint_vector(
         if joint.kind == JointKind::Fixed {
             return Err(RobotError::scene(f, "is a fixed joint".to_owned()));
         }
+        if let Some(m) = joint.mimic {
+            return Err(RobotError::scene(
+                f,
+                format!("follows joint \"{}\" (URDF <mimic>): set that one", model.joints[m.joint].name),
+            ));
+        }
         if !joint.within_limits(value) {
             return Err(RobotError::scene(
                 f,
@@ -127,7 +134,84 @@ fn joint_vector(
         }
         q[j] = value;
     }
+    model.apply_mimics(&mut q);
     Ok(q)
+}
+
+/// The start of joints the scene does not name: 0 moved into the joint's limits. Returns the positions
+/// and the joints that had to move.
+fn default_joints(model: &RobotModel, named: &BTreeMap<String, f64>) -> (Vec<f64>, Vec<ClampedJoint>) {
+    let mut q = vec![0.0; model.joints.len()];
+    let mut moved = Vec::new();
+    for (k, joint) in model.joints.iter().enumerate() {
+        if joint.is_actuated() && !named.contains_key(&joint.name) && !joint.within_limits(0.0) {
+            q[k] = 0.0f64.clamp(joint.lower, joint.upper);
+            moved.push(ClampedJoint { joint: joint.name.clone(), position: q[k] });
+        }
+    }
+    (q, moved)
+}
+
+/// Whether `text` matches `pattern`, where `*` stands for any run of characters and `?` for one.
+pub fn wildcard_match(pattern: &str, text: &str) -> bool {
+    let (p, t): (Vec<char>, Vec<char>) = (pattern.chars().collect(), text.chars().collect());
+    let (mut i, mut k) = (0, 0);
+    // Where the last `*` was, and the text position it stood for up to.
+    let mut star: Option<(usize, usize)> = None;
+    while k < t.len() {
+        if i < p.len() && (p[i] == '?' || p[i] == t[k]) {
+            i += 1;
+            k += 1;
+        } else if i < p.len() && p[i] == '*' {
+            star = Some((i, k));
+            i += 1;
+        } else if let Some((si, sk)) = star {
+            i = si + 1;
+            k = sk + 1;
+            star = Some((si, sk + 1));
+        } else {
+            return false;
+        }
+    }
+    p[i..].iter().all(|&c| c == '*')
+}
+
+/// Removes the collision elements the scene's patterns name (see `RobotSpec::exclude_collision`) and
+/// returns them as `link/element`. A pattern that matches nothing is an error.
+fn exclude_collisions(model: &mut RobotModel, patterns: &[String], field: &str) -> Result<Vec<String>, RobotError> {
+    let mut used = vec![false; patterns.len()];
+    let mut excluded = Vec::new();
+    for link in &mut model.links {
+        let name = link.name.clone();
+        let mut k = 0;
+        link.collisions.retain(|c| {
+            let element = c.name.clone().unwrap_or_else(|| k.to_string());
+            let (by_name, by_index) = (format!("{name}/{element}"), format!("{name}/{k}"));
+            k += 1;
+            let mut hit = false;
+            for (p, used) in patterns.iter().zip(&mut used) {
+                if wildcard_match(p, &name) || wildcard_match(p, &by_name) || wildcard_match(p, &by_index) {
+                    *used = true;
+                    hit = true;
+                }
+            }
+            if hit {
+                excluded.push(by_name);
+            }
+            !hit
+        });
+    }
+    if let Some(k) = used.iter().position(|u| !u) {
+        return Err(RobotError::scene(
+            format!("{field}[{k}]"),
+            format!(
+                "\"{}\" matches no link or collision element with geometry (links: {})",
+                patterns[k],
+                model.link_names()
+            ),
+        ));
+    }
+    Ok(excluded)
 }
 
 /// The world pose of a robot's URDF root.
@@ -137,11 +221,16 @@ pub fn root_pose(spec: &RobotSpec) -> Isometry {
 
 /// A robot loaded and planned, before it is spawned.
 pub struct PlannedRobot {
+    /// The model as spawned: collision elements the scene excludes are gone.
     pub model: Arc<RobotModel>,
     pub root: Isometry,
     pub initial: Vec<f64>,
     pub tool: Option<ToolChain>,
     pub plan: PlannedPath,
+    /// Joints not named in `initial_joints` that start at a limit rather than at 0.
+    pub clamped: Vec<ClampedJoint>,
+    /// The excluded collision elements, as `link/element`.
+    pub excluded: Vec<String>,
 }
 
 /// Loads a robot's URDF (relative to `scene_dir`) and plans its path.
@@ -150,9 +239,11 @@ pub fn plan_robot(scene: &Scene, index: usize, scene_dir: &Path) -> Result<Plann
     let field = format!("robots[{index}]");
     let urdf = Path::new(&spec.urdf);
     let urdf = if urdf.is_absolute() { urdf.to_owned() } else { scene_dir.join(urdf) };
-    let model = Arc::new(RobotModel::load(&urdf)?);
-    let zero = vec![0.0; model.joints.len()];
-    let initial = joint_vector(&model, &zero, &spec.initial_joints, &format!("{field}.initial_joints"))?;
+    let mut model = RobotModel::load(&urdf)?;
+    let excluded = exclude_collisions(&mut model, &spec.exclude_collision, &format!("{field}.exclude_collision"))?;
+    let model = Arc::new(model);
+    let (defaults, clamped) = default_joints(&model, &spec.initial_joints);
+    let initial = joint_vector(&model, &defaults, &spec.initial_joints, &format!("{field}.initial_joints"))?;
     let root = root_pose(spec);
     let tool = match &spec.tool {
         None => None,
@@ -166,6 +257,10 @@ pub fn plan_robot(scene: &Scene, index: usize, scene_dir: &Path) -> Result<Plann
             let offset = Isometry::from_xyz_rpy([t.xyz.0, t.xyz.1, t.xyz.2], [t.rpy.0, t.rpy.1, t.rpy.2]);
             Some(ToolChain::new(&model, link, offset))
         }
+    };
+    let needs_tool = |what: &str| match (&tool, &spec.tool) {
+        (Some(chain), Some(t)) => Ok((chain, t)),
+        _ => Err(RobotError::scene(format!("{field}.path"), format!("a {what} path needs a tool"))),
     };
     let plan = match &spec.path {
         RobotPath::Hold => PlannedPath { trajectory: JointTrajectory::hold(initial.clone()), ..Default::default() },
@@ -184,9 +279,7 @@ pub fn plan_robot(scene: &Scene, index: usize, scene_dir: &Path) -> Result<Plann
             PlannedPath { trajectory, waypoints: waypoints.len(), ..Default::default() }
         }
         RobotPath::Raster(raster) => {
-            let (Some(tool), Some(tool_spec)) = (&tool, &spec.tool) else {
-                return Err(RobotError::scene(format!("{field}.path"), "a Raster path needs a tool"));
-            };
+            let (chain, tool_spec) = needs_tool("Raster")?;
             let surfaces = scene.all_surfaces();
             let surface = surfaces.iter().find(|s| s.name == raster.surface).ok_or_else(|| {
                 RobotError::scene(format!("{field}.path.surface"), format!("\"{}\" is not a surface", raster.surface))
@@ -195,10 +288,29 @@ pub fn plan_robot(scene: &Scene, index: usize, scene_dir: &Path) -> Result<Plann
                 RobotError::scene(format!("{field}.tool.nozzle"), format!("\"{}\" is not a nozzle", tool_spec.nozzle))
             })?;
             let targets = raster_targets(raster, &placed_shape(surface), &nozzle.nozzle);
-            solve_targets(&model, tool, &root, &initial, &targets, IkTolerance::default())
+            solve_targets(&model, chain, &root, &initial, &targets, IkTolerance::default())
+        }
+        RobotPath::Toolpath(toolpath) => {
+            let (chain, _) = needs_tool("Toolpath")?;
+            let path = read_toolpath(toolpath, &scene.all_surfaces(), scene_dir)
+                .map_err(|message| RobotError::scene(format!("{field}.path.file"), message))?;
+            let targets: Vec<NozzleTarget> = path
+                .points
+                .iter()
+                .map(|p| NozzleTarget { time_s: p.time_s, position: p.position, axis: p.direction })
+                .collect();
+            solve_targets(&model, chain, &root, &initial, &targets, IkTolerance::default())
+        }
+        RobotPath::Trajectory { file } => {
+            let path = Path::new(file);
+            let path = if path.is_absolute() { path.to_owned() } else { scene_dir.join(path) };
+            let trajectory = crate::trajectory::read_trajectory(&path, &model, &initial)
+                .map_err(|message| RobotError::scene(format!("{field}.path.file"), message))?;
+            let waypoints = trajectory.times.len();
+            PlannedPath { trajectory, waypoints, ..Default::default() }
         }
     };
-    Ok(PlannedRobot { model, root, initial, tool, plan })
+    Ok(PlannedRobot { model, root, initial, tool, plan, clamped, excluded })
 }
 
 /// Spawns the scene's robots and obstacles; `spawned` is what `bevy_shotcrete::scene::spawn_scene`
@@ -214,6 +326,7 @@ pub fn spawn_rigs(
         materials.get(key).cloned().ok_or_else(|| RobotError::scene(field, format!("\"{key}\" is not in materials")))
     };
     let mut reports = Vec::new();
+    let mut trajectories = Vec::new();
     for (i, spec) in scene.robots.iter().enumerate() {
         let planned = plan_robot(scene, i, scene_dir)?;
         let link_material = material(format!("robots[{i}].material"), &spec.material)?;
@@ -303,7 +416,12 @@ pub fn spawn_rigs(
             max_position_error_m: planned.plan.max_position_error_m,
             max_angle_error_deg: planned.plan.max_angle_error_deg,
             unreachable: planned.plan.unreachable.clone(),
+            clamped_initial_joints: planned.clamped.clone(),
+            excluded_collisions: planned.excluded.clone(),
+            trajectory_csv: format!("{}_trajectory.csv", spec.name),
+            trajectory_json: format!("{}_trajectory.json", spec.name),
         });
+        trajectories.push(trajectory_record(&spec.name, &model, &planned.plan.trajectory));
         let mut robot = Robot {
             name: spec.name.clone(),
             model,
@@ -348,11 +466,11 @@ pub fn spawn_rigs(
             ObstacleShape::Mesh { file, scale } => {
                 let path = Path::new(file);
                 let path = if path.is_absolute() { path.to_owned() } else { scene_dir.join(path) };
-                let (vertices, triangles) = crate::stl::read_stl(&path).map_err(|e| {
+                let mesh = crate::mesh::read_mesh(&path).map_err(|e| {
                     RobotError::scene(format!("{field}.shape.file"), format!("{}: {e}", path.display()))
                 })?;
-                let scale = DVec3::from(*scale);
-                let vertices: Vec<DVec3> = vertices.into_iter().map(|v| v * scale).collect();
+                let mesh = mesh.scaled(DVec3::from(*scale));
+                let (vertices, triangles) = (mesh.vertices, mesh.triangles);
                 let (lo, hi) = crate::model::vertex_bounds(&vertices);
                 let geometry = ColliderGeometry::Mesh {
                     vertices: vertices.iter().map(|v| v.as_vec3()).collect(),
@@ -376,7 +494,38 @@ pub fn spawn_rigs(
             GlobalTransform::from(transform),
         ));
     }
+    spawn_toolpath_nozzles(world, scene, scene_dir, spawned)?;
     world.insert_resource(RobotReports(reports));
+    world.insert_resource(RobotTrajectories(trajectories));
+    Ok(())
+}
+
+/// A trajectory as the files a controller replays hold it: the moving joints by name.
+fn trajectory_record(robot: &str, model: &RobotModel, trajectory: &JointTrajectory) -> TrajectoryRecord {
+    let moving: Vec<usize> = (0..model.joints.len()).filter(|&k| model.joints[k].kind.is_movable()).collect();
+    TrajectoryRecord {
+        robot: robot.to_owned(),
+        joint_names: moving.iter().map(|&k| model.joints[k].name.clone()).collect(),
+        actuated: moving.iter().map(|&k| model.joints[k].is_actuated()).collect(),
+        times_s: trajectory.times.clone(),
+        positions: trajectory.positions.iter().map(|q| moving.iter().map(|&k| q[k]).collect()).collect(),
+    }
+}
+
+/// Free nozzles with a `toolpath`: the file read and placed, the nozzle given a [`FollowedToolpath`].
+fn spawn_toolpath_nozzles(
+    world: &mut World,
+    scene: &Scene,
+    scene_dir: &Path,
+    spawned: &SpawnedScene,
+) -> Result<(), RobotError> {
+    let surfaces = scene.all_surfaces();
+    for (k, n) in scene.nozzles.iter().enumerate() {
+        let Some(spec) = &n.toolpath else { continue };
+        let path = read_toolpath(spec, &surfaces, scene_dir)
+            .map_err(|message| RobotError::scene(format!("nozzles[{k}].toolpath.file"), message))?;
+        world.entity_mut(spawned.nozzles[k]).insert(FollowedToolpath(Arc::new(path)));
+    }
     Ok(())
 }
 
@@ -395,6 +544,7 @@ pub fn clear_rigs(world: &mut World) {
     world.insert_resource(crate::drive::ColliderLookup::default());
     world.insert_resource(crate::drive::RapierSynced::default());
     world.insert_resource(RobotReports::default());
+    world.insert_resource(RobotTrajectories::default());
 }
 
 /// A headless app for a scene with robots and obstacles: `bevy_shotcrete::scene::headless_app` plus

@@ -4,6 +4,12 @@
 
 #[path = "../../bevy_shotcrete/tests/integration/common/mod.rs"]
 mod common;
+#[path = "robots/data.rs"]
+mod data;
+#[path = "robots/formats.rs"]
+mod formats;
+#[path = "robots/published.rs"]
+mod published;
 
 use std::f64::consts::{FRAC_PI_2, PI};
 use std::path::PathBuf;

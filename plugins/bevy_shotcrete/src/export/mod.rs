@@ -137,6 +137,13 @@ pub fn write_results(
             paraview.push(file);
         }
     }
+    if let Some(trajectories) = world.get_resource::<RobotTrajectories>() {
+        for (t, r) in trajectories.0.iter().zip(&report.robots) {
+            let path = dir.join(&r.trajectory_csv);
+            write_atomic(&path, &trajectory_csv(t, &path)?)?;
+            write_atomic(&dir.join(&r.trajectory_json), &trajectory_json(t))?;
+        }
+    }
     write_atomic(&dir.join(&report.paraview), &vtk::collection_pvd(&paraview))?;
     if let Some(file) = report.timeline.clone() {
         let mut timeline = world.get_resource::<Timeline>().cloned().unwrap_or_default();
@@ -180,6 +187,52 @@ pub fn path_csv(samples: &[(f64, bevy::math::DVec3, bevy::math::DVec3)], path: &
         w.serialize((t, p.x, p.y, p.z, d.x, d.y, d.z)).map_err(encode)?;
     }
     w.into_inner().map_err(|e| ExportError::Encode { path: path.to_owned(), message: e.to_string() })
+}
+
+/// A robot's trajectory as CSV: `time_s` and one column per moving joint (radians or metres), one row
+/// per planned sample, each value written so that it reads back to the same bits.
+pub fn trajectory_csv(t: &TrajectoryRecord, path: &Path) -> Result<Vec<u8>, ExportError> {
+    let encode = |e: csv::Error| ExportError::Encode { path: path.to_owned(), message: e.to_string() };
+    let mut w = csv::Writer::from_writer(Vec::new());
+    let mut header = vec!["time_s".to_owned()];
+    header.extend(t.joint_names.iter().cloned());
+    w.write_record(&header).map_err(encode)?;
+    for (time, q) in t.times_s.iter().zip(&t.positions) {
+        let mut row = vec![time.to_string()];
+        row.extend(q.iter().map(f64::to_string));
+        w.write_record(&row).map_err(encode)?;
+    }
+    w.into_inner().map_err(|e| ExportError::Encode { path: path.to_owned(), message: e.to_string() })
+}
+
+/// A robot's trajectory in the shape of ROS `trajectory_msgs/JointTrajectory` (ROS 2 field names): the
+/// joints that move on their own, and per sample their `positions` and `time_from_start` as
+/// `{sec, nanosec}`.
+pub fn trajectory_json(t: &TrajectoryRecord) -> Vec<u8> {
+    let names: Vec<&String> = t.joint_names.iter().zip(&t.actuated).filter(|(_, a)| **a).map(|(n, _)| n).collect();
+    let points: Vec<serde_json::Value> = t
+        .times_s
+        .iter()
+        .zip(&t.positions)
+        .map(|(&time, q)| {
+            let positions: Vec<f64> = q.iter().zip(&t.actuated).filter(|(_, a)| **a).map(|(x, _)| *x).collect();
+            let sec = time.floor();
+            let nanosec = (((time - sec) * 1e9).round() as u32).min(999_999_999);
+            serde_json::json!({
+                "positions": positions,
+                "velocities": [],
+                "accelerations": [],
+                "effort": [],
+                "time_from_start": { "sec": sec as i32, "nanosec": nanosec },
+            })
+        })
+        .collect();
+    let message = serde_json::json!({
+        "header": { "stamp": { "sec": 0, "nanosec": 0 }, "frame_id": "" },
+        "joint_names": names,
+        "points": points,
+    });
+    serde_json::to_vec_pretty(&message).expect("a trajectory serialises")
 }
 
 /// The timeline as CSV: one row per record, the waste split in kg, then per target its coverage,

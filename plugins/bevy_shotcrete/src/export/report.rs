@@ -91,18 +91,57 @@ pub struct RobotReport {
     pub path_duration_s: f64,
     /// Waypoints solved (joint waypoints, or samples of a Cartesian path).
     pub waypoints: usize,
-    /// Worst errors over the reachable waypoints.
+    /// Worst errors of inverse kinematics over every target of a Cartesian path, reached or not.
     pub max_position_error_m: f64,
     pub max_angle_error_deg: f64,
     pub unreachable: Vec<UnreachableTarget>,
+    /// Joints the scene's `initial_joints` left out whose 0 is outside their limits: they start at the
+    /// nearer limit instead.
+    #[serde(default)]
+    pub clamped_initial_joints: Vec<ClampedJoint>,
+    /// Collision elements left out of particle collision by `exclude_collision`, as `link/element`
+    /// (the element's name, or its place in the link from 0).
+    #[serde(default)]
+    pub excluded_collisions: Vec<String>,
+    /// The joint trajectory as simulated: `<robot>_trajectory.csv` (time and every moving joint) and
+    /// `<robot>_trajectory.json` (ROS `trajectory_msgs/JointTrajectory`, the joints that move on their own).
+    #[serde(default)]
+    pub trajectory_csv: String,
+    #[serde(default)]
+    pub trajectory_json: String,
 }
+
+/// A joint moved into its limits at the start.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ClampedJoint {
+    pub joint: String,
+    /// Where it starts, radians or metres.
+    pub position: f64,
+}
+
+/// A robot's joint trajectory, for the files a controller replays.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TrajectoryRecord {
+    pub robot: String,
+    /// The moving joints, in the model's order.
+    pub joint_names: Vec<String>,
+    /// Which of them move on their own (not URDF mimics): the joints of the JSON file.
+    pub actuated: Vec<bool>,
+    pub times_s: Vec<f64>,
+    /// One position per joint of `joint_names` per time.
+    pub positions: Vec<Vec<f64>>,
+}
+
+/// The robots' trajectories, filled by whoever spawned robots; written by `write_results`.
+#[derive(bevy::ecs::resource::Resource, Clone, Debug, Default, PartialEq)]
+pub struct RobotTrajectories(pub Vec<TrajectoryRecord>);
 
 /// Robot sections of the report, filled by whoever spawned robots (`bevy_shotcrete_robot`).
 #[derive(bevy::ecs::resource::Resource, Clone, Debug, Default, PartialEq)]
 pub struct RobotReports(pub Vec<RobotReport>);
 
 /// The version of `report.json`'s layout: it changes whenever a field is added, renamed or removed.
-pub const REPORT_SCHEMA_VERSION: u32 = 2;
+pub const REPORT_SCHEMA_VERSION: u32 = 3;
 
 /// The run's report.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -210,4 +210,8 @@ pub struct NozzleSpec {
     pub nozzle: Nozzle,
     #[serde(default)]
     pub motion: NozzleMotion,
+    /// A path from a CSV file that the nozzle follows instead of its pose (motion `Fixed`, not carried by
+    /// a robot). Driven by the robot plugins, which read the file.
+    #[serde(default)]
+    pub toolpath: Option<super::toolpath::ToolpathSpec>,
 }

@@ -165,6 +165,18 @@ impl Scene {
             v.pose(&format!("{f}.pose"), &n.pose);
             validate_nozzle(&mut v, &format!("{f}.nozzle"), &n.nozzle);
             validate_motion(&mut v, &format!("{f}.motion"), &n.motion);
+            if let Some(t) = &n.toolpath {
+                if n.motion != NozzleMotion::Fixed {
+                    v.push(&format!("{f}.toolpath"), "a nozzle following a toolpath needs motion Fixed".into());
+                }
+                if self.robots.iter().any(|r| r.tool.as_ref().is_some_and(|tool| tool.nozzle == n.name)) {
+                    v.push(
+                        &format!("{f}.toolpath"),
+                        format!("\"{}\" is carried by a robot: give the toolpath to the robot's path", n.name),
+                    );
+                }
+                self.validate_toolpath(&mut v, &format!("{f}.toolpath"), t);
+            }
         }
         self.validate_rigs(&mut v);
         self.validate_targets(&mut v);
@@ -201,6 +213,19 @@ impl Scene {
         }
     }
 
+    /// The checks of a toolpath that need no file (the robot plugins read it, and name its rows).
+    fn validate_toolpath(&self, v: &mut Validator, field: &str, t: &super::toolpath::ToolpathSpec) {
+        if t.file.trim().is_empty() {
+            v.push(&format!("{field}.file"), "must name a CSV file".into());
+        }
+        v.range(&format!("{field}.start_s"), t.start_s, 0.0, 1e6, "s");
+        if let super::toolpath::ToolpathFrame::Surface { surface, .. } = &t.frame
+            && !self.all_surfaces().iter().any(|s| &s.name == surface)
+        {
+            v.push(&format!("{field}.frame.Surface.surface"), format!("\"{surface}\" is not a surface of the scene"));
+        }
+    }
+
     fn material_known(&self, v: &mut Validator, field: &str, key: &str) {
         if !self.materials.contains_key(key) {
             let known: Vec<_> = self.materials.keys().map(|k| format!("\"{k}\"")).collect();
@@ -228,6 +253,11 @@ impl Scene {
                 v.range(&format!("{f}.initial_joints[\"{joint}\"]"), q, -1e3, 1e3, "rad or m");
             }
             v.range(&format!("{f}.collider_sync_s"), r.collider_sync_s, 1e-6, 10.0, "s");
+            for (k, pattern) in r.exclude_collision.iter().enumerate() {
+                if pattern.trim().is_empty() {
+                    v.push(&format!("{f}.exclude_collision[{k}]"), "must be a link name or pattern".into());
+                }
+            }
             if let Some(tool) = &r.tool {
                 let tf = format!("{f}.tool");
                 match self.nozzles.iter().find(|n| n.name == tool.nozzle) {
@@ -274,6 +304,17 @@ impl Scene {
                         for (joint, &q) in &w.positions {
                             v.range(&format!("{wf}.positions[\"{joint}\"]"), q, -1e3, 1e3, "rad or m");
                         }
+                    }
+                }
+                RobotPath::Toolpath(t) => {
+                    if r.tool.is_none() {
+                        v.push(&format!("{f}.path"), "a Toolpath moves the nozzle: the robot needs a tool".into());
+                    }
+                    self.validate_toolpath(v, &format!("{f}.path"), t);
+                }
+                RobotPath::Trajectory { file } => {
+                    if file.trim().is_empty() {
+                        v.push(&format!("{f}.path.file"), "must name a trajectory file (.csv or .json)".into());
                     }
                 }
                 RobotPath::Raster(p) => {

@@ -19,6 +19,7 @@ pub mod overrides;
 pub mod pose;
 pub mod robots;
 pub mod spawn;
+pub mod toolpath;
 
 pub use format::*;
 pub use load::*;
@@ -26,3 +27,4 @@ pub use overrides::{Override, apply_overrides, scene_hash};
 pub use pose::Pose;
 pub use robots::*;
 pub use spawn::*;
+pub use toolpath::{ToolpathFrame, ToolpathSpec};

@@ -37,6 +37,12 @@ pub struct RobotSpec {
     pub tool: Option<ToolSpec>,
     #[serde(default)]
     pub path: RobotPath,
+    /// Links or collision elements that particles do not strike, by name pattern (`*` any run of
+    /// characters, `?` one): a link's name leaves out all of its collision elements, `link/name` or
+    /// `link/index` one of them (its `name` attribute, or its place in the link from 0). Self-collision
+    /// helpers such as Franka's `*_sc` links are the usual case. Each pattern must match something.
+    #[serde(default)]
+    pub exclude_collision: Vec<String>,
     /// Simulated time between updates of the links' Rapier colliders, in seconds. The nozzle itself follows
     /// the path every step.
     #[serde(default = "default_collider_sync")]
@@ -77,6 +83,13 @@ pub enum RobotPath {
     /// A Cartesian raster over a surface, the nozzle kept on the surface normal at a stand-off, solved to
     /// joint targets by inverse kinematics.
     Raster(RasterPath),
+    /// A nozzle path from a CSV file (world frame, or a surface's (u, v, stand-off)), every row solved by
+    /// inverse kinematics; the robot needs a tool.
+    Toolpath(super::toolpath::ToolpathSpec),
+    /// A joint trajectory from a file: a `<robot>_trajectory.csv` (column `time_s`, then one column per
+    /// joint by name) or `<robot>_trajectory.json` (ROS `trajectory_msgs/JointTrajectory`) as a run
+    /// writes them. Joints not in the file keep their initial positions.
+    Trajectory { file: String },
 }
 
 /// Joint positions at a time.
