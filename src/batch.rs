@@ -166,7 +166,7 @@ fn finished(dir: &Path, hash: &str) -> bool {
 }
 
 /// Runs one row (at most twice) as a child process.
-fn run_row(row: &PlanRow, out: &Path, threads: usize) -> Outcome {
+fn run_row(row: &PlanRow, out: &Path, threads: usize, require_reach: bool) -> Outcome {
     let dir = out.join(&row.name);
     let options = Overrides { seed: row.seed, set: row.overrides.clone(), ..Default::default() };
     let hash = match crate::runner::load(&row.scene, &options) {
@@ -187,6 +187,9 @@ fn run_row(row: &PlanRow, out: &Path, threads: usize) -> Outcome {
         let mut command = std::process::Command::new(&exe);
         command.arg("run").arg(&row.scene).arg("--out").arg(&dir).arg("--quiet");
         command.arg("--threads").arg(threads.to_string());
+        if require_reach {
+            command.arg("--require-reach");
+        }
         if let Some(seed) = row.seed {
             command.arg("--seed").arg(seed.to_string());
         }
@@ -230,6 +233,7 @@ pub fn batch(
     jobs: usize,
     threads: usize,
     only: Option<usize>,
+    require_reach: bool,
 ) -> Result<bool, RunError> {
     let rows = read_plan(plan, scene)?;
     bevy_shotcrete::export::prepare_output_dir(out)?;
@@ -248,7 +252,7 @@ pub fn batch(
                 loop {
                     let k = next.fetch_add(1, Ordering::SeqCst);
                     let Some(row) = chosen.get(k) else { break };
-                    let outcome = run_row(row, out, threads);
+                    let outcome = run_row(row, out, threads, require_reach);
                     eprintln!("{}: {}", row.name, describe(&outcome));
                     outcomes.lock().unwrap_or_else(|e| e.into_inner()).push((k, outcome));
                 }

@@ -30,7 +30,7 @@ const BYTES_PER_CELL: f64 = (size_of::<f64>() + size_of::<u32>() + size_of::<f32
 /// Loads and validates the scene, builds its world without stepping it, and prints a summary.
 pub fn check(scene_path: &Path, overrides: &Overrides) -> Result<(), RunError> {
     let scene = load(scene_path, overrides)?;
-    let mut app = build_app(&scene, scene_path, overrides.require_reach)?;
+    let mut app = build_app(&scene, scene_path, overrides.require_reach, true)?;
     let world = app.world_mut();
     let sim = &scene.simulation;
     let mut lines = vec![format!(
@@ -75,8 +75,21 @@ pub fn check(scene_path: &Path, overrides: &Overrides) -> Result<(), RunError> {
             n.nozzle.speed_m_s.max
         ));
     }
-    for r in &scene.robots {
-        lines.push(format!("robot {}: {}", r.name, r.urdf));
+    let reports = world.get_resource::<bevy_shotcrete::export::RobotReports>().map(|r| r.0.clone()).unwrap_or_default();
+    for (r, planned) in scene.robots.iter().zip(&reports) {
+        lines.push(format!(
+            "robot {}: {}; path of {} waypoints over {:.2} s, {} out of reach (worst {:.4} m, {:.2} deg)",
+            r.name,
+            r.urdf,
+            planned.waypoints,
+            planned.path_duration_s,
+            planned.unreachable.len(),
+            planned.max_position_error_m,
+            planned.max_angle_error_deg
+        ));
+        if !planned.excluded_collisions.is_empty() {
+            lines.push(format!("  left out of collision: {}", planned.excluded_collisions.join(", ")));
+        }
     }
     if !scene.obstacles.is_empty() {
         lines.push(format!("obstacles: {}", scene.obstacles.len()));

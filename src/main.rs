@@ -168,6 +168,9 @@ enum Command {
         /// Run only this row (1-based) and write no table: for a cluster's workers (python/).
         #[arg(long)]
         row: Option<usize>,
+        /// Pass --require-reach to every row: a row whose robot path leaves targets out of reach fails.
+        #[arg(long)]
+        require_reach: bool,
         /// Print the plan's row names, one a line, and run nothing.
         #[arg(long, conflicts_with = "row")]
         list: bool,
@@ -239,9 +242,9 @@ fn main() -> ExitCode {
         Command::Check { scene, overrides } => check::check(&scene, &overrides).map(|()| false),
         Command::Compare { a, b } => compare::compare(&a, &b).map(|()| false),
         Command::Batch { plan, scene, list: true, .. } => batch::list(&plan, &scene).map(|()| false),
-        Command::Batch { plan, out, jobs, threads, scene, row, .. } => {
+        Command::Batch { plan, out, jobs, threads, scene, row, require_reach, .. } => {
             let out = out.expect("clap requires --out without --list");
-            match batch::batch(&plan, &scene, &out, jobs as usize, threads as usize, row) {
+            match batch::batch(&plan, &scene, &out, jobs as usize, threads as usize, row, require_reach) {
                 Ok(true) => Ok(false),
                 Ok(false) => return ExitCode::from(3),
                 Err(e) => Err(e),

@@ -114,8 +114,14 @@ pub const EXIT_UNREACHABLE: u8 = 4;
 
 /// Builds the scene's app: robots and obstacles loaded (their files relative to the scene's folder) and
 /// their paths planned. Joints started at a limit and unreachable path targets are reported on stderr
-/// always (and in report.json); with `require_reach`, unreachable targets are an error.
-pub fn build_app(scene: &Scene, scene_path: &Path, require_reach: bool) -> Result<bevy::app::App, RunError> {
+/// (and in report.json), unless `warn` is false (a repeat of a benchmark); with `require_reach`,
+/// unreachable targets are an error.
+pub fn build_app(
+    scene: &Scene,
+    scene_path: &Path,
+    require_reach: bool,
+    warn: bool,
+) -> Result<bevy::app::App, RunError> {
     let path = resolve(scene_path);
     let dir = path.parent().map(Path::to_owned).unwrap_or_default();
     let app = bevy_shotcrete_robot::headless_app(scene, &dir)
@@ -123,7 +129,7 @@ pub fn build_app(scene: &Scene, scene_path: &Path, require_reach: bool) -> Resul
     let mut out_of_reach = Vec::new();
     if let Some(reports) = app.world().get_resource::<bevy_shotcrete::export::RobotReports>() {
         for r in &reports.0 {
-            for c in &r.clamped_initial_joints {
+            for c in r.clamped_initial_joints.iter().filter(|_| warn) {
                 eprintln!(
                     "note: robot \"{}\": joint \"{}\" is not in initial_joints and 0 is outside its limits: it starts at {}",
                     r.name, c.joint, c.position
@@ -141,7 +147,7 @@ pub fn build_app(scene: &Scene, scene_path: &Path, require_reach: bool) -> Resul
                     worst.angle_error_deg,
                     r.unreachable[0].time_s,
                 );
-                if !require_reach {
+                if !require_reach && warn {
                     eprintln!("warning: {line}; see report.json (--require-reach makes this an error)");
                 }
                 out_of_reach.push(line);
@@ -192,7 +198,7 @@ pub fn run(scene_path: &Path, out: Option<PathBuf>, overrides: &Overrides, quiet
         );
         bar
     });
-    let app = build_app(&one_core_if_asked(&scene, overrides), scene_path, overrides.require_reach)?;
+    let app = build_app(&one_core_if_asked(&scene, overrides), scene_path, overrides.require_reach, true)?;
     let (mut app, wall) = simulate(app, &scene, bar.as_ref());
     if let Some(bar) = &bar {
         bar.finish_and_clear();
@@ -264,7 +270,7 @@ pub fn bench(scene_path: &Path, repeat: u32, overrides: &Overrides) -> Result<()
     let scene = load(scene_path, overrides)?;
     let mut factors = Vec::new();
     for k in 0..repeat.max(1) {
-        let app = build_app(&one_core_if_asked(&scene, overrides), scene_path, overrides.require_reach)?;
+        let app = build_app(&one_core_if_asked(&scene, overrides), scene_path, overrides.require_reach, k == 0)?;
         let (mut app, wall) = simulate(app, &scene, None);
         let report = RunReport::from_world(app.world_mut(), &scene_path.display().to_string(), wall);
         drop(app);

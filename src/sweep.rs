@@ -91,6 +91,12 @@ pub fn sweep(scene_path: &Path, out: &Path, quick: bool) -> Result<Vec<Point>, R
             errors: vec![bevy_shotcrete::scene::FieldError { field: field.into(), message: message.into() }],
         })
     };
+    if let Some(k) = base.nozzles.iter().position(|n| n.toolpath.is_some()) {
+        return Err(refuse(
+            &format!("nozzles[{k}].toolpath"),
+            "the sweep runs the core alone, which does not follow toolpath files: give the nozzle a pose or a motion",
+        ));
+    }
     if !base.robots.is_empty() || !base.obstacles.is_empty() {
         return Err(refuse(
             "robots",

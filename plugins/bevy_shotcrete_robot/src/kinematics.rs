@@ -204,11 +204,24 @@ impl ToolChain {
     }
 }
 
-/// Clamps every limited joint that moves on its own into its limits (mimic joints follow theirs).
+/// Clamps every limited joint that moves on its own into its limits, and further into the range that keeps
+/// the joints that mimic it inside theirs (the mimic joints are then set by `apply_mimics`).
 pub fn clamp_to_limits(model: &RobotModel, q: &mut [f64]) {
     for (j, joint) in model.joints.iter().enumerate() {
         if joint.is_actuated() {
             q[j] = q[j].clamp(joint.lower, joint.upper);
+        }
+    }
+    for joint in &model.joints {
+        let Some(m) = joint.mimic else { continue };
+        if m.multiplier == 0.0 || joint.kind == JointKind::Continuous {
+            continue;
+        }
+        let (a, b) = ((joint.lower - m.offset) / m.multiplier, (joint.upper - m.offset) / m.multiplier);
+        let master = &model.joints[m.joint];
+        let (lo, hi) = (a.min(b).max(master.lower), a.max(b).min(master.upper));
+        if lo <= hi {
+            q[m.joint] = q[m.joint].clamp(lo, hi);
         }
     }
 }

@@ -1,8 +1,9 @@
 //! Collision meshes from STL (binary and ASCII), COLLADA (`.dae`) and Wavefront OBJ files, read with
 //! openrr's `mesh-loader` (the reader robot description tools use).
 //!
-//! Every mesh of a file is taken, placed by the file's own node transforms; a COLLADA file's
-//! `<unit meter="...">` scales it into metres. COLLADA's `<up_axis>` is not applied: ROS tools take a
+//! Every mesh of a file is taken; a COLLADA file's `<unit meter="...">` scales it into metres and its
+//! nodes' transforms place its geometries (as `mesh-loader` applies them: one placement per geometry, and
+//! transforms within 1e-2 of the identity taken as the identity). COLLADA's `<up_axis>` is not applied: ROS tools take a
 //! mesh's coordinates as they are in the link frame, and so does this reader. Vertices are welded by
 //! exact position so that the triangle mesh is connected, and degenerate triangles are dropped.
 
@@ -25,10 +26,16 @@ pub struct TriangleMesh {
 }
 
 impl TriangleMesh {
-    /// The mesh scaled along its axes (URDF `scale`, a scene obstacle's `scale`).
+    /// The mesh scaled along its axes (URDF `scale`, a scene obstacle's `scale`); a mirroring scale (an odd
+    /// number of negative factors) reverses the triangles' winding so that their normals still point out.
     pub fn scaled(mut self, scale: DVec3) -> Self {
         for v in &mut self.vertices {
             *v *= scale;
+        }
+        if scale.x * scale.y * scale.z < 0.0 {
+            for t in &mut self.triangles {
+                t.swap(1, 2);
+            }
         }
         self
     }
@@ -48,19 +55,28 @@ pub fn parse_mesh(bytes: &[u8], path: &Path) -> Result<TriangleMesh, String> {
         );
     }
     let extension = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
-    let loader = mesh_loader::Loader::default();
-    let scene = match extension.as_deref() {
-        Some("stl") => loader.load_stl_from_slice(bytes, path),
-        Some("dae") => loader.load_collada_from_slice(bytes, path),
-        Some("obj") => loader.load_obj_from_slice(bytes, path),
-        _ => {
-            return Err(format!(
-                "unknown mesh format \"{}\" (STL .stl, COLLADA .dae or Wavefront .obj)",
-                extension.unwrap_or_default()
-            ));
-        }
+    let kind = extension.as_deref().unwrap_or("").to_uppercase();
+    if !matches!(extension.as_deref(), Some("stl" | "dae" | "obj")) {
+        return Err(format!(
+            "unknown mesh format \"{}\" (STL .stl, COLLADA .dae or Wavefront .obj)",
+            kind.to_lowercase()
+        ));
     }
-    .map_err(|e| format!("cannot be read as {}: {e}", extension.as_deref().unwrap_or("").to_uppercase()))?;
+    // The loader's COLLADA reader has paths that panic on some malformed files rather than returning an
+    // error: a panic there is this file's error, not the program's end.
+    let loaded = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        let loader = mesh_loader::Loader::default();
+        match extension.as_deref() {
+            Some("stl") => loader.load_stl_from_slice(bytes, path),
+            Some("dae") => loader.load_collada_from_slice(bytes, path),
+            _ => loader.load_obj_from_slice(bytes, path),
+        }
+    }));
+    let scene = match loaded {
+        Ok(Ok(scene)) => scene,
+        Ok(Err(e)) => return Err(format!("cannot be read as {kind}: {e}")),
+        Err(_) => return Err(format!("cannot be read as {kind}: the file is malformed (the reader gave up)")),
+    };
     let mut welded: HashMap<[u64; 3], u32> = HashMap::new();
     let mut mesh = TriangleMesh::default();
     for part in &scene.meshes {
@@ -147,6 +163,20 @@ mod tests {
                 assert!((g[k] - w[k]).abs() < 1e-6, "{got:?}");
             }
         }
+    }
+
+    #[test]
+    fn a_mirroring_scale_keeps_the_normals_pointing_out() {
+        let stl = parse_mesh(&binary(&SQUARE), Path::new("sq.stl")).unwrap();
+        let normal = |m: &TriangleMesh| {
+            let t = m.triangles[0];
+            let (a, b, c) = (m.vertices[t[0] as usize], m.vertices[t[1] as usize], m.vertices[t[2] as usize]);
+            (b - a).cross(c - a).normalize()
+        };
+        assert_eq!(normal(&stl), DVec3::Z);
+        let mirrored = stl.clone().scaled(DVec3::new(1.0, -1.0, 1.0));
+        assert_eq!(normal(&mirrored), DVec3::Z, "mirrored in y, the square still faces +z");
+        assert_eq!(normal(&stl.scaled(DVec3::new(-1.0, -1.0, 2.0))), DVec3::Z, "two flips are a turn");
     }
 
     #[test]

@@ -243,8 +243,7 @@ impl RobotModel {
     /// Parses and checks URDF text; `path` names it in errors and anchors relative mesh paths.
     pub fn parse(text: &str, path: &Path) -> Result<RobotModel, RobotError> {
         check_structure(text, path)?;
-        let urdf = urdf_rs::read_from_string(text)
-            .map_err(|e| RobotError::urdf(path, format!("the URDF parser (urdf-rs) refused it: {e}")))?;
+        let urdf = urdf_rs::read_from_string(text).map_err(|e| locate_parse_error(text, path, e))?;
         let folder = path.parent().unwrap_or(Path::new("."));
         let mut index = HashMap::new();
         let mut links = Vec::new();
@@ -413,6 +412,19 @@ impl RobotModel {
         }
     }
 
+    /// The first mimic joint that `q` puts outside its own limits, as a message naming it.
+    pub fn mimic_outside_limits(&self, q: &[f64]) -> Option<String> {
+        self.joints.iter().enumerate().find_map(|(k, j)| {
+            let m = j.mimic?;
+            (!j.within_limits(q[k])).then(|| {
+                format!(
+                    "joint \"{}\" follows \"{}\" (<mimic>) to {}, outside its limits [{}, {}]",
+                    j.name, self.joints[m.joint].name, q[k], j.lower, j.upper
+                )
+            })
+        })
+    }
+
     /// The joints from the root to `link`, root first.
     pub fn chain_to(&self, link: usize) -> Vec<usize> {
         let mut chain = Vec::new();
@@ -444,7 +456,8 @@ fn check_structure(text: &str, path: &Path) -> Result<(), RobotError> {
     if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("xacro")) {
         return Err(xacro());
     }
-    let doc = roxmltree::Document::parse(text).map_err(|e| {
+    let options = roxmltree::ParsingOptions { allow_dtd: true, ..Default::default() };
+    let doc = roxmltree::Document::parse_with_options(text, options).map_err(|e| {
         if text.contains("<xacro:") { xacro() } else { RobotError::urdf(path, format!("is not well-formed XML: {e}")) }
     })?;
     // Generated URDFs often keep the xacro namespace declaration; unexpanded ones still hold its
@@ -530,6 +543,29 @@ fn check_structure(text: &str, path: &Path) -> Result<(), RobotError> {
         }
     }
     Ok(())
+}
+
+/// Names the element urdf-rs refused: each of the robot's own links and joints is parsed alone, and the
+/// first that fails is named with its line and the parser's message.
+fn locate_parse_error(text: &str, path: &Path, error: urdf_rs::UrdfError) -> RobotError {
+    let options = roxmltree::ParsingOptions { allow_dtd: true, ..Default::default() };
+    if let Ok(doc) = roxmltree::Document::parse_with_options(text, options) {
+        for n in doc.root_element().children().filter(|c| c.has_tag_name("link") || c.has_tag_name("joint")) {
+            let alone = format!("<robot name=\"probe\">{}</robot>", &text[n.range()]);
+            if let Err(e) = urdf_rs::read_from_string(&alone) {
+                return RobotError::urdf(
+                    path,
+                    format!(
+                        "{} \"{}\" (line {}): the URDF parser (urdf-rs) refused it: {e}",
+                        n.tag_name().name(),
+                        n.attribute("name").unwrap_or("?"),
+                        doc.text_pos_at(n.range().start).row
+                    ),
+                );
+            }
+        }
+    }
+    RobotError::urdf(path, format!("the URDF parser (urdf-rs) refused it: {error}"))
 }
 
 /// The first child element of `n` called `name`.
@@ -637,11 +673,11 @@ fn collision_shape(
                 )
             })?;
             let scale = scale.as_ref().map_or(DVec3::ONE, |s| DVec3::from(s.0));
-            if !(scale.is_finite() && scale.cmpgt(DVec3::ZERO).all()) {
+            if !(scale.is_finite() && scale.abs().cmpgt(DVec3::ZERO).all()) {
                 return Err(RobotError::urdf(
                     path,
                     format!(
-                        "link \"{link}\": mesh \"{filename}\": scale {:?} must be > 0 on every axis",
+                        "link \"{link}\": mesh \"{filename}\": scale {:?} must be finite and non-zero on every axis",
                         scale.to_array()
                     ),
                 ));

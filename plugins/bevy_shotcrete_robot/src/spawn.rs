@@ -135,6 +135,9 @@ fn joint_vector(
         q[j] = value;
     }
     model.apply_mimics(&mut q);
+    if let Some(message) = model.mimic_outside_limits(&q) {
+        return Err(RobotError::scene(field, message));
+    }
     Ok(q)
 }
 
@@ -159,12 +162,12 @@ pub fn wildcard_match(pattern: &str, text: &str) -> bool {
     // Where the last `*` was, and the text position it stood for up to.
     let mut star: Option<(usize, usize)> = None;
     while k < t.len() {
-        if i < p.len() && (p[i] == '?' || p[i] == t[k]) {
-            i += 1;
-            k += 1;
-        } else if i < p.len() && p[i] == '*' {
+        if i < p.len() && p[i] == '*' {
             star = Some((i, k));
             i += 1;
+        } else if i < p.len() && (p[i] == '?' || p[i] == t[k]) {
+            i += 1;
+            k += 1;
         } else if let Some((si, sk)) = star {
             i = si + 1;
             k = sk + 1;
@@ -295,7 +298,7 @@ pub fn plan_robot(scene: &Scene, index: usize, scene_dir: &Path) -> Result<Plann
             let path = read_toolpath(toolpath, &scene.all_surfaces(), scene_dir)
                 .map_err(|message| RobotError::scene(format!("{field}.path.file"), message))?;
             let targets: Vec<NozzleTarget> = path
-                .points
+                .samples(toolpath.sample_s)
                 .iter()
                 .map(|p| NozzleTarget { time_s: p.time_s, position: p.position, axis: p.direction })
                 .collect();

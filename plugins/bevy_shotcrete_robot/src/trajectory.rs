@@ -21,7 +21,10 @@ pub fn read_trajectory(path: &Path, model: &RobotModel, initial: &[f64]) -> Resu
         _ => return Err(format!("{name}: a trajectory is a .csv or a .json file")),
     };
     let mut columns = Vec::with_capacity(names.len());
-    for n in &names {
+    for (k, n) in names.iter().enumerate() {
+        if names[..k].contains(n) {
+            return Err(format!("{name}: joint \"{n}\" appears twice"));
+        }
         let Some(j) = model.joint(n) else {
             return Err(format!(
                 "{name}: joint \"{n}\" is not a joint of the robot (movable joints: {})",
@@ -50,6 +53,9 @@ pub fn read_trajectory(path: &Path, model: &RobotModel, initial: &[f64]) -> Resu
             q[j] = *value;
         }
         model.apply_mimics(&mut q);
+        if let Some(message) = model.mimic_outside_limits(&q) {
+            return Err(format!("{name}: {what}: {message}"));
+        }
         trajectory.times.push(time);
         trajectory.positions.push(q);
     }
@@ -66,7 +72,10 @@ fn csv_rows(text: &str, name: &str) -> Result<Rows, String> {
     let mut reader = csv::ReaderBuilder::new().comment(Some(b'#')).trim(csv::Trim::All).from_reader(text.as_bytes());
     let header = reader.headers().map_err(|e| format!("{name}: the header row cannot be read: {e}"))?.clone();
     if header.get(0) != Some("time_s") {
-        return Err(format!("{name}: the first column must be \"time_s\", then one column per joint"));
+        return Err(format!(
+            "{name}: the first column must be \"time_s\", then one column per joint{}",
+            bevy_shotcrete::scene::toolpath::commented_header_hint(text)
+        ));
     }
     let names: Vec<String> = header.iter().skip(1).map(str::to_owned).collect();
     let mut rows = Vec::new();

@@ -11,7 +11,8 @@
 //!   ([`vtk`]);
 //!
 //! per declared target `<target>_deviation.png` ([`images::deviation_map`]); per nozzle `<nozzle>_path.csv`
-//! and `<nozzle>_path.vtp` (its sampled path); `timeline.csv` and `timeline.png` (when the timeline is
+//! and `<nozzle>_path.vtp` (its sampled path); per robot (from [`RobotTrajectories`])
+//! `<robot>_trajectory.csv` and `<robot>_trajectory.json` ([`trajectory_csv`], [`trajectory_json`]); `timeline.csv` and `timeline.png` (when the timeline is
 //! recorded; the chart needs the DejaVu Sans font); `scene.pvd`, the ParaView collection of the `.vts` and
 //! `.vtp` files;
 //! and last `report.json` ([`RunReport`]). Every file is written to a temporary name in the same folder and
@@ -216,8 +217,8 @@ pub fn trajectory_json(t: &TrajectoryRecord) -> Vec<u8> {
         .zip(&t.positions)
         .map(|(&time, q)| {
             let positions: Vec<f64> = q.iter().zip(&t.actuated).filter(|(_, a)| **a).map(|(x, _)| *x).collect();
-            let sec = time.floor();
-            let nanosec = (((time - sec) * 1e9).round() as u32).min(999_999_999);
+            let total_ns = (time * 1e9).round() as i64;
+            let (sec, nanosec) = (total_ns.div_euclid(1_000_000_000), total_ns.rem_euclid(1_000_000_000));
             serde_json::json!({
                 "positions": positions,
                 "velocities": [],
@@ -285,6 +286,30 @@ mod tests {
     use super::images::*;
     use super::*;
     use bevy::math::DVec2;
+
+    #[test]
+    fn a_trajectory_message_has_ros_times_and_only_the_joints_that_move_on_their_own() {
+        let t = TrajectoryRecord {
+            robot: "arm".into(),
+            joint_names: vec!["a".into(), "b".into()],
+            actuated: vec![true, false],
+            times_s: vec![0.0, 0.9999999999, 1.25],
+            positions: vec![vec![0.1, 0.2], vec![0.3, 0.6], vec![-0.5, -1.0]],
+        };
+        let m: serde_json::Value = serde_json::from_slice(&trajectory_json(&t)).unwrap();
+        assert_eq!(m["joint_names"], serde_json::json!(["a"]));
+        let times: Vec<(i64, i64)> = m["points"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| (p["time_from_start"]["sec"].as_i64().unwrap(), p["time_from_start"]["nanosec"].as_i64().unwrap()))
+            .collect();
+        // 0.9999999999 s rounds to the nanosecond: a whole second, carried.
+        assert_eq!(times, [(0, 0), (1, 0), (1, 250_000_000)]);
+        assert_eq!(m["points"][2]["positions"], serde_json::json!([-0.5]));
+        let csv = String::from_utf8(trajectory_csv(&t, Path::new("arm_trajectory.csv")).unwrap()).unwrap();
+        assert_eq!(csv, "time_s,a,b\n0,0.1,0.2\n0.9999999999,0.3,0.6\n1.25,-0.5,-1\n");
+    }
 
     #[test]
     fn npy_header_is_aligned_and_describes_the_array() {

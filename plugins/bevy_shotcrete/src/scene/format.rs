@@ -212,6 +212,6 @@ pub struct NozzleSpec {
     pub motion: NozzleMotion,
     /// A path from a CSV file that the nozzle follows instead of its pose (motion `Fixed`, not carried by
     /// a robot). Driven by the robot plugins, which read the file.
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub toolpath: Option<super::toolpath::ToolpathSpec>,
 }

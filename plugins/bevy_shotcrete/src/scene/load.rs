@@ -219,6 +219,7 @@ impl Scene {
             v.push(&format!("{field}.file"), "must name a CSV file".into());
         }
         v.range(&format!("{field}.start_s"), t.start_s, 0.0, 1e6, "s");
+        v.range(&format!("{field}.sample_s"), t.sample_s, 1e-4, 1.0, "s");
         if let super::toolpath::ToolpathFrame::Surface { surface, .. } = &t.frame
             && !self.all_surfaces().iter().any(|s| &s.name == surface)
         {

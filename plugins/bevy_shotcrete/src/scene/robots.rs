@@ -41,7 +41,7 @@ pub struct RobotSpec {
     /// characters, `?` one): a link's name leaves out all of its collision elements, `link/name` or
     /// `link/index` one of them (its `name` attribute, or its place in the link from 0). Self-collision
     /// helpers such as Franka's `*_sc` links are the usual case. Each pattern must match something.
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub exclude_collision: Vec<String>,
     /// Simulated time between updates of the links' Rapier colliders, in seconds. The nozzle itself follows
     /// the path every step.

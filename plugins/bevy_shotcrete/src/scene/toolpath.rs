@@ -6,8 +6,9 @@
 //! `time_s, x_m, y_m, z_m, dx, dy, dz`, the direction being where the nozzle sprays (any length but
 //! zero): the layout of the `<nozzle>_path.csv` a run writes, so a simulated path can be sprayed again. On a surface ([`ToolpathFrame::Surface`]): `time_s, u_m, v_m, standoff_m`, the nozzle
 //! `standoff_m` off the surface point (u, v) on the normal of the chosen side, spraying back along it.
-//! Times increase strictly from row to row; between rows the tip moves on a straight line and the spray
-//! direction turns evenly; before the first row the nozzle is at the first, after the last at the last.
+//! Times increase strictly from row to row; between rows the tip moves on a straight line at constant
+//! speed and the spray direction is interpolated linearly and normalised (keep rows close where the
+//! direction turns far); before the first row the nozzle is at the first, after the last at the last.
 //! Every error names the file, the row (and its line) and the column.
 
 use std::path::Path;
@@ -31,6 +32,14 @@ pub struct ToolpathSpec {
     /// Added to every row's time, seconds.
     #[serde(default)]
     pub start_s: f64,
+    /// For a robot: time between the poses solved by inverse kinematics, along the straight lines between
+    /// rows (every row is solved too), as a raster's `sample_s`. A free nozzle follows the lines exactly.
+    #[serde(default = "default_sample")]
+    pub sample_s: f64,
+}
+
+fn default_sample() -> f64 {
+    0.02
 }
 
 /// The frame of a toolpath file's coordinates.
@@ -84,6 +93,34 @@ impl Toolpath {
     pub fn end_time(&self) -> f64 {
         self.points.last().map_or(0.0, |p| p.time_s)
     }
+
+    /// The path sampled every `interval` along each straight piece, every row included: the poses a
+    /// robot's inverse kinematics solves.
+    pub fn samples(&self, interval: f64) -> Vec<ToolpathPoint> {
+        let mut out = Vec::with_capacity(self.points.len());
+        for w in self.points.windows(2) {
+            out.push(w[0]);
+            let n = ((w[1].time_s - w[0].time_s) / interval - 1e-9).ceil().max(1.0) as usize;
+            for k in 1..n {
+                let time_s = w[0].time_s + (w[1].time_s - w[0].time_s) * k as f64 / n as f64;
+                let (position, direction) = self.pose_at(time_s);
+                out.push(ToolpathPoint { time_s, position, direction });
+            }
+        }
+        out.extend(self.points.last().copied());
+        out
+    }
+}
+
+/// A hint for a header written as a comment (NumPy's `savetxt` writes `# time_s,...`), which a reader
+/// skips as a comment.
+pub fn commented_header_hint(text: &str) -> &'static str {
+    let first = text.lines().find(|l| !l.trim().is_empty()).unwrap_or("");
+    if first.trim_start().starts_with('#') && first.contains("time_s") {
+        " (the first line starts with # and is read as a comment: remove the # from the header)"
+    } else {
+        ""
+    }
 }
 
 const WORLD_COLUMNS: [&str; 7] = ["time_s", "x_m", "y_m", "z_m", "dx", "dy", "dz"];
@@ -118,12 +155,16 @@ pub fn read_toolpath(spec: &ToolpathSpec, surfaces: &[SurfaceSpec], dir: &Path) 
     for w in wanted {
         let at = header.iter().position(|h| h == *w).ok_or_else(|| {
             format!(
-                "{name}: no column \"{w}\" in the header ({}); a {} toolpath has columns {}",
+                "{name}: no column \"{w}\" in the header ({}); a {} toolpath has columns {}{}",
                 header.iter().collect::<Vec<_>>().join(", "),
                 if placed.is_some() { "surface" } else { "world" },
-                wanted.join(", ")
+                wanted.join(", "),
+                commented_header_hint(&text)
             )
         })?;
+        if header.iter().filter(|h| h == w).count() > 1 {
+            return Err(format!("{name}: column \"{w}\" appears twice in the header"));
+        }
         columns.push(at);
     }
     let mut points: Vec<ToolpathPoint> = Vec::new();
@@ -199,7 +240,7 @@ mod tests {
     }
 
     fn spec(file: &str, frame: ToolpathFrame) -> ToolpathSpec {
-        ToolpathSpec { file: file.into(), frame, start_s: 0.5 }
+        ToolpathSpec { file: file.into(), frame, start_s: 0.5, sample_s: 0.02 }
     }
 
     #[test]
@@ -246,5 +287,21 @@ mod tests {
         assert!(e.contains("no column \"time_s\""), "{e}");
         let e = read_toolpath(&spec("none.csv", ToolpathFrame::World), &[], &dir).unwrap_err();
         assert!(e.contains("cannot read"), "{e}");
+        let dir = write("numpy.csv", "# time_s,x_m,y_m,z_m,dx,dy,dz\n0,0,0,0,0,0,-1\n");
+        let e = read_toolpath(&spec("numpy.csv", ToolpathFrame::World), &[], &dir).unwrap_err();
+        assert!(e.contains("remove the # from the header"), "{e}");
+    }
+
+    #[test]
+    fn samples_lie_on_the_straight_pieces_with_every_row() {
+        let dir = write("s2.csv", "time_s,x_m,y_m,z_m,dx,dy,dz\n0,0,0,0,0,0,-1\n0.1,1,0,0,0,0,-1\n0.11,1,1,0,0,0,-1\n");
+        let path = read_toolpath(&spec("s2.csv", ToolpathFrame::World), &[], &dir).unwrap();
+        let s = path.samples(0.02);
+        // 0.1 s in 5 pieces, 0.01 s in one, and the last row.
+        assert_eq!(s.len(), 7);
+        for (a, b) in s.iter().zip([0.0, 0.2, 0.4, 0.6, 0.8, 1.0]) {
+            assert!((a.position.x - b).abs() < 1e-12, "{s:?}");
+        }
+        assert_eq!(s[6].position, DVec3::new(1.0, 1.0, 0.0));
     }
 }

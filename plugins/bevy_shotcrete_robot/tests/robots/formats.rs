@@ -94,6 +94,11 @@ fn urdf_mistakes_are_named_with_their_element() {
         joint("j", "revolute", "a", "b")
     ));
     assert!(e.contains("joint \"m\"") && e.contains("<mimic joint=\"ghost\">"), "{e}");
+    // What only the parser checks is named with its element too.
+    let e = err(
+        r#"<link name="a"/><link name="arm"><collision><geometry><cylinder radius="0.1"/></geometry></collision></link>"#,
+    );
+    assert!(e.contains("link \"arm\" (line 3)") && e.contains("urdf-rs") && e.contains("length"), "{e}");
     let e = err("<link name=\"a\"><broken></link>");
     assert!(e.contains("not well-formed XML"), "{e}");
     let lfs = b"version https://git-lfs.github.com/spec/v1\noid sha256:00\nsize 1\n";
@@ -114,6 +119,8 @@ fn wildcards_match_whole_names() {
         ("*", "", true),
         ("a*b*c", "aXbYbZc", true),
         ("a*b*c", "aXbYbZ", false),
+        ("a*", "a*b", true),
+        ("*_sc", "link1/elbow_sc", true),
     ] {
         assert_eq!(wildcard_match(p, t), m, "{p} against {t}");
     }
@@ -237,7 +244,7 @@ fn a_free_nozzle_follows_its_toolpath_file() {
     scene.nozzles.truncate(1);
     scene.nozzles[0].motion = Default::default();
     scene.nozzles[0].toolpath =
-        Some(ToolpathSpec { file: "path.csv".into(), frame: ToolpathFrame::World, start_s: 0.0 });
+        Some(ToolpathSpec { file: "path.csv".into(), frame: ToolpathFrame::World, start_s: 0.0, sample_s: 0.02 });
     scene.targets.clear();
     scene.validate().unwrap();
     let mut app = bevy_shotcrete_robot::headless_app(&scene, &dir).unwrap_or_else(|e| panic!("{e}"));
@@ -253,6 +260,16 @@ fn a_free_nozzle_follows_its_toolpath_file() {
         assert!((p.x as f64 - x).abs() < 2e-3 && (p.z - 1.0).abs() < 1e-5, "{p}");
         assert!((g.forward().as_vec3() - Vec3::NEG_Z).length() < 1e-5, "sprays along the path's direction");
     }
+    // Spraying straight up (+Z), opposite to a nozzle's own axis: turned half round, not lost.
+    std::fs::write(dir.join("path.csv"), "time_s,x_m,y_m,z_m,dx,dy,dz\n0,0,1,1,0,0,1\n").unwrap();
+    let mut app = bevy_shotcrete_robot::headless_app(&scene, &dir).unwrap_or_else(|e| panic!("{e}"));
+    bevy_shotcrete::steps(app.world_mut(), 2);
+    let world = app.world_mut();
+    let g = *world
+        .query_filtered::<&GlobalTransform, With<bevy_shotcrete_robot::drive::FollowedToolpath>>()
+        .single(world)
+        .unwrap();
+    assert!((g.forward().as_vec3() - Vec3::Z).length() < 1e-5, "{:?}", g.forward());
     // A bad row is named with its column.
     std::fs::write(dir.join("path.csv"), "time_s,x_m,y_m,z_m,dx,dy,dz\n0,0,1,1,0,0,-1\n1,0,one,1,0,0,-1\n").unwrap();
     let e = bevy_shotcrete_robot::headless_app(&scene, &dir).map(|_| ()).unwrap_err().to_string();
@@ -271,17 +288,20 @@ fn a_robot_solves_a_toolpath_on_a_surface_and_its_nozzle_follows_it() {
         file: dir.join("surface.csv").display().to_string(),
         frame: ToolpathFrame::Surface { surface: "wall".into(), side: Default::default() },
         start_s: 0.0,
+        sample_s: 0.02,
     });
     let mut app = app_for(&scene).unwrap_or_else(|e| panic!("{e}"));
     let r = app.world().resource::<RobotReports>().0[0].clone();
-    assert!(r.unreachable.is_empty() && r.waypoints == 3, "{r:?}");
-    bevy_shotcrete::steps(app.world_mut(), 1000);
+    // Three rows, solved every 0.02 s along the straight lines between them.
+    assert!(r.unreachable.is_empty() && r.waypoints == 101, "{r:?}");
+    bevy_shotcrete::steps(app.world_mut(), 500);
     let world = app.world_mut();
     let g = *world.query_filtered::<&GlobalTransform, With<bevy_shotcrete_robot::ToolMount>>().single(world).unwrap();
-    // Wall centre x = 0 at u = 1.5; at 0.9995 s the nozzle is 0.1999 m along; 0.6 m off the wall at z = 0.
+    // Wall centre x = 0 at u = 1.5; at 0.4995 s, between two rows, the nozzle is 0.0999 m along the
+    // straight line, 0.6 m off the wall at z = 0.
     let p = g.translation();
-    assert!((p.x as f64 - (-1.5 + 1.3 + 0.2 * 0.9995)).abs() < 2e-3, "{p}");
-    assert!((p.y as f64 - 0.9).abs() < 2e-3 && (p.z as f64 - 0.6).abs() < 2e-3, "{p}");
+    assert!((p.x as f64 - (-1.5 + 1.3 + 0.2 * 0.4995)).abs() < 1e-3, "{p}");
+    assert!((p.y as f64 - 0.9).abs() < 1e-3 && (p.z as f64 - 0.6).abs() < 1e-3, "{p}");
 }
 
 #[test]
@@ -321,4 +341,13 @@ fn inverse_kinematics_moves_a_mimic_joint_with_the_joint_it_follows() {
     assert!(sol.reached, "{sol:?}");
     assert!((sol.q[e] - (2.0 * sol.q[s] - 0.2)).abs() < 1e-12, "the elbow follows: {:?}", sol.q);
     assert!((sol.q[s] - 0.4).abs() < 1e-3 && (sol.q[w] + 0.7).abs() < 1e-3, "{:?}", sol.q);
+    // The elbow's limits [-3, 3] bound the shoulder to [-1.4, 1.6]: a clamp keeps both inside.
+    let mut q = vec![0.0; 3];
+    q[s] = 1.9;
+    model.apply_mimics(&mut q);
+    let e = model.mimic_outside_limits(&q).unwrap();
+    assert!(e.contains("joint \"elbow\" follows \"shoulder\"") && e.contains("outside its limits [-3, 3]"), "{e}");
+    bevy_shotcrete_robot::kinematics::clamp_to_limits(&model, &mut q);
+    model.apply_mimics(&mut q);
+    assert!((q[s] - 1.6).abs() < 1e-12 && model.mimic_outside_limits(&q).is_none(), "{q:?}");
 }
