@@ -270,6 +270,7 @@ fn manual_spray(
     }
     let Some(spec) = editor.state.scene.nozzles.get(k).cloned() else { return };
     if spec.motion != NozzleMotion::Fixed
+        || spec.toolpath.is_some()
         || editor.state.scene.robots.iter().any(|r| r.tool.as_ref().is_some_and(|t| t.nozzle == spec.name))
     {
         return;
@@ -581,7 +582,9 @@ fn inspector(ui: &mut egui::Ui, state: &mut EditorState, aim: &mut bool) {
             }
             ui.checkbox(&mut z.enabled, "spraying");
             pose_ui(ui, &mut n.pose);
-            if n.motion == NozzleMotion::Fixed {
+            if let Some(t) = &n.toolpath {
+                ui.label(format!("follows the toolpath {}", t.file));
+            } else if n.motion == NozzleMotion::Fixed {
                 ui.checkbox(aim, "aim with the mouse (left button), W/A/S/D R/F move, Space sprays");
             } else {
                 ui.label(format!("motion: {:?}", n.motion));
@@ -599,6 +602,8 @@ fn inspector(ui: &mut egui::Ui, state: &mut EditorState, aim: &mut bool) {
                     format!("path: {} joint waypoints", waypoints.len())
                 }
                 bevy_shotcrete::scene::robots::RobotPath::Raster(p) => format!("path: raster over \"{}\"", p.surface),
+                bevy_shotcrete::scene::robots::RobotPath::Toolpath(t) => format!("path: toolpath {}", t.file),
+                bevy_shotcrete::scene::robots::RobotPath::Trajectory { file } => format!("path: trajectory {file}"),
             });
             ui.label("base");
             pose_ui(ui, &mut r.base);

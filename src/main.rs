@@ -110,6 +110,10 @@ enum Command {
         /// How many times to run it.
         #[arg(long, default_value_t = 3)]
         repeat: u32,
+        /// After each run, run the scene's twin without its robots (their nozzles following the same
+        /// paths) and print the ratio of the two real-time factors.
+        #[arg(long)]
+        twin: bool,
         #[command(flatten)]
         overrides: Overrides,
     },
@@ -238,7 +242,9 @@ fn main() -> ExitCode {
     }
     let result = match cli.command {
         Command::Run { scene, out, overrides, quiet } => runner::run(&scene, out, &overrides, quiet),
-        Command::Bench { scene, repeat, overrides } => runner::bench(&scene, repeat, &overrides).map(|()| false),
+        Command::Bench { scene, repeat, overrides, twin } => {
+            runner::bench(&scene, repeat, &overrides, twin).map(|()| false)
+        }
         Command::Check { scene, overrides } => check::check(&scene, &overrides).map(|()| false),
         Command::Compare { a, b } => compare::compare(&a, &b).map(|()| false),
         Command::Batch { plan, scene, list: true, .. } => batch::list(&plan, &scene).map(|()| false),

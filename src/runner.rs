@@ -263,14 +263,26 @@ fn say(line: std::fmt::Arguments) {
     let _ = writeln!(std::io::stdout().lock(), "{line}");
 }
 
-/// Times `repeat` runs of a scene: prints each run's real-time factor, then the median. The machine's
-/// own speed drifts: to compare two builds or two settings, alternate them in one session and compare
-/// the ratio (`docs/performance.md`).
-pub fn bench(scene_path: &Path, repeat: u32, overrides: &Overrides) -> Result<(), RunError> {
+/// Times `repeat` runs of a scene: prints each run's real-time factor, then the median. With `twin`, each
+/// run is followed by one of the scene's twin without its robots (their nozzles following the same paths,
+/// `bevy_shotcrete_robot::spawn::twin_without_robots`), and the ratio of the two factors is printed: what
+/// the robots cost. The machine's own speed drifts: to compare two builds or two settings, alternate them
+/// in one session and compare the ratio (`docs/performance.md`).
+pub fn bench(scene_path: &Path, repeat: u32, overrides: &Overrides, twin: bool) -> Result<(), RunError> {
     let scene = load(scene_path, overrides)?;
+    let scene = one_core_if_asked(&scene, overrides);
+    let path = resolve(scene_path);
+    let dir = path.parent().map(Path::to_owned).unwrap_or_default();
+    if twin && scene.robots.is_empty() {
+        return Err(RunError::Input(format!(
+            "{}: --twin compares a scene with its robots removed: it has none",
+            path.display()
+        )));
+    }
     let mut factors = Vec::new();
+    let mut ratios = Vec::new();
     for k in 0..repeat.max(1) {
-        let app = build_app(&one_core_if_asked(&scene, overrides), scene_path, overrides.require_reach, k == 0)?;
+        let app = build_app(&scene, scene_path, overrides.require_reach, k == 0)?;
         let (mut app, wall) = simulate(app, &scene, None);
         let report = RunReport::from_world(app.world_mut(), &scene_path.display().to_string(), wall);
         drop(app);
@@ -284,10 +296,32 @@ pub fn bench(scene_path: &Path, repeat: u32, overrides: &Overrides) -> Result<()
             report.emitted.particles as f64 / wall,
         ));
         factors.push(report.realtime_factor);
+        if twin {
+            let app = bevy_shotcrete_robot::spawn::twin_without_robots(&scene, &dir)
+                .map_err(|source| RunError::Robot { scene: path.clone(), source })?;
+            let (mut app, twin_wall) = simulate(app, &scene, None);
+            let twin_report = RunReport::from_world(app.world_mut(), &scene_path.display().to_string(), twin_wall);
+            drop(app);
+            let ratio = report.realtime_factor / twin_report.realtime_factor;
+            say(format_args!(
+                "twin {}: without robots {:.3} s in {:.3} s: {:.1}x real time; with robots {:.2} of that",
+                k + 1,
+                twin_report.sim_time_s,
+                twin_wall,
+                twin_report.realtime_factor,
+                ratio
+            ));
+            ratios.push(ratio);
+        }
     }
-    factors.sort_by(f64::total_cmp);
-    let n = factors.len();
-    let median = if n % 2 == 1 { factors[n / 2] } else { 0.5 * (factors[n / 2 - 1] + factors[n / 2]) };
-    say(format_args!("median real-time factor: {median:.1}x ({})", scene_path.display()));
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+    };
+    say(format_args!("median real-time factor: {:.1}x ({})", median(factors), scene_path.display()));
+    if twin {
+        say(format_args!("median ratio to the twin without robots: {:.2}", median(ratios)));
+    }
     Ok(())
 }

@@ -639,3 +639,24 @@ fn an_unreachable_path_warns_even_when_quiet_and_is_an_error_with_require_reach(
     let o = shotcrete().args(["check", "scenes/robot_wall.ron", "--require-reach"]).output().unwrap();
     assert!(o.status.success(), "the bundled path is in reach: {}", String::from_utf8_lossy(&o.stderr));
 }
+
+#[test]
+fn bench_runs_a_robot_scene_beside_its_twin_without_robots() {
+    let o = shotcrete()
+        .args(["bench", "scenes/robot_wall.ron", "--repeat", "1", "--twin", "--duration", "0.2"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let ratio: f64 = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("median ratio to the twin without robots: "))
+        .unwrap_or_else(|| panic!("{stdout}"))
+        .parse()
+        .unwrap();
+    assert!(ratio > 0.0 && ratio.is_finite(), "{stdout}");
+    assert!(stdout.contains("twin 1: without robots 0.200 s"), "{stdout}");
+    let o = shotcrete().args(["bench", "scenes/wall.ron", "--twin", "--duration", "0.1"]).output().unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("it has none"));
+}

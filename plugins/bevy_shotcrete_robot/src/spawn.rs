@@ -234,6 +234,9 @@ pub struct PlannedRobot {
     pub clamped: Vec<ClampedJoint>,
     /// The excluded collision elements, as `link/element`.
     pub excluded: Vec<String>,
+    /// Wall-clock time of planning the path (inverse kinematics, reading path files), seconds; loading
+    /// the URDF and its meshes is not counted.
+    pub planning_time_s: f64,
 }
 
 /// Loads a robot's URDF (relative to `scene_dir`) and plans its path.
@@ -245,6 +248,7 @@ pub fn plan_robot(scene: &Scene, index: usize, scene_dir: &Path) -> Result<Plann
     let mut model = RobotModel::load(&urdf)?;
     let excluded = exclude_collisions(&mut model, &spec.exclude_collision, &format!("{field}.exclude_collision"))?;
     let model = Arc::new(model);
+    let planning = std::time::Instant::now();
     let (defaults, clamped) = default_joints(&model, &spec.initial_joints);
     let initial = joint_vector(&model, &defaults, &spec.initial_joints, &format!("{field}.initial_joints"))?;
     let root = root_pose(spec);
@@ -313,7 +317,8 @@ pub fn plan_robot(scene: &Scene, index: usize, scene_dir: &Path) -> Result<Plann
             PlannedPath { trajectory, waypoints, ..Default::default() }
         }
     };
-    Ok(PlannedRobot { model, root, initial, tool, plan, clamped, excluded })
+    let planning_time_s = planning.elapsed().as_secs_f64();
+    Ok(PlannedRobot { model, root, initial, tool, plan, clamped, excluded, planning_time_s })
 }
 
 /// Spawns the scene's robots and obstacles; `spawned` is what `bevy_shotcrete::scene::spawn_scene`
@@ -415,6 +420,7 @@ pub fn spawn_rigs(
             urdf: spec.urdf.clone(),
             tool_link: spec.tool.as_ref().map(|t| t.link.clone()).unwrap_or_default(),
             path_duration_s: planned.plan.trajectory.end_time(),
+            planning_time_s: planned.planning_time_s,
             waypoints: planned.plan.waypoints,
             max_position_error_m: planned.plan.max_position_error_m,
             max_angle_error_deg: planned.plan.max_angle_error_deg,
@@ -548,6 +554,46 @@ pub fn clear_rigs(world: &mut World) {
     world.insert_resource(crate::drive::RapierSynced::default());
     world.insert_resource(RobotReports::default());
     world.insert_resource(RobotTrajectories::default());
+}
+
+/// A twin of a scene without its robots, for measuring what they cost: each nozzle a robot carries
+/// follows, as a free nozzle, the path the robot's plan gives it (its pose at every planned sample, in
+/// straight lines between); the obstacles stay. A headless app like [`headless_app`].
+pub fn twin_without_robots(scene: &Scene, scene_dir: &Path) -> Result<bevy::app::App, RobotError> {
+    use bevy_shotcrete::scene::toolpath::{Toolpath, ToolpathPoint};
+    let mut paths = Vec::new();
+    for i in 0..scene.robots.len() {
+        let planned = plan_robot(scene, i, scene_dir)?;
+        let (Some(chain), Some(tool)) = (&planned.tool, &scene.robots[i].tool) else { continue };
+        let Some(k) = scene.nozzles.iter().position(|n| n.name == tool.nozzle) else { continue };
+        let t = &planned.plan.trajectory;
+        let points = t
+            .times
+            .iter()
+            .zip(&t.positions)
+            .map(|(&time_s, q)| {
+                let pose = planned.root.mul(&chain.nozzle_pose(&planned.model, q));
+                ToolpathPoint { time_s, position: pose.translation, direction: pose.rotation * DVec3::Z }
+            })
+            .collect();
+        paths.push((k, Toolpath { points }));
+    }
+    let mut twin = scene.clone();
+    twin.robots.clear();
+    let mut app = headless_app(&twin, scene_dir)?;
+    let nozzles: Vec<(Entity, usize)> = {
+        let world = app.world_mut();
+        let mut q = world.query::<(Entity, &bevy_shotcrete::stages::emit::Nozzle, &Name)>();
+        q.iter(world)
+            .filter_map(|(e, _, name)| scene.nozzles.iter().position(|n| n.name == name.as_str()).map(|k| (e, k)))
+            .collect()
+    };
+    for (k, path) in paths {
+        if let Some(&(entity, _)) = nozzles.iter().find(|(_, i)| *i == k) {
+            app.world_mut().entity_mut(entity).insert(FollowedToolpath(Arc::new(path)));
+        }
+    }
+    Ok(app)
 }
 
 /// A headless app for a scene with robots and obstacles: `bevy_shotcrete::scene::headless_app` plus

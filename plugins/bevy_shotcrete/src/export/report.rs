@@ -89,6 +89,10 @@ pub struct RobotReport {
     pub tool_link: String,
     /// When the path ends (the robot holds its last pose after).
     pub path_duration_s: f64,
+    /// Wall-clock time of planning the path (inverse kinematics, reading path files), seconds: part of
+    /// the run's `process_time_s`, not of its `wall_time_s`.
+    #[serde(default)]
+    pub planning_time_s: f64,
     /// Waypoints solved (joint waypoints, or samples of a Cartesian path).
     pub waypoints: usize,
     /// Worst errors of inverse kinematics over every target of a Cartesian path, reached or not.

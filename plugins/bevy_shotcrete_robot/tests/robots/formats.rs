@@ -351,3 +351,77 @@ fn inverse_kinematics_moves_a_mimic_joint_with_the_joint_it_follows() {
     model.apply_mimics(&mut q);
     assert!((q[s] - 1.6).abs() < 1e-12 && model.mimic_outside_limits(&q).is_none(), "{q:?}");
 }
+
+#[test]
+fn scene_obstacles_take_obj_and_collada_meshes() {
+    use bevy_shotcrete::scene::robots::{ObstacleShape, ObstacleSpec};
+    use bevy_shotcrete_robot::spawn::ColliderGeometry;
+    let dir = temp_dir("obstacle_meshes");
+    // A 0.5 m square plate as OBJ, scaled 2 x along X by the scene.
+    std::fs::write(dir.join("plate.obj"), "v 0 0 0\nv 0.5 0 0\nv 0.5 0.5 0\nv 0 0.5 0\nf 1 2 3\nf 1 3 4\n").unwrap();
+    let mut meshes = vec![("plate.obj".to_owned(), (2.0, 1.0, 1.0), [1.0, 0.5, 0.0])];
+    // A published COLLADA mesh (Kinova's base, in metres), when the robot data is installed.
+    if let Some(data) = super::data::robot_data() {
+        let dae = data.join("kinova_description/meshes/base.dae");
+        let expected = bevy_shotcrete_robot::mesh::read_mesh(&dae).unwrap();
+        let (lo, hi) = bevy_shotcrete_robot::model::vertex_bounds(&expected.vertices);
+        meshes.push((dae.display().to_string(), (1.0, 1.0, 1.0), (hi - lo).to_array()));
+    }
+    for (file, scale, extent) in meshes {
+        let mut scene = common::scene("robot_wall.ron");
+        scene.simulation.duration_s = 0.05;
+        scene.robots[0].urdf = super::root().join("assets/robots/arm6/arm6.urdf").display().to_string();
+        scene.obstacles = vec![ObstacleSpec {
+            name: "plate".into(),
+            shape: ObstacleShape::Mesh { file: file.clone(), scale },
+            pose: Default::default(),
+            material: "steel".into(),
+        }];
+        let mut app = bevy_shotcrete_robot::headless_app(&scene, &dir).unwrap_or_else(|e| panic!("{file}: {e}"));
+        let world = app.world_mut();
+        let mut q = world.query::<(&Name, &ColliderGeometry)>();
+        let (_, geometry) = q.iter(world).find(|(n, _)| n.as_str() == "plate").expect("the obstacle's collider");
+        let ColliderGeometry::Mesh { vertices, .. } = geometry else { panic!("{file}: a mesh") };
+        let lo = vertices.iter().copied().fold(Vec3::INFINITY, Vec3::min);
+        let hi = vertices.iter().copied().fold(Vec3::NEG_INFINITY, Vec3::max);
+        for k in 0..3 {
+            assert!(((hi - lo)[k] as f64 - extent[k]).abs() < 1e-6, "{file}: extent {:?} against {extent:?}", hi - lo);
+        }
+    }
+    // A format the reader does not take is refused naming the field.
+    let mut scene = common::scene("robot_wall.ron");
+    scene.robots[0].urdf = super::root().join("assets/robots/arm6/arm6.urdf").display().to_string();
+    scene.obstacles[0].shape = ObstacleShape::Mesh { file: "plate.ply".into(), scale: (1.0, 1.0, 1.0) };
+    std::fs::write(dir.join("plate.ply"), "ply\n").unwrap();
+    let e = bevy_shotcrete_robot::headless_app(&scene, &dir).map(|_| ()).unwrap_err().to_string();
+    assert!(e.contains("obstacles[0].shape.file") && e.contains("unknown mesh format \"ply\""), "{e}");
+}
+
+#[test]
+fn a_twin_without_robots_sprays_the_same_path() {
+    let scene = short_raster();
+    let mut with = app_for(&scene).unwrap();
+    let mut twin = bevy_shotcrete_robot::spawn::twin_without_robots(&scene, &super::root().join("scenes"))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let world = twin.world_mut();
+    assert_eq!(world.query::<&bevy_shotcrete_robot::Robot>().iter(world).count(), 0, "no robot in the twin");
+    for _ in 0..3 {
+        bevy_shotcrete::steps(with.world_mut(), 250);
+        bevy_shotcrete::steps(twin.world_mut(), 250);
+        let world = with.world_mut();
+        let a =
+            *world.query_filtered::<&GlobalTransform, With<bevy_shotcrete_robot::ToolMount>>().single(world).unwrap();
+        let world = twin.world_mut();
+        let b = *world
+            .query_filtered::<&GlobalTransform, With<bevy_shotcrete_robot::drive::FollowedToolpath>>()
+            .single(world)
+            .unwrap();
+        // The robot's joints move linearly between samples, the twin's nozzle in a straight line between
+        // the same poses: the two differ by the arc's sag over 0.02 s, far below a millimetre.
+        assert!((a.translation() - b.translation()).length() < 1e-4, "{} against {}", a.translation(), b.translation());
+        assert!((a.forward().as_vec3() - b.forward().as_vec3()).length() < 1e-4);
+    }
+    let (a, b) = (RunReport::from_world(with.world_mut(), "x", 1.0), RunReport::from_world(twin.world_mut(), "x", 1.0));
+    assert_eq!(a.emitted.particles, b.emitted.particles);
+    assert!(b.robot_exposure.is_empty() && !a.robot_exposure.is_empty());
+}
