@@ -304,11 +304,12 @@ pub fn bench(scene_path: &Path, repeat: u32, overrides: &Overrides, twin: bool) 
             drop(app);
             let ratio = report.realtime_factor / twin_report.realtime_factor;
             say(format_args!(
-                "twin {}: without robots {:.3} s in {:.3} s: {:.1}x real time; with robots {:.2} of that",
+                "twin {}: without robots {:.3} s in {:.3} s: {:.1}x real time, {} particles; with robots {:.2} of that",
                 k + 1,
                 twin_report.sim_time_s,
                 twin_wall,
                 twin_report.realtime_factor,
+                twin_report.emitted.particles,
                 ratio
             ));
             ratios.push(ratio);

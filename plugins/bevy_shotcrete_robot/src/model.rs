@@ -550,9 +550,22 @@ fn check_structure(text: &str, path: &Path) -> Result<(), RobotError> {
 fn locate_parse_error(text: &str, path: &Path, error: urdf_rs::UrdfError) -> RobotError {
     let options = roxmltree::ParsingOptions { allow_dtd: true, ..Default::default() };
     if let Ok(doc) = roxmltree::Document::parse_with_options(text, options) {
-        for n in doc.root_element().children().filter(|c| c.has_tag_name("link") || c.has_tag_name("joint")) {
-            let alone = format!("<robot name=\"probe\">{}</robot>", &text[n.range()]);
-            if let Err(e) = urdf_rs::read_from_string(&alone) {
+        // The probe keeps the root's version (limits differ by version) and its namespace declarations.
+        let root = doc.root_element();
+        let mut attributes = String::new();
+        for ns in root.namespaces().filter_map(|ns| ns.name().map(|name| (name, ns.uri()))) {
+            attributes.push_str(&format!(" xmlns:{}=\"{}\"", ns.0, ns.1));
+        }
+        if let Some(v) = root.attribute("version") {
+            attributes.push_str(&format!(" version=\"{v}\""));
+        }
+        let whole = error.to_string();
+        for n in root.children().filter(|c| c.has_tag_name("link") || c.has_tag_name("joint")) {
+            let alone = format!("<robot name=\"probe\"{attributes}>{}</robot>", &text[n.range()]);
+            // Blamed only when it fails alone as the whole file failed.
+            if let Err(e) = urdf_rs::read_from_string(&alone)
+                && e.to_string() == whole
+            {
                 return RobotError::urdf(
                     path,
                     format!(

@@ -28,6 +28,9 @@ use crate::kinematics::{IkTolerance, ToolChain, link_poses, z_up_to_y_up};
 use crate::model::{CollisionShape, Isometry, JointKind, RobotModel, placed_bounds};
 use crate::path::{JointTrajectory, NozzleTarget, PlannedPath, placed_shape, raster_targets, solve_targets};
 
+/// The most poses inverse kinematics solves along one toolpath.
+const MAX_TOOLPATH_POSES: f64 = 5e6;
+
 /// Margin around a link's swept volume.
 const REACH_MARGIN_M: f64 = 0.05;
 
@@ -144,11 +147,14 @@ fn joint_vector(
 /// The start of joints the scene does not name: 0 moved into the joint's limits. Returns the positions
 /// and the joints that had to move.
 fn default_joints(model: &RobotModel, named: &BTreeMap<String, f64>) -> (Vec<f64>, Vec<ClampedJoint>) {
+    // 0 moved into each joint's limits, and into the range that keeps the joints mimicking it in theirs.
     let mut q = vec![0.0; model.joints.len()];
+    crate::kinematics::clamp_to_limits(model, &mut q);
     let mut moved = Vec::new();
     for (k, joint) in model.joints.iter().enumerate() {
-        if joint.is_actuated() && !named.contains_key(&joint.name) && !joint.within_limits(0.0) {
-            q[k] = 0.0f64.clamp(joint.lower, joint.upper);
+        if !joint.is_actuated() || named.contains_key(&joint.name) {
+            q[k] = 0.0;
+        } else if q[k] != 0.0 {
             moved.push(ClampedJoint { joint: joint.name.clone(), position: q[k] });
         }
     }
@@ -301,6 +307,15 @@ pub fn plan_robot(scene: &Scene, index: usize, scene_dir: &Path) -> Result<Plann
             let (chain, _) = needs_tool("Toolpath")?;
             let path = read_toolpath(toolpath, &scene.all_surfaces(), scene_dir)
                 .map_err(|message| RobotError::scene(format!("{field}.path.file"), message))?;
+            let poses = (path.end_time() - path.points[0].time_s) / toolpath.sample_s + path.points.len() as f64;
+            if poses > MAX_TOOLPATH_POSES {
+                return Err(RobotError::scene(
+                    format!("{field}.path.sample_s"),
+                    format!(
+                        "{poses:.0} poses to solve along the toolpath; at most {MAX_TOOLPATH_POSES:.0} (a longer sample_s)"
+                    ),
+                ));
+            }
             let targets: Vec<NozzleTarget> = path
                 .samples(toolpath.sample_s)
                 .iter()
@@ -557,8 +572,10 @@ pub fn clear_rigs(world: &mut World) {
 }
 
 /// A twin of a scene without its robots, for measuring what they cost: each nozzle a robot carries
-/// follows, as a free nozzle, the path the robot's plan gives it (its pose at every planned sample, in
-/// straight lines between); the obstacles stay. A headless app like [`headless_app`].
+/// follows, as a free nozzle, the path the robot's plan gives it (its pose at every planned sample and
+/// every step between); the obstacles stay. Without robots and scene obstacles the twin's particles may
+/// be planned ahead whole (the flight plan), which a scene with robots does not do: the ratio of the two
+/// runs is then the robots' cost with that of flying step by step. A headless app like [`headless_app`].
 pub fn twin_without_robots(scene: &Scene, scene_dir: &Path) -> Result<bevy::app::App, RobotError> {
     use bevy_shotcrete::scene::toolpath::{Toolpath, ToolpathPoint};
     let mut paths = Vec::new();
@@ -566,13 +583,23 @@ pub fn twin_without_robots(scene: &Scene, scene_dir: &Path) -> Result<bevy::app:
         let planned = plan_robot(scene, i, scene_dir)?;
         let (Some(chain), Some(tool)) = (&planned.tool, &scene.robots[i].tool) else { continue };
         let Some(k) = scene.nozzles.iter().position(|n| n.name == tool.nozzle) else { continue };
+        // Joints move linearly between the plan's samples, so the nozzle follows an arc between them: the
+        // twin's path takes the nozzle's pose at every sample and every step between (as the carried
+        // nozzle is put at a pose each step).
         let t = &planned.plan.trajectory;
-        let points = t
-            .times
-            .iter()
-            .zip(&t.positions)
-            .map(|(&time_s, q)| {
-                let pose = planned.root.mul(&chain.nozzle_pose(&planned.model, q));
+        let dt = scene.simulation.dt_s;
+        let mut times = Vec::new();
+        for w in t.times.windows(2) {
+            let n = ((w[1] - w[0]) / dt).ceil().max(1.0) as usize;
+            times.extend((0..n).map(|k| w[0] + (w[1] - w[0]) * k as f64 / n as f64));
+        }
+        times.extend(t.times.last().copied());
+        let mut q = Vec::new();
+        let points = times
+            .into_iter()
+            .map(|time_s| {
+                t.sample_into(time_s, &mut q);
+                let pose = planned.root.mul(&chain.nozzle_pose(&planned.model, &q));
                 ToolpathPoint { time_s, position: pose.translation, direction: pose.rotation * DVec3::Z }
             })
             .collect();

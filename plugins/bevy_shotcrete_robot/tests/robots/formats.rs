@@ -153,7 +153,8 @@ fn joints_left_out_of_initial_joints_start_inside_their_limits() {
     let urdf = format!(
         r#"<?xml version="1.0"?><robot name="r"><link name="a"/><link name="b"/><link name="c"/>
 <joint name="free" type="revolute"><parent link="a"/><child link="b"/><axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
-<joint name="bent" type="revolute"><parent link="b"/><child link="c"/><axis xyz="0 1 0"/><limit lower="0.2" upper="1.5" effort="1" velocity="1"/></joint></robot>"#
+<joint name="bent" type="revolute"><parent link="b"/><child link="c"/><axis xyz="0 1 0"/><limit lower="0.2" upper="1.5" effort="1" velocity="1"/></joint>
+<link name="d"/><joint name="follower" type="revolute"><parent link="c"/><child link="d"/><axis xyz="1 0 0"/><limit lower="0.6" upper="1.0" effort="1" velocity="1"/><mimic joint="free" offset="0.5"/></joint></robot>"#
     );
     std::fs::write(dir.join("r.urdf"), urdf).unwrap();
     let mut scene = common::scene("robot_wall.ron");
@@ -163,10 +164,16 @@ fn joints_left_out_of_initial_joints_start_inside_their_limits() {
     scene.robots[0].path = RobotPath::Hold;
     let app = app_for(&scene).unwrap_or_else(|e| panic!("{e}"));
     let r = &app.world().resource::<RobotReports>().0[0];
-    assert_eq!(r.clamped_initial_joints.len(), 1);
-    assert_eq!((r.clamped_initial_joints[0].joint.as_str(), r.clamped_initial_joints[0].position), ("bent", 0.2));
+    // "free" may be 0 itself, but its follower (free + 0.5, within [0.6, 1.0]) needs it at 0.1 or more.
+    let clamped: Vec<(&str, f64)> = r.clamped_initial_joints.iter().map(|c| (c.joint.as_str(), c.position)).collect();
+    assert_eq!(clamped.len(), 2, "{clamped:?}");
+    assert!(clamped[0].0 == "free" && (clamped[0].1 - 0.1).abs() < 1e-12, "{clamped:?}");
+    assert_eq!(clamped[1], ("bent", 0.2));
     let t = &app.world().resource::<RobotTrajectories>().0[0];
-    assert_eq!(t.positions[0], [0.0, 0.2]);
+    assert_eq!(t.joint_names, ["free", "bent", "follower"]);
+    assert!(
+        (t.positions[0][0] - 0.1).abs() < 1e-12 && t.positions[0][1] == 0.2 && (t.positions[0][2] - 0.6).abs() < 1e-12
+    );
 }
 
 fn heightfields(app: &mut App) -> Vec<(String, Vec<u64>)> {
