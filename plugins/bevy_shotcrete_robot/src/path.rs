@@ -12,7 +12,7 @@
 
 use bevy::math::{DVec2, DVec3};
 use bevy_shotcrete::export::UnreachableTarget;
-use bevy_shotcrete::physics::geometry::{Frame, PlacedShape};
+use bevy_shotcrete::physics::geometry::PlacedShape;
 use bevy_shotcrete::scene::robots::{PassSpacing, RasterPath, Side};
 use bevy_shotcrete::stages::emit::Nozzle;
 
@@ -148,12 +148,6 @@ pub fn raster_targets(path: &RasterPath, shape: &PlacedShape, nozzle: &Nozzle) -
     targets
 }
 
-/// The placed shape of a scene surface given its spec's pose.
-pub fn placed_shape(surface: &bevy_shotcrete::scene::SurfaceSpec) -> PlacedShape {
-    let frame = Frame::new(DVec3::from(surface.pose.translation), surface.pose.rotation());
-    PlacedShape::new(&surface.shape, frame)
-}
-
 /// Solves nozzle targets (world frame) into a joint trajectory for a robot whose root sits at `root`.
 pub fn solve_targets(
     model: &RobotModel,
@@ -196,6 +190,7 @@ pub fn solve_targets(
 mod tests {
     use super::*;
     use bevy::math::DQuat;
+    use bevy_shotcrete::physics::geometry::Frame;
     use bevy_shotcrete::physics::geometry::SurfaceShape;
     use bevy_shotcrete::scene::robots::Ellipse;
 

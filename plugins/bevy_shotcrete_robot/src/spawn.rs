@@ -26,7 +26,7 @@ use crate::RobotError;
 use crate::drive::{FollowedToolpath, JointState, Robot, RobotLink, SprayObstacle, ToolMount, padded};
 use crate::kinematics::{IkTolerance, ToolChain, link_poses, z_up_to_y_up};
 use crate::model::{CollisionShape, Isometry, JointKind, RobotModel, placed_bounds};
-use crate::path::{JointTrajectory, NozzleTarget, PlannedPath, placed_shape, raster_targets, solve_targets};
+use crate::path::{JointTrajectory, NozzleTarget, PlannedPath, raster_targets, solve_targets};
 
 /// The most poses inverse kinematics solves along one toolpath.
 const MAX_TOOLPATH_POSES: f64 = 5e6;
@@ -300,7 +300,7 @@ pub fn plan_robot(scene: &Scene, index: usize, scene_dir: &Path) -> Result<Plann
             let nozzle = scene.nozzles.iter().find(|n| n.name == tool_spec.nozzle).ok_or_else(|| {
                 RobotError::scene(format!("{field}.tool.nozzle"), format!("\"{}\" is not a nozzle", tool_spec.nozzle))
             })?;
-            let targets = raster_targets(raster, &placed_shape(surface), &nozzle.nozzle);
+            let targets = raster_targets(raster, &surface.placed(), &nozzle.nozzle);
             solve_targets(&model, chain, &root, &initial, &targets, IkTolerance::default())
         }
         RobotPath::Toolpath(toolpath) => {

@@ -94,6 +94,14 @@ pub struct SurfaceSpec {
     pub cell_size_m: f64,
 }
 
+impl SurfaceSpec {
+    /// The surface's shape placed at its pose, as the scene spawns it.
+    pub fn placed(&self) -> crate::physics::geometry::PlacedShape {
+        let frame = crate::physics::geometry::Frame::new(DVec3::from(self.pose.translation), self.pose.rotation());
+        crate::physics::geometry::PlacedShape::new(&self.shape, frame)
+    }
+}
+
 /// A grid of reinforcement bars in a plane (the local XY plane of its pose): vertical bars (along local Y)
 /// at local z = 0 and horizontal bars (along local X) in front of them at local z = one bar diameter,
 /// as two tied layers of a mesh. Each bar becomes a cylinder surface `<name>_v<k>` or `<name>_h<k>`.

@@ -18,7 +18,6 @@ use serde::{Deserialize, Serialize};
 
 use super::format::SurfaceSpec;
 use super::robots::Side;
-use crate::physics::geometry::{Frame, PlacedShape};
 
 /// A nozzle path from a CSV file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -143,9 +142,8 @@ pub fn read_toolpath(spec: &ToolpathSpec, surfaces: &[SurfaceSpec], dir: &Path) 
                     known.join(", ")
                 )
             })?;
-            let frame = Frame::new(DVec3::from(s.pose.translation), s.pose.rotation());
             let side = if *side == Side::Back { -1.0 } else { 1.0 };
-            Some((PlacedShape::new(&s.shape, frame), side, s.shape.extent()))
+            Some((s.placed(), side, s.shape.extent()))
         }
     };
     let wanted: &[&str] = if placed.is_some() { &SURFACE_COLUMNS } else { &WORLD_COLUMNS };
