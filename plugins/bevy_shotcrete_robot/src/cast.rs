@@ -46,6 +46,12 @@ impl ObstacleCaster for RapierCaster<'_> {
 
 /// The collision system with Rapier obstacles: surfaces analytically, obstacles by ray casts.
 pub fn collide_with_rapier(world: CollisionWorld, rapier: ReadRapierContext, lookup: Res<ColliderLookup>) {
+    // Every obstacle planned: its colliders at their poses for this step, as the flight plan has them.
+    if let Some(planned) = world.obstacles.planned.clone() {
+        let t_mid = world.clock.time_s + 0.5 * world.settings.dt_s;
+        collide_particles_with(world, &planned.at(t_mid));
+        return;
+    }
     match rapier.single() {
         Ok(context) => collide_particles_with(world, &RapierCaster { context: &context, lookup: &lookup }),
         // No Rapier context yet (before the app's first update): surfaces only.

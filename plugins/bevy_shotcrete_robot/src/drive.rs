@@ -45,8 +45,8 @@ pub struct Robot {
     /// Collider entities: the entity, its link and its pose in the link's frame.
     pub colliders: Vec<(Entity, usize, Isometry)>,
     pub collider_sync_s: f64,
-    /// Simulated time of the next collider sync.
-    pub next_sync_s: f64,
+    /// The `collider_sync_s` interval the colliders were last put in ([`crate::plan::sync_interval`]).
+    pub synced_interval: Option<u32>,
     /// Until when the links' reach boxes hold (see [`REACH_WINDOW_S`]).
     pub reach_until_s: f64,
     /// A box the links stay inside along the whole trajectory.
@@ -150,7 +150,7 @@ pub const REACH_WINDOW_S: f64 = 0.1;
 pub const REACH_PIECE_M: f64 = 0.4;
 
 /// A local box cut into pieces of at most [`REACH_PIECE_M`] (at most 16) along its longest side.
-fn pieces((min, max): (DVec3, DVec3)) -> Vec<(DVec3, DVec3)> {
+pub(crate) fn pieces((min, max): (DVec3, DVec3)) -> Vec<(DVec3, DVec3)> {
     let size = max - min;
     let axis = if size.x >= size.y && size.x >= size.z {
         0
@@ -209,7 +209,8 @@ pub fn register_obstacles(
     mut removed: RemovedComponents<SprayObstacle>,
     mut removed_colliders: RemovedComponents<Collider>,
     obstacles: Query<(Entity, &SprayObstacle, Option<&Name>, Option<&RobotLink>)>,
-    colliders: Query<(Entity, Option<&ChildOf>), With<Collider>>,
+    colliders: Query<(Entity, Option<&ChildOf>, &Collider)>,
+    fixed: Query<(Entity, &GlobalTransform), (With<crate::plan::FixedObstacle>, With<Collider>)>,
     robots: Query<&Robot>,
 ) {
     let any_removed = removed.read().count() + removed_colliders.read().count() > 0;
@@ -249,14 +250,18 @@ pub fn register_obstacles(
         set.obstacles.push(Obstacle { entity: *entity, name, robot, material: obstacle.material.clone(), tally });
     }
     let index: HashMap<Entity, u32> = lookup.owners.iter().enumerate().map(|(k, &e)| (e, k as u32)).collect();
-    for (collider, parent) in &colliders {
+    let mut shapes = HashMap::new();
+    for (collider, parent, shape) in &colliders {
         let owner = index.get(&collider).or_else(|| parent.and_then(|p| index.get(&p.parent())));
         if let Some(&k) = owner {
             lookup.by_collider.insert(collider, k);
+            shapes.insert(collider, shape.raw.clone());
         }
     }
     lookup.publish_reach(&mut set);
     set.lifetime_reach = lifetime.flatten();
+    let fixed: Vec<(Entity, GlobalTransform)> = fixed.iter().map(|(e, g)| (e, *g)).collect();
+    set.planned = crate::plan::plan_obstacles(&set, lookup, robots.iter(), &fixed, &shapes).map(Arc::new);
 }
 
 /// Moves every robot to its trajectory's pose for this step (see the module docs).
@@ -268,6 +273,12 @@ pub fn drive_robots(world: &mut World, robots: &mut QueryState<&mut Robot>) {
     let mut synced = false;
     let mut reach_updates: Vec<(Entity, Vec<Aabb>)> = Vec::new();
     let mut q = Vec::new();
+    let planned = world.resource::<ObstacleSet>().planned.clone();
+    let owners: HashMap<Entity, usize> = if planned.is_some() {
+        world.resource::<ColliderLookup>().owners.iter().enumerate().map(|(k, &e)| (e, k)).collect()
+    } else {
+        HashMap::new()
+    };
     // The query's state is kept between steps (building it costs more than a step without robots).
     for mut robot in robots.iter_mut(world) {
         let robot = &mut *robot;
@@ -283,22 +294,37 @@ pub fn drive_robots(world: &mut World, robots: &mut QueryState<&mut Robot>) {
         // Half a step of slack: the clock accumulates rounding.
         let interval = robot.collider_sync_s;
         if t + 0.5 * dt >= robot.reach_until_s {
-            // The colliders of the coming window are synced at most one interval after its end, for the
-            // middle of their interval: sample a little beyond it, finer than the syncs.
-            let to = t + REACH_WINDOW_S + 1.5 * interval;
-            let boxes = swept_link_boxes(robot, t, to, 0.5 * interval.min(REACH_WINDOW_S), 0.02);
-            for (k, b) in boxes.into_iter().enumerate() {
-                if !b.is_empty() {
-                    reach_updates.push((robot.links[k], b));
+            match &planned {
+                // The steps until the renewal (a step after the window's end at the latest), exactly.
+                Some(plan) => {
+                    let boxes = plan.boxes_during(t, t + REACH_WINDOW_S + 2.0 * dt);
+                    for &entity in &robot.links {
+                        let Some(k) = owners.get(&entity) else { continue };
+                        reach_updates.push((entity, boxes[*k].clone()));
+                    }
+                }
+                None => {
+                    // The colliders of the coming window are synced for the middle of their interval:
+                    // sample a little beyond it, finer than the syncs.
+                    let to = t + REACH_WINDOW_S + 1.5 * interval;
+                    let boxes = swept_link_boxes(robot, t, to, 0.5 * interval.min(REACH_WINDOW_S), 0.02);
+                    for (k, b) in boxes.into_iter().enumerate() {
+                        if !b.is_empty() {
+                            reach_updates.push((robot.links[k], b));
+                        }
+                    }
                 }
             }
             let done = t > robot.trajectory.end_time() + interval;
             robot.reach_until_s = if done { f64::INFINITY } else { t + REACH_WINDOW_S };
         }
-        if t + 0.5 * dt < robot.next_sync_s {
+        // The colliders stand, through each interval, where the path puts them at its middle (as the plan
+        // has them); a robot that has finished its path holds still in the last.
+        let n = crate::plan::sync_interval(robot, t + 0.5 * dt);
+        if robot.synced_interval == Some(n) {
             continue;
         }
-        robot.trajectory.sample_into(t + 0.5 * interval, &mut q);
+        robot.trajectory.sample_into(crate::plan::interval_sample_s(robot, n), &mut q);
         // Local transforms for the hierarchy, and global ones straight from forward kinematics (so they
         // are right whether or not transform propagation runs before Rapier reads them).
         let poses = crate::kinematics::link_poses(&robot.model, &q);
@@ -322,8 +348,7 @@ pub fn drive_robots(world: &mut World, robots: &mut QueryState<&mut Robot>) {
             let world_pose = robot.root.mul(&poses[link]).mul(&local);
             writes.push((entity, to_transform(&local), Some(GlobalTransform::from(to_transform(&world_pose)))));
         }
-        // A robot that has finished its path holds still: no more syncs.
-        robot.next_sync_s = if t > robot.trajectory.end_time() + interval { f64::INFINITY } else { t + interval };
+        robot.synced_interval = Some(n);
         synced = true;
     }
     for (entity, transform, global) in writes {
@@ -420,6 +445,9 @@ impl bevy::app::Plugin for RobotMotionPlugin {
         if self.rapier == RapierSetup::Own {
             use bevy_rapier3d::prelude::{NoUserData, RapierPhysicsPlugin, TimestepMode};
             app.add_plugins(RapierPhysicsPlugin::<NoUserData>::default().in_schedule(RapierSyncSchedule))
+                .edit_schedule(RapierSyncSchedule, |s| {
+                    s.set_executor(bevy::ecs::schedule::SingleThreadedExecutor::new());
+                })
                 // Only kinematic and fixed colliders: a fixed step keeps Rapier's velocity estimates finite
                 // when the app's clock does not advance between runs.
                 .insert_resource(TimestepMode::Fixed { dt: 1.0 / 60.0, substeps: 1 });

@@ -34,6 +34,7 @@ pub mod kinematics;
 pub mod mesh;
 pub mod model;
 pub mod path;
+pub mod plan;
 #[cfg(feature = "render")]
 pub mod render;
 pub mod spawn;

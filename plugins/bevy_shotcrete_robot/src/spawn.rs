@@ -455,7 +455,7 @@ pub fn spawn_rigs(
             links,
             colliders,
             collider_sync_s: spec.collider_sync_s,
-            next_sync_s: f64::NEG_INFINITY,
+            synced_interval: None,
             reach_until_s: f64::NEG_INFINITY,
             lifetime_reach: None,
         };
@@ -511,6 +511,7 @@ pub fn spawn_rigs(
         let (min, max) = placed_bounds(&Isometry::new(DVec3::from(o.pose.translation), o.pose.rotation()), local);
         world.spawn((
             Name::new(o.name.clone()),
+            crate::plan::FixedObstacle,
             SprayObstacle { material: obstacle_material, reach: Some(padded(Aabb { min, max }, REACH_MARGIN_M)) },
             collider,
             geometry,

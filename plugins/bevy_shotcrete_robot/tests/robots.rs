@@ -8,6 +8,8 @@ mod common;
 mod data;
 #[path = "robots/formats.rs"]
 mod formats;
+#[path = "robots/planned.rs"]
+mod planned;
 #[path = "robots/published.rs"]
 mod published;
 
@@ -555,13 +557,15 @@ fn scene_references_to_robot_parts_are_checked() {
 }
 
 /// Skipping provably collision-free steps must not change a single bit, also with moving robot links whose
-/// reach boxes are renewed as they go, and with tallies changing every step.
+/// reach boxes are renewed as they go, and with tallies changing every step (step by step; the flight
+/// plan against the step-by-step stages: `planned.rs`).
 #[test]
 fn skipping_free_flight_is_exact_with_moving_robots() {
     for name in ["boom_tunnel.ron", "robot_wall.ron"] {
         let mut scene = common::scene(name);
         scene.nozzles[0].nozzle.rate_per_s = 10_000.0;
         scene.simulation.duration_s = 1.2;
+        scene.simulation.forecast = false;
         let run = |skip: bool| {
             let mut s = scene.clone();
             s.simulation.skip_free_flight = skip;

@@ -131,6 +131,7 @@ mod tests {
                 FlightEvent::Moved { position, velocity, rng }
             }
             Entry::Adhered { surface, uv, front } => FlightEvent::Adhered { surface, uv, front },
+            Entry::Obstacle { obstacle, speed_m_s, adhered } => FlightEvent::Obstacle { obstacle, speed_m_s, adhered },
             Entry::Retired { fate, non_finite } => FlightEvent::Retired { fate, non_finite },
             Entry::Continue { safe_until_s } => FlightEvent::Continue { safe_until_s },
         }

@@ -27,6 +27,10 @@ pub(super) const SHARED_CHUNK: usize = 64;
 /// round (the helper may have lost its own core to another process).
 const SPIN_BEFORE_YIELD: std::time::Duration = std::time::Duration::from_micros(200);
 
+/// How long the helper goes on looking for a new batch once it has none: about a step's time in scenes
+/// whose new particles are due at once (those near planned obstacles).
+const KEEP_LOOKING: std::time::Duration = std::time::Duration::from_micros(100);
+
 /// How long the stepping thread waits for the helper's chunk before it forecasts that chunk as well: a
 /// chunk takes about 50 µs, so by then the helper has most likely lost its core (to another process, or on
 /// a virtual machine to the hypervisor). Whichever result comes first is kept; both are the same bits.
@@ -220,17 +224,28 @@ impl Helper {
         let shared = self.queue.clone();
         let pool = ComputeTaskPool::get_or_init(TaskPool::default);
         self.task = Some(pool.spawn(async move {
+            let mut idle_since: Option<std::time::Instant> = None;
             loop {
                 let next = {
                     let mut queue = lock(&shared);
                     match queue.batches.pop_front() {
                         Some(batch) => batch,
-                        None => {
+                        // With nothing to do for a while, it stops (a new one is started for the next
+                        // batch); until then it looks again, as batches handed over step after step
+                        // would otherwise each pay for waking a thread.
+                        None if idle_since.is_some_and(|t| t.elapsed() >= KEEP_LOOKING) => {
                             queue.running = false;
                             return;
                         }
+                        None => {
+                            drop(queue);
+                            idle_since.get_or_insert_with(std::time::Instant::now);
+                            std::hint::spin_loop();
+                            continue;
+                        }
                     }
                 };
+                idle_since = None;
                 next.work();
             }
         }));
@@ -270,7 +285,12 @@ mod tests {
             bounds: Some(Bounds { min: (-1.0, -1.0, -1.0), max: (1.0, 1.0, 1.0) }),
             ..Default::default()
         };
-        let scene = PlanScene::new(&settings, DVec3::new(0.0, -9.81, 0.0), &SurfaceIndex::default());
+        let scene = PlanScene::new(
+            &settings,
+            DVec3::new(0.0, -9.81, 0.0),
+            &SurfaceIndex::default(),
+            &crate::surfaces::obstacle::ObstacleSet::default(),
+        );
         let times: Vec<f64> = (0..200).map(|k| k as f64 * settings.dt_s).collect();
         let queue = (0..n)
             .map(|k| {

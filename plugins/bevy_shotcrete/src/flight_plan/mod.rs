@@ -65,7 +65,8 @@ use crate::settings::ContactLimits;
 use crate::settings::SimulationSettings;
 use crate::surfaces::broad_phase::{FlightAssumption, lesser};
 use crate::surfaces::contact::{Contact, Deposit, PendingDeposits, resolve_step};
-use crate::surfaces::obstacle::{NoObstacles, ObstacleSet};
+use crate::surfaces::obstacle::{ObstacleCaster, ObstacleHit, ObstacleSet};
+use crate::surfaces::planned_obstacles::PlannedStep;
 use crate::surfaces::surface::SurfaceIndex;
 
 mod event_queue;
@@ -78,6 +79,11 @@ pub const MAX_HORIZON_STEPS: usize = 16_384;
 /// Particles forecast per parallel job.
 const FORECAST_CHUNK: usize = 256;
 
+/// Particles in each chunk of a queue due at once that is shared with the helper, when the flights pass
+/// planned obstacles (they cost microseconds each, and near a carried nozzle every step's new particles
+/// are due at once).
+const PLANNED_FORECAST_CHUNK: usize = 32;
+
 /// Something the forecast says happens to a particle in a step.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum FlightEvent {
@@ -88,6 +94,9 @@ pub enum FlightEvent {
     Moved { position: DVec3, velocity: DVec3, rng: u64 },
     /// It adheres to the surface here.
     Adhered { surface: u32, uv: DVec2, front: bool },
+    /// It strikes an obstacle at this speed, and rebounds or adheres (one event per impact; adhering ends
+    /// its flight).
+    Obstacle { obstacle: u32, speed_m_s: f64, adhered: bool },
     /// It leaves the air otherwise (out of bounds, expired, unreachable); `non_finite` when its state
     /// stopped being finite.
     Retired { fate: Fate, non_finite: bool },
@@ -113,6 +122,11 @@ enum Entry {
         surface: u32,
         uv: DVec2,
         front: bool,
+    },
+    Obstacle {
+        obstacle: u32,
+        speed_m_s: f64,
+        adhered: bool,
     },
     Retired {
         fate: Fate,
@@ -154,6 +168,7 @@ impl Batch {
                 Entry::Moved { state: (self.moved.len() - 1) as u32 }
             }
             FlightEvent::Adhered { surface, uv, front } => Entry::Adhered { surface, uv, front },
+            FlightEvent::Obstacle { obstacle, speed_m_s, adhered } => Entry::Obstacle { obstacle, speed_m_s, adhered },
             FlightEvent::Retired { fate, non_finite } => Entry::Retired { fate, non_finite },
             FlightEvent::Continue { safe_until_s } => Entry::Continue { safe_until_s },
         };
@@ -243,7 +258,7 @@ pub struct FlightPlan {
     helper: helper::Helper,
     /// What the forecasts read (made when forecasting starts).
     scene: Option<PlanScene>,
-    /// The surface index the plans were made against ([`SurfaceIndex::revision`]).
+    /// The surfaces the plans were made against ([`SurfaceIndex::surfaces_revision`]).
     revision: u64,
     /// Particles in each chunk of a batch the two threads share, instead of 64 (for tests and
     /// benchmarks; at least 1). Results do not depend on it.
@@ -296,7 +311,7 @@ impl FlightPlan {
         };
         self.times = StepTimes::new(clock.time_s, settings.dt_s, horizon);
         self.base_step = clock.steps;
-        self.revision = scene.index.revision;
+        self.revision = scene.index.surfaces_revision;
         self.scene = Some(scene);
         if self.calendar.reach() < horizon as u64 {
             self.calendar = event_queue::EventQueue::new(horizon);
@@ -397,10 +412,16 @@ pub fn scene_qualifies(settings: &SimulationSettings, index: &SurfaceIndex, obst
         && settings.drag == Drag::None
         && settings.dt_s.is_finite()
         && settings.dt_s > 0.0
-        && obstacles.obstacles.is_empty()
-        && index.obstacle_reach.is_empty()
-        && index.obstacle_lifetime.is_none()
+        && obstacles_planned(index, obstacles)
         && index.surfaces.iter().all(|s| s.material.cushion.is_none())
+}
+
+/// No obstacles, or every one with its poses planned ahead.
+fn obstacles_planned(index: &SurfaceIndex, obstacles: &ObstacleSet) -> bool {
+    match &obstacles.planned {
+        Some(planned) => planned.obstacles == obstacles.obstacles.len(),
+        None => obstacles.obstacles.is_empty() && index.obstacle_reach.is_empty() && index.obstacle_lifetime.is_none(),
+    }
 }
 
 /// Decides, each step before emission, whether the forecast holds: starts it, or drops its plans when
@@ -421,15 +442,28 @@ pub fn decide_flight_plan(
         let stale = settings.is_changed()
             || gravity.is_changed()
             || pool.is_added()
-            || index.revision != forecast.revision
+            || index.surfaces_revision != forecast.revision
+            || !same_plan(
+                forecast.scene.as_ref().and_then(|s| s.obstacles.planned.as_ref()),
+                obstacles.planned.as_ref(),
+            )
             || forecast.base_step != clock.steps;
         if stale || !qualifies {
             forecast.drop_plans(&mut pool);
         }
     }
     if qualifies && !forecast.active {
-        let scene = PlanScene::new(&settings, gravity.0, &index);
+        let scene = PlanScene::new(&settings, gravity.0, &index, &obstacles);
         forecast.start(&clock, &settings, scene, &mut pool);
+    }
+}
+
+/// Whether two obstacle plans are the same one.
+fn same_plan<T>(a: Option<&std::sync::Arc<T>>, b: Option<&std::sync::Arc<T>>) -> bool {
+    match (a, b) {
+        (None, None) => true,
+        (Some(a), Some(b)) => std::sync::Arc::ptr_eq(a, b),
+        _ => false,
     }
 }
 
@@ -447,11 +481,14 @@ pub struct PlanContext<'a> {
     pub times: &'a [f64],
     /// The free-flight bound's gravity terms, worked out once for every flight.
     motion: crate::surfaces::broad_phase::FreeFlight,
+    /// The obstacles: none, or every one with its poses planned ([`ObstacleSet::planned`]).
+    pub obstacles: &'a ObstacleSet,
 }
 
 impl<'a> PlanContext<'a> {
     /// The context of flights forecast with the analytic integrator without drag (the only flight the
-    /// forecast runs for) over the step times `times`.
+    /// forecast runs for) over the step times `times`, without obstacles ([`PlanContext::with_obstacles`]).
+    /// `index` must not hold obstacle reach boxes: planned obstacles bound a flight by their own.
     pub fn new(
         flight: Flight,
         index: &'a SurfaceIndex,
@@ -461,9 +498,40 @@ impl<'a> PlanContext<'a> {
         dt_s: f64,
         times: &'a [f64],
     ) -> Self {
+        static NO_OBSTACLES: ObstacleSet =
+            ObstacleSet { obstacles: Vec::new(), reach: Vec::new(), lifetime_reach: None, planned: None };
         let foresight = FlightAssumption::Parabola { dt_s };
         let motion = crate::surfaces::broad_phase::FreeFlight::new(DVec3::ZERO, DVec3::ZERO, flight.gravity, foresight);
-        Self { flight, index, limits, bounds, max_age_s, dt_s, times, motion }
+        Self { flight, index, limits, bounds, max_age_s, dt_s, times, motion, obstacles: &NO_OBSTACLES }
+    }
+
+    /// The same context with obstacles, all of them planned.
+    pub fn with_obstacles(self, obstacles: &'a ObstacleSet) -> Self {
+        Self { obstacles, ..self }
+    }
+}
+
+/// The obstacles of one step of a forecast.
+enum StepObstacles<'a> {
+    None,
+    Planned(PlannedStep<'a>),
+}
+
+impl ObstacleCaster for StepObstacles<'_> {
+    #[inline(always)]
+    fn first_hit(&self, p0: DVec3, p1: DVec3) -> Option<ObstacleHit> {
+        match self {
+            StepObstacles::None => None,
+            StepObstacles::Planned(step) => step.first_hit(p0, p1),
+        }
+    }
+
+    #[inline(always)]
+    fn may_hit(&self, index: &SurfaceIndex, p0: DVec3, p1: DVec3) -> bool {
+        match self {
+            StepObstacles::None => false,
+            StepObstacles::Planned(step) => step.may_hit(index, p0, p1),
+        }
     }
 }
 
@@ -509,9 +577,8 @@ fn wake_step(times: &[f64], from: usize, safe: f64, dt: f64) -> usize {
 /// `ctx.times` until it adheres or retires or the window ends; `record(step, happening)` is told what
 /// happens, in order.
 pub fn plan_flight(ctx: &PlanContext, flyer: Flyer, mut record: impl FnMut(usize, FlightEvent)) {
-    let PlanContext { flight, index, limits, bounds, max_age_s, dt_s: dt, times, motion } = *ctx;
-    // Scenes with obstacles are not forecast.
-    static NO_OBSTACLES: ObstacleSet = ObstacleSet { obstacles: Vec::new(), reach: Vec::new(), lifetime_reach: None };
+    let PlanContext { flight, index, limits, bounds, max_age_s, dt_s: dt, times, motion, obstacles } = *ctx;
+    let planned = obstacles.planned.as_deref();
     let g = flight.gravity;
     let (lo, hi) = bounds.unwrap_or((DVec3::NEG_INFINITY, DVec3::INFINITY));
     let Flyer { mut position, mut velocity, mut anchor_s, rng, birth_s, mut safe_until_s, .. } = flyer;
@@ -523,6 +590,22 @@ pub fn plan_flight(ctx: &PlanContext, flyer: Flyer, mut record: impl FnMut(usize
         safe_until_s = birth_s + lesser(reach, max_age_s);
     }
     let horizon = times.len() - 1;
+    // Obstacles bound the flight apart from the surfaces: from the start, and after every step tested
+    // (up to where an earlier look along the same parabola found nothing near: `clear_to`).
+    let mut clear_to = f64::NEG_INFINITY;
+    let obstacle_bound = |p: DVec3, v: DVec3, anchor: f64, from: f64, safe: f64, clear_to: &mut f64| -> f64 {
+        let Some(planned) = planned else { return safe };
+        let limit = safe.min(times[horizon]);
+        if limit <= *clear_to {
+            return safe;
+        }
+        let t = planned.clear_until(p, v, g, anchor, from, limit, dt);
+        if t >= limit {
+            *clear_to = limit;
+        }
+        safe.min(t)
+    };
+    safe_until_s = obstacle_bound(position, velocity, anchor_s, times[0], safe_until_s, &mut clear_to);
     let mut k = 0;
     while k < horizon {
         let (t_start, t_end) = (times[k], times[k + 1]);
@@ -542,17 +625,26 @@ pub fn plan_flight(ctx: &PlanContext, flyer: Flyer, mut record: impl FnMut(usize
         // does, so the quick test mostly repeats the full one's first part (where nothing is hit,
         // `resolve_step` leaves the step's end, `p1, v1`, as the quick test's answer would).
         let step = {
-            let on_rebound = |contact: Contact, _speed: f64| {
-                if let Contact::Surface { surface, uv, .. } = contact {
-                    record(k, FlightEvent::Rebound { surface, on_target: index.on_target(surface, uv) });
+            let on_rebound = |contact: Contact, speed_m_s: f64| {
+                match contact {
+                    Contact::Surface { surface, uv, .. } => {
+                        record(k, FlightEvent::Rebound { surface, on_target: index.on_target(surface, uv) })
+                    }
+                    Contact::Obstacle { obstacle } => {
+                        record(k, FlightEvent::Obstacle { obstacle, speed_m_s, adhered: false })
+                    }
                 }
                 rebounded = true;
             };
             let no_layer = |_: u32, _: DVec2| 0.0;
+            let caster = match planned {
+                Some(p) => StepObstacles::Planned(p.at(t_start + 0.5 * dt)),
+                None => StepObstacles::None,
+            };
             resolve_step(
                 &flight,
                 index,
-                (&NoObstacles, &NO_OBSTACLES),
+                (&caster, obstacles),
                 p0,
                 v0,
                 p1,
@@ -566,17 +658,20 @@ pub fn plan_flight(ctx: &PlanContext, flyer: Flyer, mut record: impl FnMut(usize
         };
         if step.adhered.is_some() || rebounded {
             (position, velocity, anchor_s) = (step.position, step.velocity, t_end);
+            clear_to = f64::NEG_INFINITY;
         }
         let age = t_end - birth_s;
         if step.adhered.is_none() {
             let reach = index.time_to_reach_from(motion.from(step.position, step.velocity), dt, bounds);
             safe_until_s = t_end + lesser(reach, max_age_s - age);
+            safe_until_s = obstacle_bound(position, velocity, anchor_s, t_end, safe_until_s, &mut clear_to);
         }
         let retired = |fate, non_finite| FlightEvent::Retired { fate, non_finite };
         let end = match step.adhered {
             Some(Contact::Surface { surface, uv, front }) => Some(FlightEvent::Adhered { surface, uv, front }),
-            // No obstacles are forecast.
-            Some(Contact::Obstacle { .. }) => Some(retired(Fate::OutOfBounds, false)),
+            Some(Contact::Obstacle { obstacle }) => {
+                Some(FlightEvent::Obstacle { obstacle, speed_m_s: step.velocity.length(), adhered: true })
+            }
             None if !(step.position.is_finite() && step.velocity.is_finite()) => Some(retired(Fate::OutOfBounds, true)),
             None if !(step.position.cmpge(lo).all() && step.position.cmple(hi).all()) => {
                 Some(retired(Fate::OutOfBounds, false))
@@ -622,6 +717,8 @@ struct PlanScene {
     bounds: Option<(DVec3, DVec3)>,
     max_age_s: f64,
     dt_s: f64,
+    /// The obstacles, each with its poses planned (their materials read, their tallies not).
+    obstacles: std::sync::Arc<ObstacleSet>,
     /// Buffers of parts whose happenings are in the calendar, for the parts to come (shared by
     /// the clones of a scene: the threads forecasting its batches).
     spare_parts: std::sync::Arc<SpareParts>,
@@ -643,10 +740,22 @@ impl SpareParts {
 }
 
 impl PlanScene {
-    fn new(settings: &SimulationSettings, gravity: DVec3, index: &SurfaceIndex) -> Self {
+    fn new(settings: &SimulationSettings, gravity: DVec3, index: &SurfaceIndex, obstacles: &ObstacleSet) -> Self {
+        // The surfaces bound a flight through the index, the planned obstacles by their own poses: not
+        // through the reach boxes of the step-by-step stages, which hold for a while only.
+        let mut index = index.clone();
+        index.obstacle_reach.clear();
+        index.obstacle_all = None;
+        let obstacles = ObstacleSet {
+            obstacles: obstacles.obstacles.clone(),
+            reach: Vec::new(),
+            lifetime_reach: obstacles.lifetime_reach,
+            planned: obstacles.planned.clone(),
+        };
         Self {
             flight: Flight { integrator: settings.integrator, gravity, drag: settings.drag },
-            index: std::sync::Arc::new(index.clone()),
+            index: std::sync::Arc::new(index),
+            obstacles: std::sync::Arc::new(obstacles),
             limits: settings.contact_limits(),
             bounds: settings.bounds_box(),
             max_age_s: settings.max_lifetime_s,
@@ -659,7 +768,8 @@ impl PlanScene {
     /// step, in queue order.
     fn forecast(&self, times: &[f64], from: u64, queue: &[Queued]) -> Batch {
         let ctx =
-            PlanContext::new(self.flight, &self.index, self.limits, self.bounds, self.max_age_s, self.dt_s, times);
+            PlanContext::new(self.flight, &self.index, self.limits, self.bounds, self.max_age_s, self.dt_s, times)
+                .with_obstacles(&self.obstacles);
         let mut out = self.part(from, queue.len() * 2);
         fly_all(&self.index, &ctx, from, queue, &mut out);
         out
@@ -751,7 +861,13 @@ pub fn plan_flights(
     }
     if new_ones > 0 {
         let bounds = settings.bounds_box();
-        let lead = index.clearance_time(at, velocity, gravity.0, bounds);
+        let mut lead = index.clearance_time(at, velocity, gravity.0, bounds);
+        // And before any can come near a planned obstacle, wherever it is along its path.
+        if let Some(planned) = forecast.scene.as_ref().and_then(|s| s.obstacles.planned.as_deref()) {
+            for b in planned.lifetime_boxes() {
+                lead = lead.min(crate::surfaces::surface::box_clearance_time(at, velocity, gravity.0, &b));
+            }
+        }
         let lead_steps = (lead.min(settings.max_lifetime_s) / dt).floor();
         let wait = if lead_steps >= 2.0 { (lead_steps as u64 - 2).min(forecast.horizon() as u64 - 1) } else { 0 };
         forecast.queue_due = forecast.queue_due.min(now + wait);
@@ -779,7 +895,23 @@ pub fn plan_flights(
         while !forecast.pending.is_empty() {
             forecast.join_pending();
         }
-        forecast.forecast_now(&mut queue, now, settings.parallel);
+        let planned = forecast.scene.as_ref().is_some_and(|s| s.obstacles.planned.is_some());
+        if planned && settings.parallel && queue.len() >= 2 * PLANNED_FORECAST_CHUNK {
+            // Shared with the helper, which is most likely still looking for work (the last step's
+            // queue was due at once too): cheaper than waking a thread of the pool.
+            let scene = forecast.scene.clone().expect("a scene while flight_plan_holds");
+            let times = forecast.times.window().to_vec();
+            let batch = std::mem::take(&mut queue);
+            forecast.count(batch.len());
+            let chunk = forecast.chunk_override.unwrap_or(PLANNED_FORECAST_CHUNK);
+            let batch = std::sync::Arc::new(helper::SharedBatch::new(scene, times, now, batch, chunk));
+            forecast.helper.hand_over(batch.clone());
+            forecast.pending.push_back(batch);
+            forecast.join_pending();
+            queue = std::mem::take(&mut forecast.spare_queue);
+        } else {
+            forecast.forecast_now(&mut queue, now, settings.parallel);
+        }
         forecast.queue_due = u64::MAX;
     } else if forecast.pending.len() < MAX_PENDING
         && now >= forecast.queue_since + (forecast.queue_due - forecast.queue_since) * launch.0 / launch.1
@@ -820,6 +952,7 @@ pub fn apply_flight_plan(
     mut pool: ResMut<ParticlePool>,
     mut pending: ResMut<PendingDeposits>,
     mut ledger: ResMut<MassLedger>,
+    mut obstacles: ResMut<ObstacleSet>,
 ) {
     let (forecast, pool, pending) = (&mut *forecast, &mut *pool, &mut *pending);
     pending.rebounds.clear();
@@ -854,6 +987,20 @@ pub fn apply_flight_plan(
                 let history = pool.held_history(id);
                 let mass_kg = pool.retire_held(id);
                 pending.deposits.push(Deposit { surface, uv, mass_kg, front, history });
+            }
+            Entry::Obstacle { obstacle, speed_m_s, adhered } => {
+                // As the collide stage counts an obstacle's impacts (the plan names only listed ones).
+                let mass_kg = pool.held_mass_kg(id);
+                if let Some(o) = obstacles.obstacles.get_mut(obstacle as usize) {
+                    o.tally.record(mass_kg, speed_m_s, adhered);
+                }
+                if adhered {
+                    ledger.obstacle_mass_kg += mass_kg;
+                    ledger.obstacle_particles += 1;
+                    pool.retire_held(id);
+                } else {
+                    ledger.rebound_events += 1;
+                }
             }
             Entry::Retired { fate, non_finite } => {
                 ledger.faults.particles_non_finite += u64::from(non_finite);
@@ -946,8 +1093,12 @@ mod tests {
 
     #[test]
     fn parts_built_in_kept_buffers_add_to_the_calendar_as_fresh_ones_do() {
-        let scene =
-            PlanScene::new(&SimulationSettings::default(), DVec3::new(0.0, -9.81, 0.0), &SurfaceIndex::default());
+        let scene = PlanScene::new(
+            &SimulationSettings::default(),
+            DVec3::new(0.0, -9.81, 0.0),
+            &SurfaceIndex::default(),
+            &ObstacleSet::default(),
+        );
         // Parts of `n` happenings from step `first`, every third a rebound state, made by `new`.
         let parts = |first: u64, n: usize, seed: u64, new: &dyn Fn(u64) -> Batch| -> Vec<Batch> {
             let mut state = seed;

@@ -73,7 +73,7 @@ pub struct SeedFill {
     generation: u32,
     stack: Vec<usize>,
     rows: Vec<(usize, usize, usize)>,
-    /// h_max per column as last worked out, and what it was worked out from (the index's revision,
+    /// h_max per column as last worked out, and what it was worked out from (the surfaces' revision,
     /// which changes whenever a surface moves, the side the layer is on, gravity and the criterion).
     h_max_col: Vec<f64>,
     h_max_key: Option<(u64, bool, DVec3, Cohesion)>,
@@ -288,7 +288,7 @@ pub fn detach_layers(
         // it depends on changed. Where it shrank (the surface turned, gravity changed), cells nothing
         // marked may now seed: that scan looks at the whole grid, as it does every time under negative
         // hardening (a criterion that shrinks as the layer ages; scenes do not allow it).
-        let key = Some((index.revision, side > 0.0, gravity.0, cohesion));
+        let key = Some((index.surfaces_revision, side > 0.0, gravity.0, cohesion));
         let mut everywhere = cohesion.hardening_per_s < 0.0;
         if fill.h_max_key != key || fill.h_max_col.len() != nu {
             let h_max_col: Vec<f64> = match &indexed.shape {

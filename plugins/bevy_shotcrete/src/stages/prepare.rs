@@ -53,8 +53,8 @@ pub fn sync_surfaces(
 ) {
     let any_removed = removed.read().count() > 0;
     // The set also changes when its tallies do (every impact): only new reach boxes matter here.
-    let reach_changed = obstacles.is_changed()
-        && (known_reach(&obstacles) != index.obstacle_reach || obstacles.lifetime_reach != index.obstacle_lifetime);
+    let lifetime_changed = obstacles.is_changed() && obstacles.lifetime_reach != index.obstacle_lifetime;
+    let reach_changed = lifetime_changed || (obstacles.is_changed() && known_reach(&obstacles) != index.obstacle_reach);
     let surfaces_changed = any_removed
         || !changed.is_empty()
         || index.surfaces.len() + ledger.faults.surfaces_rejected as usize != surfaces.iter().len();
@@ -92,5 +92,8 @@ pub fn sync_surfaces(
         index.obstacle_reach.iter().copied().reduce(|a, b| Aabb { min: a.min.min(b.min), max: a.max.max(b.max) });
     index.refresh_broad_phase();
     index.revision = next_revision();
+    if surfaces_changed || lifetime_changed {
+        index.surfaces_revision = index.revision;
+    }
     ledger.faults.surfaces_rejected = rejected;
 }

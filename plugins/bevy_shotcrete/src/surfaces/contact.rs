@@ -154,7 +154,7 @@ pub fn resolve_step<O: ObstacleCaster + ?Sized>(
         };
         // Obstacles are cast only up to the surface hit, and only where they can be.
         let reach_end = surface_hit.map_or(end_p, |(_, h)| h.point);
-        let obstacle_hit = if index.may_hit_obstacle(p, reach_end) { caster.first_hit(p, reach_end) } else { None };
+        let obstacle_hit = if caster.may_hit(index, p, reach_end) { caster.first_hit(p, reach_end) } else { None };
         let (contact, t, point, normal, offset, material) = match (surface_hit, obstacle_hit) {
             (None, None) => return StepOutcome { position: end_p, velocity: end_v, adhered: None },
             (Some((k, hit)), None) => (

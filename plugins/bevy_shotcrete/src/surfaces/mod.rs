@@ -7,6 +7,8 @@
 //! - [`bar_layer`]: layers of parallel rebar, and the exact free-flight bound through a mesh of them;
 //! - [`obstacle`]: bodies that are not spray surfaces (robot links, machines), reached through the
 //!   [`ObstacleCaster`](obstacle::ObstacleCaster) trait;
+//! - [`planned_obstacles`]: obstacles whose poses are known ahead (a robot along its planned path), for
+//!   the flight plan;
 //! - [`contact`]: one flight segment against all of these, with rebound or adhesion ([`contact::resolve_step`]),
 //!   shared by the collide stage and the flight plan.
 
@@ -14,6 +16,7 @@ pub mod bar_layer;
 pub mod broad_phase;
 pub mod contact;
 pub mod obstacle;
+pub mod planned_obstacles;
 pub mod surface;
 
 pub use surface::{IndexedSurface, SpraySurface, SurfaceIndex, SurfaceTally};

@@ -45,6 +45,13 @@ pub trait ObstacleCaster: Sync {
     /// The first hit of the segment `p0 -> p1` that enters an obstacle (a segment leaving a body it starts
     /// inside does not hit it).
     fn first_hit(&self, p0: DVec3, p1: DVec3) -> Option<ObstacleHit>;
+
+    /// Whether the segment `p0 -> p1` can hit an obstacle at all (no cast where it cannot): by default,
+    /// whether it overlaps one of the index's obstacle reach boxes.
+    #[inline]
+    fn may_hit(&self, index: &crate::surfaces::surface::SurfaceIndex, p0: DVec3, p1: DVec3) -> bool {
+        index.may_hit_obstacle(p0, p1)
+    }
 }
 
 /// The caster of a simulation without obstacles.
@@ -118,6 +125,10 @@ pub struct ObstacleSet {
     /// A box all obstacles stay inside for the whole run (a robot's swept volume over its whole path), if
     /// known. Without it, particles are not retired early as unreachable when there are obstacles.
     pub lifetime_reach: Option<Aabb>,
+    /// The obstacles' poses over time, when the supplier knows them ahead for every obstacle
+    /// ([`crate::surfaces::planned_obstacles`]): the flight plan then holds with obstacles too, and both it and the
+    /// step-by-step collision cast through it.
+    pub planned: Option<std::sync::Arc<crate::surfaces::planned_obstacles::PlannedObstacles>>,
 }
 
 /// An obstacle hit recorded during collision, applied to the tallies in chunk order.

@@ -145,6 +145,10 @@ pub struct SurfaceIndex {
     /// Changes with every rebuild of the index, and is never the same for two rebuilds (of any index) in
     /// one process: what the forecast's plans were made against.
     pub revision: u64,
+    /// The [`SurfaceIndex::revision`] of the last rebuild for anything but new obstacle reach boxes (the
+    /// surfaces, their targets, the obstacles' lifetime box): what a plan that does not read the reach
+    /// boxes was made against.
+    pub surfaces_revision: u64,
     /// Per surface (in the order of `surfaces`), the regions of its spray targets in its heightfield
     /// coordinates, kept by [`crate::targets::sync_targets`]: where an impact or a deposit counts as on
     /// target ([`SurfaceIndex::on_target`]).
@@ -186,6 +190,29 @@ impl BoundPlane {
         }
         BoundPlane::Tilted { origin, normal }
     }
+}
+
+/// Covering `gap` from speed `toward` (moving away counts as at rest) with acceleration at most `a`.
+#[inline]
+fn cover(gap: f64, toward: f64, a: f64) -> f64 {
+    let s = toward.max(0.0);
+    2.0 * gap / (s + (s * s + 2.0 * a * gap).sqrt())
+}
+
+/// A lower bound on the time before any particle starting in the box `at` with velocity in the box
+/// `velocity` can enter the box `c` under gravity `g`: every axis on which the boxes are apart must close,
+/// each at most at the fastest velocity component toward `c` plus its component of gravity.
+pub fn box_clearance_time(at: Aabb, velocity: Aabb, g: DVec3, c: &Aabb) -> f64 {
+    let mut t: f64 = 0.0;
+    for k in 0..3 {
+        let ga = g[k].abs();
+        if c.min[k] > at.max[k] {
+            t = t.max(cover(c.min[k] - at.max[k], velocity.max[k], ga));
+        } else if at.min[k] > c.max[k] {
+            t = t.max(cover(at.min[k] - c.max[k], -velocity.min[k], ga));
+        }
+    }
+    t
 }
 
 /// A fresh [`SurfaceIndex::revision`].
@@ -402,23 +429,7 @@ impl SurfaceIndex {
     /// than [`SurfaceIndex::time_to_reach`] (boxes, not shapes; one bound for many particles), and far
     /// cheaper.
     pub fn clearance_time(&self, at: Aabb, velocity: Aabb, g: DVec3, bounds: Option<(DVec3, DVec3)>) -> f64 {
-        // Covering `gap` from speed `toward` (moving away counts as at rest) with acceleration `a`.
-        let cover = |gap: f64, toward: f64, a: f64| {
-            let s = toward.max(0.0);
-            2.0 * gap / (s + (s * s + 2.0 * a * gap).sqrt())
-        };
-        let entry = |c: &Aabb| {
-            let mut t: f64 = 0.0;
-            for k in 0..3 {
-                let ga = g[k].abs();
-                if c.min[k] > at.max[k] {
-                    t = t.max(cover(c.min[k] - at.max[k], velocity.max[k], ga));
-                } else if at.min[k] > c.max[k] {
-                    t = t.max(cover(at.min[k] - c.max[k], -velocity.min[k], ga));
-                }
-            }
-            t
-        };
+        let entry = |c: &Aabb| box_clearance_time(at, velocity, g, c);
         let mut soonest = f64::INFINITY;
         for c in &self.clearance_boxes {
             soonest = soonest.min(entry(c));

@@ -178,6 +178,7 @@ pub fn sync_targets(
         index.target_rects = rects;
         if replan {
             index.revision = crate::surfaces::surface::next_revision();
+            index.surfaces_revision = index.revision;
         }
     }
     *seen_revision = index.revision;

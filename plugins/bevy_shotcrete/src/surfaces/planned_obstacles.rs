@@ -1,0 +1,554 @@
+//! Obstacles whose poses are known ahead: a robot's links along its planned path, a machine that stands
+//! still. With them the flight plan can work out a particle's whole flight past moving obstacles when it
+//! leaves the nozzle, as it does past the surfaces.
+//!
+//! Each *mover* (a robot, or the obstacles that stand still) holds its colliders at one pose through each
+//! *interval* of `interval_s` seconds of simulated time: the step whose middle falls in interval `n`
+//! ([`MoverPlan::interval_of`]) meets the colliders at their pose for that interval (robots sample their
+//! path at the interval's middle). For every interval the mover keeps each collider's pieces' boxes;
+//! the exact test of a segment against a collider is the supplier's ([`PlannedCaster`], Rapier's shape
+//! casts in `bevy_shotcrete_robot`), asked only where the segment's box overlaps one of the collider's
+//! pieces in the step's interval. The step-by-step collision and the flight plan ask through the same
+//! [`PlannedStep`], so the two find the same hits to the bit.
+//!
+//! The free-flight bound ([`PlannedObstacles::clear_until`]): over a tree of the intervals (each node the box
+//! around its intervals' pieces), the particle's parabola is boxed over each node's span of time and the
+//! node entered only where the boxes overlap; within an interval the span is halved down to two steps. So a
+//! flight is tested against the links only in the steps it may spend near one of them, at the pose they
+//! have then.
+
+use std::sync::Arc;
+
+use bevy::math::DVec3;
+
+use crate::physics::geometry::Aabb;
+use crate::surfaces::obstacle::{ObstacleCaster, ObstacleHit};
+use crate::surfaces::surface::SurfaceIndex;
+
+/// How far the pieces' boxes are widened beyond the shapes: the supplier's shapes are often single
+/// precision (Rapier's), rounded by about 1e-7 of their distance from the origin.
+pub const PLANNED_BOX_PAD_M: f64 = 1e-4;
+
+/// The exact test of a segment against one planned collider.
+pub trait PlannedCaster: Send + Sync {
+    /// Where the segment `p0 -> p1` enters collider `collider` (its index in [`PlannedObstacles`], counted
+    /// over the movers in order) at its pose in interval `interval` of its mover: the fraction of the
+    /// segment in `[0, 1]` and the unit normal of the struck face, against the segment. A segment leaving
+    /// the collider does not hit it.
+    fn cast(&self, collider: u32, interval: u32, p0: DVec3, p1: DVec3) -> Option<(f64, DVec3)>;
+}
+
+/// A piece of a collider's shape in one interval: a box at a pose (its centre, its turn from the world
+/// axes and its half extents).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlacedPiece {
+    pub centre: DVec3,
+    pub rotation: bevy::math::DQuat,
+    pub half: DVec3,
+}
+
+/// A piece as the tests read it: its box in the world and its own axes, both widened by
+/// [`PLANNED_BOX_PAD_M`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Piece {
+    aabb: Aabb,
+    centre: DVec3,
+    axes: [DVec3; 3],
+    half: DVec3,
+}
+
+impl Piece {
+    fn new(p: &PlacedPiece) -> Self {
+        let half = p.half.abs() + DVec3::splat(PLANNED_BOX_PAD_M);
+        let axes = [p.rotation * DVec3::X, p.rotation * DVec3::Y, p.rotation * DVec3::Z];
+        let reach = DVec3::new(
+            half.dot(DVec3::new(axes[0].x, axes[1].x, axes[2].x).abs()),
+            half.dot(DVec3::new(axes[0].y, axes[1].y, axes[2].y).abs()),
+            half.dot(DVec3::new(axes[0].z, axes[1].z, axes[2].z).abs()),
+        );
+        // (Widened once more for the rounding of the turned extents.)
+        let reach = reach + DVec3::splat(PLANNED_BOX_PAD_M);
+        Self { aabb: Aabb { min: p.centre - reach, max: p.centre + reach }, centre: p.centre, axes, half }
+    }
+
+    /// Whether the segment `p0 -> p1` widened by `widen` on every side (its box being `b`) may overlap
+    /// the piece: neither the world axes nor the piece's own separate them (the other axes of the full
+    /// test are left out, so this errs toward overlapping).
+    #[inline]
+    fn near(&self, b: &Aabb, p0: DVec3, p1: DVec3, widen: f64) -> bool {
+        if !self.aabb.overlaps(b) {
+            return false;
+        }
+        let (a, c) = (p0 - self.centre, p1 - self.centre);
+        for i in 0..3 {
+            let u = self.axes[i];
+            let (x0, x1) = (a.dot(u), c.dot(u));
+            let h = self.half[i] + widen;
+            if x0.min(x1) > h || x0.max(x1) < -h {
+                return false;
+            }
+        }
+        true
+    }
+
+    /// [`Piece::near`] for a straight segment, its box widened by nothing.
+    #[inline]
+    fn near_segment(&self, seg: &Aabb, p0: DVec3, p1: DVec3) -> bool {
+        self.near(seg, p0, p1, 0.0)
+    }
+}
+
+/// A collider of a mover.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlannedCollider {
+    /// Index into [`crate::surfaces::obstacle::ObstacleSet::obstacles`].
+    pub obstacle: u32,
+    /// Its pieces' places in each interval's list of boxes.
+    pub first_piece: u32,
+    pub pieces: u32,
+}
+
+/// Colliders that move together through intervals of the same length (see the module docs).
+#[derive(Clone, Debug)]
+pub struct MoverPlan {
+    /// Interval `n` holds the steps whose middle lies in `[origin_s + n interval_s, origin_s + (n + 1)
+    /// interval_s)`; the first also holds everything before, the last everything after.
+    pub origin_s: f64,
+    /// Infinite for colliders that stand still (one interval).
+    pub interval_s: f64,
+    pub intervals: u32,
+    pub colliders: Vec<PlannedCollider>,
+    /// Boxes per interval (all the colliders' pieces).
+    pub pieces: u32,
+    /// `intervals * pieces` pieces, interval by interval.
+    boxes: Vec<Piece>,
+    /// The interval tree: node 1 the root, node `k`'s children `2k` and `2k + 1`, the leaves (intervals)
+    /// from `leaves` on; each the box around its intervals' pieces.
+    tree: Vec<Aabb>,
+    leaves: usize,
+    /// The first collider's index over all movers.
+    first_collider: u32,
+}
+
+const EMPTY: Aabb = Aabb { min: DVec3::INFINITY, max: DVec3::NEG_INFINITY };
+
+fn union(a: Aabb, b: Aabb) -> Aabb {
+    Aabb { min: a.min.min(b.min), max: a.max.max(b.max) }
+}
+
+impl MoverPlan {
+    /// A mover of `colliders` (each with its obstacle and its number of pieces) and the pieces, `intervals`
+    /// lists of them in collider order (widened here by [`PLANNED_BOX_PAD_M`]).
+    pub fn new(
+        origin_s: f64,
+        interval_s: f64,
+        colliders: &[(u32, u32)],
+        pieces: &[PlacedPiece],
+    ) -> Result<Self, String> {
+        let boxes = pieces;
+        let pieces: u32 = colliders.iter().map(|c| c.1).sum();
+        if pieces == 0 || boxes.is_empty() || boxes.len() % pieces as usize != 0 {
+            return Err(format!("{} boxes for {pieces} pieces per interval", boxes.len()));
+        }
+        if !(interval_s > 0.0) || !origin_s.is_finite() {
+            return Err(format!("interval {interval_s} s from {origin_s} s"));
+        }
+        let intervals = boxes.len() / pieces as usize;
+        let boxes: Vec<Piece> = boxes.iter().map(Piece::new).collect();
+        let leaves = intervals.next_power_of_two();
+        let mut tree = vec![EMPTY; 2 * leaves];
+        for (n, each) in boxes.chunks(pieces as usize).enumerate() {
+            tree[leaves + n] = each.iter().map(|p| p.aabb).reduce(union).unwrap_or(EMPTY);
+        }
+        for k in (1..leaves).rev() {
+            tree[k] = union(tree[2 * k], tree[2 * k + 1]);
+        }
+        let mut first_piece = 0;
+        let colliders = colliders
+            .iter()
+            .map(|&(obstacle, pieces)| {
+                let c = PlannedCollider { obstacle, first_piece, pieces };
+                first_piece += pieces;
+                c
+            })
+            .collect();
+        Ok(Self {
+            origin_s,
+            interval_s,
+            intervals: intervals as u32,
+            colliders,
+            pieces,
+            boxes,
+            tree,
+            leaves,
+            first_collider: 0,
+        })
+    }
+
+    /// The interval of the step whose middle is at `t_mid_s`.
+    #[inline]
+    pub fn interval_of(&self, t_mid_s: f64) -> u32 {
+        Self::interval_at(self.origin_s, self.interval_s, self.intervals, t_mid_s)
+    }
+
+    /// The interval of `intervals` from `origin_s`, each `interval_s` long, that holds the step whose
+    /// middle is at `t_mid_s` (what a supplier moving its colliders interval by interval must use too).
+    #[inline]
+    pub fn interval_at(origin_s: f64, interval_s: f64, intervals: u32, t_mid_s: f64) -> u32 {
+        let x = ((t_mid_s - origin_s) / interval_s).floor();
+        // (NaN and negative to the first; an infinite interval has one.)
+        if x >= 0.0 { (x.min(intervals.saturating_sub(1) as f64)) as u32 } else { 0 }
+    }
+
+    /// The pieces in interval `n`.
+    #[inline]
+    fn boxes(&self, n: u32) -> &[Piece] {
+        let p = self.pieces as usize;
+        &self.boxes[n as usize * p..(n as usize + 1) * p]
+    }
+
+    /// The box around every piece in interval `n`.
+    #[inline]
+    pub fn interval_box(&self, n: u32) -> Aabb {
+        self.tree[self.leaves + n as usize]
+    }
+
+    /// The span of step middles of intervals `first..last` (exclusive), open-ended at the ends.
+    fn span(&self, first: usize, last: usize) -> (f64, f64) {
+        let a = if first == 0 { f64::NEG_INFINITY } else { self.origin_s + first as f64 * self.interval_s };
+        let b =
+            if last >= self.intervals as usize { f64::INFINITY } else { self.origin_s + last as f64 * self.interval_s };
+        (a, b)
+    }
+
+    /// The earliest time in `[from, limit]` at which the flight may be near one of the colliders in a step,
+    /// or `None` (see [`PlannedObstacles::clear_until`]).
+    fn first_near(&self, arc: &Parabola, from: f64, limit: f64, dt: f64) -> Option<f64> {
+        let whole = (from, limit, arc.bounds(from, limit));
+        self.visit(1, 0, self.leaves, arc, (from, limit, dt), whole)
+    }
+
+    /// [`MoverPlan::first_near`] within node `node` (intervals `first..last`); `outer` is the time span and
+    /// the flight's box of the node above (the same span, most of the way down: its box is not worked out
+    /// again).
+    fn visit(
+        &self,
+        node: usize,
+        first: usize,
+        last: usize,
+        arc: &Parabola,
+        (from, limit, dt): (f64, f64, f64),
+        outer: (f64, f64, Aabb),
+    ) -> Option<f64> {
+        if first >= self.intervals as usize {
+            return None;
+        }
+        // A step belongs to an interval by its middle: its flight lies within half a step of the span
+        // (a whole step, for rounding).
+        let (a, b) = self.span(first, last);
+        let (t0, t1) = ((a - dt).max(from), (b + dt).min(limit));
+        if !(t0 <= t1) {
+            return None;
+        }
+        let flight = if (t0, t1) == (outer.0, outer.1) { outer.2 } else { arc.bounds(t0, t1) };
+        if !flight.overlaps(&self.tree[node]) {
+            return None;
+        }
+        if last - first == 1 {
+            return self.refine(first as u32, arc, t0, t1, dt);
+        }
+        let mid = (first + last) / 2;
+        let here = (t0, t1, flight);
+        self.visit(2 * node, first, mid, arc, (from, limit, dt), here)
+            .or_else(|| self.visit(2 * node + 1, mid, last, arc, (from, limit, dt), here))
+    }
+
+    /// The start of the first part of `[t0, t1]`, down to two steps long, in which the flight may come
+    /// near a piece of interval `n`: its box overlaps the piece's, and its chord, widened by how far the
+    /// parabola strays from it, the piece.
+    fn refine(&self, n: u32, arc: &Parabola, t0: f64, t1: f64, dt: f64) -> Option<f64> {
+        let b = arc.bounds(t0, t1);
+        let (p0, p1, sag) = arc.chord(t0, t1);
+        if !self.boxes(n).iter().any(|p| p.near(&b, p0, p1, sag)) {
+            return None;
+        }
+        if !(t1 - t0 > 2.0 * dt) {
+            return Some(t0);
+        }
+        let mid = 0.5 * (t0 + t1);
+        self.refine(n, arc, t0, mid, dt).or_else(|| self.refine(n, arc, mid, t1, dt))
+    }
+}
+
+/// The parabola `p + v s + g s^2 / 2`, `s` the time since `anchor_s`.
+#[derive(Clone, Copy, Debug)]
+struct Parabola {
+    p: DVec3,
+    v: DVec3,
+    g: DVec3,
+    anchor_s: f64,
+}
+
+/// How far a flight's box is widened beyond the parabola's: the chords of the steps are worked out with
+/// other roundings.
+const ARC_PAD_M: f64 = 1e-6;
+
+impl Parabola {
+    /// The chord over `[t0, t1]` and how far the parabola (and every chord between two of its points in
+    /// that time) strays from it at most: `|g| (t1 - t0)^2 / 8`, with the box's margins.
+    #[inline]
+    fn chord(&self, t0: f64, t1: f64) -> (DVec3, DVec3, f64) {
+        let (s0, s1) = (t0 - self.anchor_s, t1 - self.anchor_s);
+        let at = |s: f64| self.p + self.v * s + self.g * (0.5 * s * s);
+        let (a, b) = (at(s0), at(s1));
+        let span = t1 - t0;
+        let scale = a.abs().max(b.abs()).max_element();
+        (a, b, self.g.length() * span * span / 8.0 + ARC_PAD_M + scale * 1e-12)
+    }
+
+    /// The box around the parabola over the times `[t0, t1]`.
+    #[inline]
+    fn bounds(&self, t0: f64, t1: f64) -> Aabb {
+        let (s0, s1) = (t0 - self.anchor_s, t1 - self.anchor_s);
+        let at = |s: f64| self.p + self.v * s + self.g * (0.5 * s * s);
+        let (a, b) = (at(s0), at(s1));
+        let (mut lo, mut hi) = (a.min(b), a.max(b));
+        for k in 0..3 {
+            if self.g[k] != 0.0 {
+                let apex = -self.v[k] / self.g[k];
+                if apex > s0 && apex < s1 {
+                    let x = self.p[k] + self.v[k] * apex + 0.5 * self.g[k] * apex * apex;
+                    lo[k] = lo[k].min(x);
+                    hi[k] = hi[k].max(x);
+                }
+            }
+        }
+        let pad = DVec3::splat(ARC_PAD_M) + lo.abs().max(hi.abs()) * 1e-12;
+        Aabb { min: lo - pad, max: hi + pad }
+    }
+}
+
+/// Every planned obstacle: the movers and the caster that tests their colliders exactly.
+#[derive(Clone)]
+pub struct PlannedObstacles {
+    pub movers: Vec<MoverPlan>,
+    pub caster: Arc<dyn PlannedCaster>,
+    /// The obstacles this covers ([`crate::surfaces::obstacle::ObstacleSet::obstacles`]'s length when made).
+    pub obstacles: usize,
+}
+
+impl std::fmt::Debug for PlannedObstacles {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PlannedObstacles").field("movers", &self.movers).field("obstacles", &self.obstacles).finish()
+    }
+}
+
+impl PlannedObstacles {
+    pub fn new(mut movers: Vec<MoverPlan>, caster: Arc<dyn PlannedCaster>, obstacles: usize) -> Self {
+        let mut first = 0;
+        for m in &mut movers {
+            m.first_collider = first;
+            first += m.colliders.len() as u32;
+        }
+        Self { movers, caster, obstacles }
+    }
+
+    /// The caster for the step whose middle is at `t_mid_s`.
+    pub fn at(&self, t_mid_s: f64) -> PlannedStep<'_> {
+        PlannedStep { plan: self, t_mid_s }
+    }
+
+    /// Every piece box over the intervals of the steps whose middles lie in `[from_mid_s, to_mid_s]`, by
+    /// obstacle (`obstacles` lists, each a box per piece): what the step-by-step free-flight bound reads
+    /// for that time.
+    pub fn boxes_during(&self, from_mid_s: f64, to_mid_s: f64) -> Vec<Vec<Aabb>> {
+        let mut by_obstacle: Vec<Vec<Aabb>> = vec![Vec::new(); self.obstacles];
+        for m in &self.movers {
+            let (n0, n1) = (m.interval_of(from_mid_s), m.interval_of(to_mid_s));
+            for c in &m.colliders {
+                let Some(list) = by_obstacle.get_mut(c.obstacle as usize) else { continue };
+                for k in 0..c.pieces as usize {
+                    let piece = (n0..=n1).map(|n| m.boxes(n)[c.first_piece as usize + k].aabb).reduce(union);
+                    list.extend(piece);
+                }
+            }
+        }
+        by_obstacle
+    }
+
+    /// A time before which no step that ends earlier can bring the flight `(p, v)` at `anchor_s` (under
+    /// gravity `g`) to an obstacle, looking from `from_s` (the start of the first step not yet tested) up
+    /// to `limit_s`; `limit_s` itself when nothing is near before it. Steps of `dt_s`.
+    pub fn clear_until(
+        &self,
+        p: DVec3,
+        v: DVec3,
+        g: DVec3,
+        anchor_s: f64,
+        from_s: f64,
+        limit_s: f64,
+        dt_s: f64,
+    ) -> f64 {
+        if !(p.is_finite() && v.is_finite() && from_s.is_finite() && limit_s < f64::INFINITY) {
+            return f64::NEG_INFINITY;
+        }
+        let arc = Parabola { p, v, g, anchor_s };
+        let mut soonest = limit_s;
+        for m in &self.movers {
+            if let Some(t) = m.first_near(&arc, from_s, soonest, dt_s) {
+                // The step that reaches `t` ends at or after it: a step to spare for rounding.
+                soonest = soonest.min(t - dt_s);
+            }
+        }
+        soonest
+    }
+
+    /// A box around every piece of every interval, by mover.
+    pub fn lifetime_boxes(&self) -> impl Iterator<Item = Aabb> + '_ {
+        self.movers.iter().map(|m| m.tree[1])
+    }
+}
+
+/// The planned obstacles at their poses for one step.
+#[derive(Clone, Copy)]
+pub struct PlannedStep<'a> {
+    plan: &'a PlannedObstacles,
+    t_mid_s: f64,
+}
+
+impl PlannedStep<'_> {
+    /// Whether the segment `p0 -> p1` (its box `seg`) comes near a piece of a collider at its pose for the
+    /// step.
+    #[inline]
+    pub fn near(&self, seg: &Aabb, p0: DVec3, p1: DVec3) -> bool {
+        self.plan.movers.iter().any(|m| {
+            let n = m.interval_of(self.t_mid_s);
+            m.interval_box(n).overlaps(seg) && m.boxes(n).iter().any(|b| b.near_segment(seg, p0, p1))
+        })
+    }
+}
+
+impl ObstacleCaster for PlannedStep<'_> {
+    fn first_hit(&self, p0: DVec3, p1: DVec3) -> Option<ObstacleHit> {
+        let seg = Aabb::of_segment(p0, p1);
+        let mut best: Option<ObstacleHit> = None;
+        for m in &self.plan.movers {
+            let n = m.interval_of(self.t_mid_s);
+            if !m.interval_box(n).overlaps(&seg) {
+                continue;
+            }
+            let boxes = m.boxes(n);
+            for (c, collider) in m.colliders.iter().enumerate() {
+                let pieces = &boxes[collider.first_piece as usize..(collider.first_piece + collider.pieces) as usize];
+                if !pieces.iter().any(|b| b.near_segment(&seg, p0, p1)) {
+                    continue;
+                }
+                let Some((t, normal)) = self.plan.caster.cast(m.first_collider + c as u32, n, p0, p1) else {
+                    continue;
+                };
+                // The earliest; ties to the first collider.
+                if best.is_none_or(|b| t < b.t) {
+                    best = Some(ObstacleHit { t, point: p0 + (p1 - p0) * t, normal, obstacle: collider.obstacle });
+                }
+            }
+        }
+        best
+    }
+
+    #[inline]
+    fn may_hit(&self, _index: &SurfaceIndex, p0: DVec3, p1: DVec3) -> bool {
+        self.near(&Aabb::of_segment(p0, p1), p0, p1)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    struct Never;
+    impl PlannedCaster for Never {
+        fn cast(&self, _: u32, _: u32, _: DVec3, _: DVec3) -> Option<(f64, DVec3)> {
+            None
+        }
+    }
+
+    /// A unit cube that moves 1 m along +x per interval of 0.1 s, for 10 intervals.
+    fn moving_cube() -> PlannedObstacles {
+        let pieces: Vec<PlacedPiece> = (0..10)
+            .map(|n| PlacedPiece {
+                centre: DVec3::new(n as f64 + 0.5, 0.5, 0.5),
+                rotation: bevy::math::DQuat::IDENTITY,
+                half: DVec3::splat(0.5),
+            })
+            .collect();
+        let mover = MoverPlan::new(0.0, 0.1, &[(0, 1)], &pieces).unwrap();
+        PlannedObstacles::new(vec![mover], Arc::new(Never), 1)
+    }
+
+    #[test]
+    fn steps_belong_to_the_interval_of_their_middle() {
+        let plan = moving_cube();
+        let m = &plan.movers[0];
+        for (t, n) in [(-5.0, 0), (0.05, 0), (0.0999, 0), (0.1001, 1), (0.95, 9), (50.0, 9), (f64::NAN, 0)] {
+            assert_eq!(m.interval_of(t), n, "t = {t}");
+        }
+    }
+
+    #[test]
+    fn the_bound_finds_where_a_flight_meets_the_moving_box_and_no_earlier() {
+        let plan = moving_cube();
+        let dt = 0.001;
+        // At rest at x = 5.5 inside the cube's path: the cube is there in interval 5, from 0.5 s.
+        let g = DVec3::ZERO;
+        let (p, v) = (DVec3::new(5.5, 0.5, 0.5), DVec3::ZERO);
+        let t = plan.clear_until(p, v, g, 0.0, 0.0, 2.0, dt);
+        assert!(t <= 0.5 - dt && t > 0.5 - 5.0 * dt, "wakes just before 0.5 s, not at {t}");
+        // Above the cube's path: never near before the limit.
+        let t = plan.clear_until(DVec3::new(5.5, 1.5, 0.5), v, g, 0.0, 0.0, 2.0, dt);
+        assert_eq!(t, 2.0);
+        // Falling onto the path from 1.2 m above it after it has passed: x = 0.5 is held by interval 0,
+        // and the particle reaches y = 1 (inside the pad) at about 0.2 s, when the cube is at x = 2.
+        let t = plan.clear_until(DVec3::new(0.5, 1.2, 0.5), v, DVec3::new(0.0, -9.81, 0.0), 0.0, 0.0, 2.0, dt);
+        assert_eq!(t, 2.0, "the cube has moved on: {t}");
+        // The same fall in x = 2.5, where the cube is from 0.2 s to 0.3 s.
+        let t = plan.clear_until(DVec3::new(2.5, 1.2, 0.5), v, DVec3::new(0.0, -9.81, 0.0), 0.0, 0.0, 2.0, dt);
+        assert!(t > 0.15 && t < 0.21, "{t}");
+    }
+
+    #[test]
+    fn a_turned_piece_is_tested_by_its_own_axes_too() {
+        // A 2 m x 0.2 m x 0.2 m bar turned 45 degrees about z: its box is 1.56 m square in x and y.
+        let piece = Piece::new(&PlacedPiece {
+            centre: DVec3::ZERO,
+            rotation: bevy::math::DQuat::from_rotation_z(std::f64::consts::FRAC_PI_4),
+            half: DVec3::new(1.0, 0.1, 0.1),
+        });
+        // Short segments along x at (x, y).
+        let near = |x: f64, y: f64| {
+            let (p0, p1) = (DVec3::new(x - 0.01, y, 0.0), DVec3::new(x + 0.01, y, 0.0));
+            piece.near_segment(&Aabb::of_segment(p0, p1), p0, p1)
+        };
+        let p = DVec3::new(0.6, -0.6, 0.0);
+        assert!(piece.aabb.overlaps(&Aabb::of_segment(p, p)), "in the box around the bar");
+        assert!(!near(0.6, -0.6), "but off the bar");
+        assert!(near(0.6, 0.6), "on the bar");
+        assert!(near(0.0, 0.0));
+        // A long segment past the bar's end, along it: apart on the bar's own axis.
+        let (p0, p1) = (DVec3::new(0.75, 0.75, 0.0), DVec3::new(3.0, 3.0, 0.0));
+        assert!(piece.aabb.overlaps(&Aabb::of_segment(p0, p1)));
+        assert!(!piece.near_segment(&Aabb::of_segment(p0, p1), p0, p1));
+    }
+
+    #[test]
+    fn the_reach_boxes_cover_the_intervals_of_their_time() {
+        let plan = moving_cube();
+        let b = plan.boxes_during(0.25, 0.45);
+        assert_eq!(b.len(), 1);
+        assert_eq!(b[0].len(), 1);
+        // Widened twice: the piece, and its box.
+        let pad = 2.0 * PLANNED_BOX_PAD_M;
+        let (min, max) = (DVec3::new(2.0 - pad, -pad, -pad), DVec3::new(5.0 + pad, 1.0 + pad, 1.0 + pad));
+        assert!((b[0][0].min - min).abs().max_element() < 1e-12, "{:?}", b[0][0]);
+        assert!((b[0][0].max - max).abs().max_element() < 1e-12, "{:?}", b[0][0]);
+    }
+}
