@@ -30,9 +30,9 @@ use crate::model::Isometry;
 #[derive(Component, Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct FixedObstacle;
 
-/// The most boxes a plan keeps (intervals times collider pieces, about 50 bytes each with the poses): a
+/// The most pieces a plan keeps (intervals times collider pieces, about 200 bytes each with the poses): a
 /// longer path, or a finer `collider_sync_s`, is cast step by step instead.
-pub const MAX_PLANNED_BOXES: usize = 4_000_000;
+pub const MAX_PLANNED_BOXES: usize = 1_000_000;
 
 /// How many `collider_sync_s` intervals a robot's path spans: the last one, from just after the path's
 /// end, holds the pose the robot stops in.
@@ -51,12 +51,21 @@ pub fn interval_sample_s(robot: &Robot, n: u32) -> f64 {
     (n as f64 + 0.5) * robot.collider_sync_s
 }
 
-/// Rapier's shapes of the planned colliders and their poses, interval by interval.
+/// How a planned collider is cast.
+enum CastShape {
+    /// A cylinder along its local Y (Rapier's), solved in closed form: Rapier casts cylinders by GJK
+    /// iterations, which cost ten times as much.
+    Cylinder { half_height: f64, radius: f64 },
+    /// Any other shape, by Rapier's own ray cast.
+    Rapier(SharedShape),
+}
+
+/// The planned colliders' shapes and their poses, interval by interval.
 struct PlannedShapes {
     /// By collider (over the movers in order): its shape, its mover and its place among the mover's.
-    shapes: Vec<(SharedShape, u32, u32)>,
+    shapes: Vec<(CastShape, u32, u32)>,
     /// By mover: its colliders' poses, interval by interval.
-    poses: Vec<(usize, Vec<Pose>)>,
+    poses: Vec<(usize, Vec<Isometry>)>,
 }
 
 impl PlannedCaster for PlannedShapes {
@@ -68,19 +77,73 @@ impl PlannedCaster for PlannedShapes {
         if d.length_squared() == 0.0 {
             return None;
         }
-        let hit = shape.cast_ray_and_get_normal(pose, &Ray::new(p0.as_vec3(), d.as_vec3()), 1.0, false)?;
-        let normal = hit.normal.as_dvec3().try_normalize()?;
+        let (t, normal) = match shape {
+            CastShape::Cylinder { half_height, radius } => {
+                let inverse = pose.rotation.inverse();
+                let (o, dl) = (inverse * (p0 - pose.translation), inverse * d);
+                let (t, n) = cylinder_entry(o, dl, *half_height, *radius)?;
+                (t, pose.rotation * n)
+            }
+            CastShape::Rapier(shape) => {
+                let hit =
+                    shape.cast_ray_and_get_normal(&pose_of(pose), &Ray::new(p0.as_vec3(), d.as_vec3()), 1.0, false)?;
+                (hit.time_of_impact as f64, hit.normal.as_dvec3().try_normalize()?)
+            }
+        };
         // Leaving a collider the segment started inside: not an impact.
         if normal.dot(d) >= 0.0 {
             return None;
         }
-        Some(((hit.time_of_impact as f64).clamp(0.0, 1.0), normal))
+        Some((t.clamp(0.0, 1.0), normal))
     }
+}
+
+/// Where the segment `o -> o + d` (fractions 0 to 1) enters the solid cylinder of half height `h` along
+/// Y and radius `r`, with the outward normal there; `None` if it does not, or starts inside.
+pub fn cylinder_entry(o: DVec3, d: DVec3, h: f64, r: f64) -> Option<(f64, DVec3)> {
+    let (mut enter, mut leave, mut normal) = (f64::NEG_INFINITY, f64::INFINITY, DVec3::ZERO);
+    // Between the caps.
+    if d.y != 0.0 {
+        let (a, b) = ((-h - o.y) / d.y, (h - o.y) / d.y);
+        (enter, leave, normal) = if a < b { (a, b, DVec3::NEG_Y) } else { (b, a, DVec3::Y) };
+    } else if o.y.abs() > h {
+        return None;
+    }
+    // Inside the round wall.
+    let a = d.x * d.x + d.z * d.z;
+    let b = o.x * d.x + o.z * d.z;
+    let c = o.x * o.x + o.z * o.z - r * r;
+    if a == 0.0 {
+        if c > 0.0 {
+            return None;
+        }
+    } else {
+        let disc = b * b - a * c;
+        if disc < 0.0 {
+            return None;
+        }
+        let root = disc.sqrt();
+        let (t0, t1) = ((-b - root) / a, (-b + root) / a);
+        if t0 > enter {
+            enter = t0;
+            let at = o + d * t0;
+            normal = DVec3::new(at.x, 0.0, at.z) / r;
+        }
+        leave = leave.min(t1);
+    }
+    (enter <= leave && (0.0..=1.0).contains(&enter)).then_some((enter, normal))
 }
 
 /// The local box `lo..hi` at pose `at`.
 fn piece_at(at: &Isometry, lo: DVec3, hi: DVec3) -> PlacedPiece {
     PlacedPiece { centre: at.transform_point(0.5 * (lo + hi)), rotation: at.rotation, half: 0.5 * (hi - lo) }
+}
+
+fn cast_shape(shape: &SharedShape) -> CastShape {
+    match shape.as_cylinder() {
+        Some(c) => CastShape::Cylinder { half_height: c.half_height as f64, radius: c.radius as f64 },
+        None => CastShape::Rapier(shape.clone()),
+    }
 }
 
 fn pose_of(iso: &Isometry) -> Pose {
@@ -92,8 +155,8 @@ struct Mover {
     interval_s: f64,
     colliders: Vec<(u32, u32)>,
     pieces: Vec<PlacedPiece>,
-    poses: Vec<Pose>,
-    shapes: Vec<SharedShape>,
+    poses: Vec<Isometry>,
+    shapes: Vec<CastShape>,
 }
 
 /// The plan of every obstacle, if every one is a robot's link or a [`FixedObstacle`] standing at an
@@ -140,7 +203,7 @@ pub fn plan_obstacles<'a>(
             colliders: colliders.iter().map(|c| (c.5, c.4.len() as u32)).collect(),
             pieces: Vec::with_capacity(per_interval * intervals),
             poses: Vec::with_capacity(colliders.len() * intervals),
-            shapes: colliders.iter().map(|c| shapes.get(&c.0).cloned()).collect::<Option<_>>()?,
+            shapes: colliders.iter().map(|c| shapes.get(&c.0).map(cast_shape)).collect::<Option<_>>()?,
         };
         for n in 0..intervals {
             robot.trajectory.sample_into(interval_sample_s(robot, n as u32), &mut q);
@@ -151,7 +214,7 @@ pub fn plan_obstacles<'a>(
                 for &(lo, hi) in pieces {
                     mover.pieces.push(piece_at(&placed, lo, hi));
                 }
-                mover.poses.push(pose_of(&at.mul(local)));
+                mover.poses.push(at.mul(local));
             }
         }
         covered += colliders.len();
@@ -172,13 +235,12 @@ pub fn plan_obstacles<'a>(
         }
         let Some(&obstacle) = lookup.by_collider.get(entity) else { continue };
         let shape = shapes.get(entity)?.clone();
-        let pose = Pose::from_parts(translation, rotation);
         let local = shape.compute_local_aabb();
         let at = Isometry::new(translation.as_dvec3(), rotation.as_dquat());
         still.pieces.push(piece_at(&at, local.mins.as_dvec3(), local.maxs.as_dvec3()));
         still.colliders.push((obstacle, 1));
-        still.poses.push(pose);
-        still.shapes.push(shape);
+        still.poses.push(at);
+        still.shapes.push(cast_shape(&shape));
         covered += 1;
     }
     if !still.colliders.is_empty() {

@@ -79,6 +79,9 @@ pub const MAX_HORIZON_STEPS: usize = 16_384;
 /// Particles forecast per parallel job.
 const FORECAST_CHUNK: usize = 256;
 
+/// How many steps past the surfaces' free-flight bound a look for planned obstacles reaches.
+const LOOK_PAST_STEPS: f64 = 16.0;
+
 /// Particles in each chunk of a queue due at once that is shared with the helper, when the flights pass
 /// planned obstacles (they cost microseconds each, and near a carried nozzle every step's new particles
 /// are due at once).
@@ -592,20 +595,30 @@ pub fn plan_flight(ctx: &PlanContext, flyer: Flyer, mut record: impl FnMut(usize
     let horizon = times.len() - 1;
     // Obstacles bound the flight apart from the surfaces: from the start, and after every step tested
     // (up to where an earlier look along the same parabola found nothing near: `clear_to`).
+    // Each look reaches some steps past the surfaces' bound, so that the tests near a surface find the
+    // way there looked at already.
     let mut clear_to = f64::NEG_INFINITY;
     let obstacle_bound = |p: DVec3, v: DVec3, anchor: f64, from: f64, safe: f64, clear_to: &mut f64| -> f64 {
         let Some(planned) = planned else { return safe };
-        let limit = safe.min(times[horizon]);
-        if limit <= *clear_to {
+        if safe.min(times[horizon]) <= *clear_to {
             return safe;
         }
+        let limit = (safe + LOOK_PAST_STEPS * dt).min(times[horizon]);
         let t = planned.clear_until(p, v, g, anchor, from, limit, dt);
         if t >= limit {
             *clear_to = limit;
         }
         safe.min(t)
     };
-    safe_until_s = obstacle_bound(position, velocity, anchor_s, times[0], safe_until_s, &mut clear_to);
+    if planned.is_some() {
+        // A new particle leaves a nozzle that a robot most likely holds, within reach of its links: its
+        // first step is tested without looking.
+        safe_until_s = if flyer.fresh {
+            f64::NEG_INFINITY
+        } else {
+            obstacle_bound(position, velocity, anchor_s, times[0], safe_until_s, &mut clear_to)
+        };
+    }
     let mut k = 0;
     while k < horizon {
         let (t_start, t_end) = (times[k], times[k + 1]);
@@ -944,6 +957,7 @@ pub fn plan_flights(
 
 /// Applies what the calendar holds for this step. Runs in [`crate::ShotcreteSystems::Collide`] instead of
 /// collision.
+#[allow(clippy::too_many_arguments)]
 pub fn apply_flight_plan(
     settings: Res<SimulationSettings>,
     clock: Res<SimulationClock>,
@@ -1020,9 +1034,6 @@ pub fn apply_flight_plan(
     forecast.base_step += 1;
 }
 
-/// `parts` as one part, their rebound states renumbered (what one forecast of their queues together
-/// gives).
-
 /// The flight plan's systems: it decides in [`ShotcreteSystems::Prepare`] whether it holds, plans the new
 /// particles' flights in [`ShotcreteSystems::Integrate`] and applies the step's planned events in
 /// [`ShotcreteSystems::Collide`]; while it holds, the step-by-step flight ([`StepwiseFlightSystems`])
@@ -1051,6 +1062,8 @@ impl bevy::app::Plugin for FlightPlanPlugin {
     }
 }
 
+/// `parts` as one part, their rebound states renumbered (what one forecast of their queues together
+/// gives).
 #[cfg(test)]
 fn joined(parts: Vec<Batch>) -> Batch {
     let mut whole = Batch::new(parts.first().map_or(0, |p| p.first_step), 0);

@@ -147,10 +147,10 @@ impl MoverPlan {
     ) -> Result<Self, String> {
         let boxes = pieces;
         let pieces: u32 = colliders.iter().map(|c| c.1).sum();
-        if pieces == 0 || boxes.is_empty() || boxes.len() % pieces as usize != 0 {
+        if pieces == 0 || boxes.is_empty() || !boxes.len().is_multiple_of(pieces as usize) {
             return Err(format!("{} boxes for {pieces} pieces per interval", boxes.len()));
         }
-        if !(interval_s > 0.0) || !origin_s.is_finite() {
+        if interval_s.is_nan() || interval_s <= 0.0 || !origin_s.is_finite() {
             return Err(format!("interval {interval_s} s from {origin_s} s"));
         }
         let intervals = boxes.len() / pieces as usize;
@@ -247,7 +247,8 @@ impl MoverPlan {
         // (a whole step, for rounding).
         let (a, b) = self.span(first, last);
         let (t0, t1) = ((a - dt).max(from), (b + dt).min(limit));
-        if !(t0 <= t1) {
+        // (NaN: nothing to look at.)
+        if t0.is_nan() || t1.is_nan() || t0 > t1 {
             return None;
         }
         let flight = if (t0, t1) == (outer.0, outer.1) { outer.2 } else { arc.bounds(t0, t1) };
@@ -272,7 +273,7 @@ impl MoverPlan {
         if !self.boxes(n).iter().any(|p| p.near(&b, p0, p1, sag)) {
             return None;
         }
-        if !(t1 - t0 > 2.0 * dt) {
+        if t1 - t0 <= 2.0 * dt || (t1 - t0).is_nan() {
             return Some(t0);
         }
         let mid = 0.5 * (t0 + t1);
@@ -379,6 +380,7 @@ impl PlannedObstacles {
     /// A time before which no step that ends earlier can bring the flight `(p, v)` at `anchor_s` (under
     /// gravity `g`) to an obstacle, looking from `from_s` (the start of the first step not yet tested) up
     /// to `limit_s`; `limit_s` itself when nothing is near before it. Steps of `dt_s`.
+    #[allow(clippy::too_many_arguments)]
     pub fn clear_until(
         &self,
         p: DVec3,

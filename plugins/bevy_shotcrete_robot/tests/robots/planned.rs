@@ -127,3 +127,48 @@ fn flights_planned_past_robots_are_the_same_bits_on_one_thread_and_on_many() {
         }
     }
 }
+
+#[test]
+fn the_closed_form_cylinder_cast_finds_where_a_segment_first_enters() {
+    use bevy::math::DVec3;
+    use rand::{Rng, SeedableRng};
+    let (h, r) = (0.4, 0.08);
+    let inside = |p: DVec3| p.y.abs() <= h && p.x.hypot(p.z) <= r;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let (mut hits, mut from_inside) = (0, 0);
+    // Rapier's own cylinder cast (GJK iterations) stops up to millimetres short of the caps and turns its
+    // normal by up to 15 degrees near a rim: the answer is checked against the segment sampled finely.
+    const SAMPLES: usize = 20_000;
+    for _ in 0..4_000 {
+        let o = DVec3::new(rng.random_range(-0.3..0.3), rng.random_range(-0.7..0.7), rng.random_range(-0.3..0.3));
+        let d = DVec3::new(rng.random_range(-0.4..0.4), rng.random_range(-0.8..0.8), rng.random_range(-0.4..0.4));
+        let ours = bevy_shotcrete_robot::plan::cylinder_entry(o, d, h, r);
+        if inside(o) {
+            from_inside += 1;
+            assert!(ours.is_none(), "{o} {d}: a segment from inside enters at {ours:?}");
+            continue;
+        }
+        let first = (0..=SAMPLES).map(|k| k as f64 / SAMPLES as f64).find(|&t| inside(o + d * t));
+        match (ours, first) {
+            (Some((t, n)), Some(sampled)) => {
+                hits += 1;
+                assert!(t <= sampled && sampled - t <= 1.0 / SAMPLES as f64 + 1e-12, "{o} {d}: {t} vs {sampled}");
+                // On the wall or a cap, the normal square to it, against the segment.
+                let p = o + d * t;
+                let on_wall = (p.x.hypot(p.z) - r).abs() < 1e-12 && p.y.abs() <= h + 1e-12;
+                let on_cap = (p.y.abs() - h).abs() < 1e-12 && p.x.hypot(p.z) <= r + 1e-12;
+                let exact = if on_wall { DVec3::new(p.x / r, 0.0, p.z / r) } else { DVec3::Y * p.y.signum() };
+                assert!(on_wall || on_cap, "{o} {d}: {p} is not on the cylinder");
+                assert!((n - exact).length() < 1e-12 && n.dot(d) < 0.0, "{o} {d}: normal {n} at {p}");
+            }
+            (None, None) => {}
+            // A graze shorter than a sample either way.
+            (Some((t, _)), None) => {
+                let p = o + d * t;
+                assert!(inside(p + d * 1e-9) || !inside(o + d * (t + 1.0 / SAMPLES as f64)), "{o} {d}: {t}");
+            }
+            (None, Some(sampled)) => panic!("{o} {d}: inside at {sampled}, but no entry found"),
+        }
+    }
+    assert!(hits > 300 && from_inside > 20, "{hits} hits, {from_inside} from inside");
+}
