@@ -10,6 +10,9 @@
 //! [`FixedObstacle`], [`plan_obstacles`] gives the plan, and the collision stage and the flight plan both
 //! cast through it; otherwise (an app's own colliders, which may move in ways not known ahead) there is no
 //! plan, and segments are ray cast through Rapier's query pipeline step by step.
+//!
+//! The plan is made when the obstacles are registered (robots and colliders spawned or removed): an app
+//! that gives a spawned [`Robot`] another trajectory must respawn it for the plan to follow.
 
 use std::collections::HashMap;
 use std::sync::Arc;

@@ -43,8 +43,8 @@ pub struct RobotSpec {
     /// helpers such as Franka's `*_sc` links are the usual case. Each pattern must match something.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub exclude_collision: Vec<String>,
-    /// Simulated time between updates of the links' Rapier colliders, in seconds. The nozzle itself follows
-    /// the path every step.
+    /// The intervals (from 0 s) through which the links' colliders stand at one pose, the path's at the
+    /// interval's middle, in seconds. The nozzle itself follows the path every step.
     #[serde(default = "default_collider_sync")]
     pub collider_sync_s: f64,
 }
