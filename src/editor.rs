@@ -422,17 +422,22 @@ fn material_ui(ui: &mut egui::Ui, key: &str, spec: &mut MaterialSpec) {
                 restitution: m.restitution,
                 cohesion: m.cohesion,
                 cushion: m.cushion,
+                orientation: m.orientation,
             };
         }
         return;
     }
-    let MaterialSpec::Custom { density_kg_m3, rebound, restitution, cohesion, .. } = spec else { return };
+    let MaterialSpec::Custom { density_kg_m3, rebound, restitution, cohesion, orientation, .. } = spec else { return };
     drag(ui, "density", density_kg_m3, 10.0, " kg/m³");
     drag(ui, "restitution normal", &mut restitution.normal, 0.01, "");
     drag(ui, "restitution tangential", &mut restitution.tangential, 0.01, "");
     if let Some(c) = cohesion {
         drag(ui, "h_max wall", &mut c.h_max_wall_m, 0.001, " m");
         drag(ui, "h_max overhead", &mut c.h_max_overhead_m, 0.001, " m");
+    }
+    if let Some(o) = orientation {
+        drag(ui, "rebound factor floor", &mut o.floor_factor, 0.01, "");
+        drag(ui, "rebound factor overhead", &mut o.overhead_factor, 0.01, "");
     }
     match rebound {
         Rebound::AlwaysAdhere => {

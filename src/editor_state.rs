@@ -108,6 +108,7 @@ impl EditorState {
             pose: Pose { translation: (0.0, 0.5, 0.0), ..Default::default() },
             material,
             cell_size_m: 0.02,
+            encasement: None,
         });
         self.selected = Selection::Surface(self.draft.surfaces.len() - 1);
     }
@@ -124,6 +125,7 @@ impl EditorState {
             bar_diameter_m: 0.012,
             material,
             cell_size_m: 0.005,
+            encasement: None,
         });
         self.selected = Selection::RebarGrid(self.draft.rebar_grids.len() - 1);
     }

@@ -30,6 +30,9 @@ use crate::runner::RunError;
 pub struct Point {
     pub group: &'static str,
     pub label: String,
+    /// The setting that varies within the group (a time step, a cell size, a rate), as the chart labels
+    /// the point.
+    pub setting: String,
     pub wall_s_per_sim_s: f64,
     pub l1_error: f64,
     pub hit_point_error_m: Option<f64>,
@@ -115,12 +118,20 @@ pub fn sweep(scene_path: &Path, out: &Path, quick: bool) -> Result<Vec<Point>, R
     };
     let set_rate = |s: &mut Scene, r: f64| s.nozzles[0].nozzle.rate_per_s = r;
     let mut points = Vec::new();
-    let mut point = |group: &'static str, label: String, scene: Scene, reference: &Run| {
+    let mut point = |group: &'static str, label: String, setting: String, scene: Scene, reference: &Run| {
         let r = run(&scene, &wall);
         let e = l1(&r, reference);
         eprintln!("  {group:<11} {label:<38} {:>8.4} s/s  error {e:.5}", r.wall_s_per_sim_s);
-        points.push(Point { group, label, wall_s_per_sim_s: r.wall_s_per_sim_s, l1_error: e, hit_point_error_m: None });
+        points.push(Point {
+            group,
+            label,
+            setting,
+            wall_s_per_sim_s: r.wall_s_per_sim_s,
+            l1_error: e,
+            hit_point_error_m: None,
+        });
     };
+    let ms = |dt: f64| format!("{} ms", dt * 1e3);
     eprintln!("references ...");
     let fine = |s: &mut Scene| s.simulation.dt_s = 1e-4;
     let reference = run(&with(&fine), &wall);
@@ -161,13 +172,13 @@ pub fn sweep(scene_path: &Path, out: &Path, quick: bool) -> Result<Vec<Point>, R
                 Integrator::SemiImplicitEuler => "dt/semi-implicit",
                 Integrator::Analytic => "dt/analytic",
             };
-            point(group, format!("{integrator:?} dt {} ms", dt * 1e3), scene, &reference);
+            point(group, format!("{integrator:?} dt {} ms", dt * 1e3), ms(dt), scene, &reference);
         }
         let scene = with(&|s| {
             s.simulation.integrator = integrator;
             s.simulation.drag = quadratic;
         });
-        point("drag", format!("{integrator:?} quadratic drag 1 ms"), scene, &reference_drag);
+        point("drag", format!("{integrator:?} quadratic drag 1 ms"), format!("{integrator:?}"), scene, &reference_drag);
     }
     for &integrator in &[Integrator::ExplicitEuler, Integrator::Analytic] {
         let scene = with(&|s| {
@@ -175,27 +186,31 @@ pub fn sweep(scene_path: &Path, out: &Path, quick: bool) -> Result<Vec<Point>, R
             s.simulation.drag = strong;
             s.simulation.dt_s = 0.01;
         });
-        point("stability", format!("{integrator:?} drag 250/s dt 10 ms"), scene, &reference_strong);
+        let setting = format!("{integrator:?}");
+        point("stability", format!("{integrator:?} drag 250/s dt 10 ms"), setting, scene, &reference_strong);
     }
     let rates: &[f64] = if quick { &[1e4, 1e5] } else { &[1e4, 3e4, 1e5, 3e5, 1e6] };
     for &rate in rates {
-        point("rate", format!("{} particles/s", rate), with(&|s| set_rate(s, rate)), &reference_rate);
+        let setting = format!("{rate:.0e}/s");
+        point("rate", format!("{} particles/s", rate), setting, with(&|s| set_rate(s, rate)), &reference_rate);
     }
     for &cell in &[0.01, 0.02, 0.05, 0.1] {
         point(
             "cell size",
             format!("cell {} cm", cell * 100.0),
+            format!("{} cm", cell * 100.0),
             with(&|s| s.surfaces[0].cell_size_m = cell),
             &reference,
         );
     }
     for &splat in &[Splat::Nearest, Splat::Bilinear] {
-        point("splat", format!("{splat:?}"), with(&|s| s.simulation.splat = splat), &reference);
+        point("splat", format!("{splat:?}"), format!("{splat:?}"), with(&|s| s.simulation.splat = splat), &reference);
     }
     for &skip in &[false, true] {
         point(
             "skipping",
             format!("skip_free_flight {skip}"),
+            if skip { "skip".into() } else { "no skip".into() },
             with(&|s| s.simulation.skip_free_flight = skip),
             &reference,
         );
@@ -213,6 +228,7 @@ pub fn sweep(scene_path: &Path, out: &Path, quick: bool) -> Result<Vec<Point>, R
             bar_diameter_m: 0.012,
             material: s.surfaces[0].material.clone(),
             cell_size_m: 0.01,
+            encasement: None,
         });
     };
     let reference_mesh = run(
@@ -234,7 +250,7 @@ pub fn sweep(scene_path: &Path, out: &Path, quick: bool) -> Result<Vec<Point>, R
                 CollisionTest::Segment => "collision/segment",
                 CollisionTest::EndPoint => "collision/end-point",
             };
-            point(group, format!("{test:?} over rebar dt {} ms", dt * 1e3), scene, &reference_mesh);
+            point(group, format!("{test:?} over rebar dt {} ms", dt * 1e3), ms(dt), scene, &reference_mesh);
         }
     }
     // A pencil jet: every particle leaves the tip along the axis at one speed, so the mean hit height has
@@ -262,6 +278,7 @@ pub fn sweep(scene_path: &Path, out: &Path, quick: bool) -> Result<Vec<Point>, R
             points.push(Point {
                 group: "hit point",
                 label: format!("{integrator:?} dt {} ms", dt * 1e3),
+                setting: ms(dt),
                 wall_s_per_sim_s: per_s,
                 l1_error: f64::NAN,
                 hit_point_error_m: Some(err),
@@ -273,11 +290,11 @@ pub fn sweep(scene_path: &Path, out: &Path, quick: bool) -> Result<Vec<Point>, R
 }
 
 fn csv(points: &[Point]) -> String {
-    let mut s = String::from("group,label,wall_s_per_sim_s,l1_error,hit_point_error_m\n");
+    let mut s = String::from("group,label,setting,wall_s_per_sim_s,l1_error,hit_point_error_m\n");
     for p in points {
         let hit = p.hit_point_error_m.map(|e| format!("{e:.6e}")).unwrap_or_default();
         let l1 = if p.l1_error.is_finite() { format!("{:.6e}", p.l1_error) } else { String::new() };
-        s.push_str(&format!("{},{},{:.6e},{l1},{hit}\n", p.group, p.label, p.wall_s_per_sim_s));
+        s.push_str(&format!("{},{},{},{:.6e},{l1},{hit}\n", p.group, p.label, p.setting, p.wall_s_per_sim_s));
     }
     s
 }
@@ -320,15 +337,28 @@ where
         "collision/segment",
         "collision/end-point",
     ];
+    // Each group is one line through its settings in the order they were run (finer to coarser), each
+    // point labelled with its setting: the trade-off a method makes reads along its line.
     for (k, group) in groups.iter().enumerate() {
         let colour = Palette99::pick(k).to_rgba();
-        let series: Vec<(f64, f64)> =
-            pts.iter().filter(|p| p.group == *group).map(|p| (p.wall_s_per_sim_s, p.l1_error)).collect();
+        let members: Vec<&&Point> = pts.iter().filter(|p| p.group == *group).collect();
+        let series: Vec<(f64, f64)> = members.iter().map(|p| (p.wall_s_per_sim_s, p.l1_error)).collect();
+        if series.is_empty() {
+            continue;
+        }
+        chart.draw_series(LineSeries::new(series.clone(), colour.stroke_width(2))).map_err(err)?;
         chart
-            .draw_series(series.iter().map(|&(x, y)| plotters::element::Circle::new((x, y), 5, colour.filled())))
+            .draw_series(series.iter().map(|&(x, y)| plotters::element::Circle::new((x, y), 4, colour.filled())))
             .map_err(err)?
             .label(*group)
-            .legend(move |(x, y)| plotters::element::Circle::new((x, y), 5, colour.filled()));
+            .legend(move |(x, y)| PathElement::new(vec![(x - 8, y), (x + 8, y)], colour.stroke_width(2)));
+        let font = ("sans-serif", 11).into_font().color(&colour);
+        chart
+            .draw_series(members.iter().map(|p| {
+                EmptyElement::at((p.wall_s_per_sim_s, p.l1_error))
+                    + Text::new(p.setting.clone(), (5, -13), font.clone())
+            }))
+            .map_err(err)?;
     }
     chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(err)?;
     root.present().map_err(err)

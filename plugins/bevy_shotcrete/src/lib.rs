@@ -73,7 +73,7 @@ pub use physics::material::{MaterialPreset, ReboundCurve, SurfaceMaterial};
 pub use plugins::ShotcretePlugins;
 pub use schedule::{ShotcreteSchedule, ShotcreteSystems, SimulationClock, SimulationDrive, step, steps};
 pub use settings::{CollisionTest, SimulationSettings};
-pub use stages::emit::{Nozzle, NozzleEmitter, NozzleMotion};
+pub use stages::emit::{Nozzle, NozzleEmitter, NozzleMotion, NozzleVelocity};
 pub use surfaces::contact::PendingDeposits;
 pub use surfaces::obstacle::{ObstacleCaster, ObstacleSet};
 pub use surfaces::{SpraySurface, SurfaceIndex, SurfaceTally};
@@ -86,10 +86,12 @@ pub mod prelude {
     pub use crate::physics::geometry::SurfaceShape;
     pub use crate::physics::heightfield::{Heightfield, Splat};
     pub use crate::physics::material::{
-        Cohesion, Cushion, MaterialPreset, Rebound, ReboundCurve, Restitution, SurfaceMaterial,
+        Cohesion, Cushion, FailureCriterion, MaterialPreset, Rebound, ReboundCurve, Restitution, SurfaceMaterial,
     };
     pub use crate::schedule::{ShotcreteSchedule, ShotcreteSystems, SimulationClock, SimulationDrive};
     pub use crate::settings::{CollisionTest, SimulationSettings};
-    pub use crate::stages::emit::{ConeDistribution, Flow, Nozzle, NozzleMotion, SpeedRange};
+    pub use crate::stages::emit::{
+        ConeDistribution, Flow, Nozzle, NozzleMotion, NozzleVelocity, SpeedProfile, SpeedRange,
+    };
     pub use crate::surfaces::{SpraySurface, SurfaceTally};
 }

@@ -22,6 +22,7 @@ use bevy::transform::components::{GlobalTransform, Transform};
 use bevy_rapier3d::prelude::{Collider, RapierColliderHandle, ReadRapierContext};
 use bevy_shotcrete::physics::geometry::Aabb;
 use bevy_shotcrete::physics::material::SurfaceMaterial;
+use bevy_shotcrete::stages::emit::NozzleVelocity;
 use bevy_shotcrete::surfaces::obstacle::{Obstacle, ObstacleSet};
 use bevy_shotcrete::{ShotcreteSchedule, ShotcreteSystems, SimulationClock, SimulationSettings};
 
@@ -75,21 +76,38 @@ pub struct JointState {
 /// A free nozzle following a toolpath file (scene `nozzles[..].toolpath`): put at the path's pose for
 /// the middle of every step, as a carried nozzle is.
 #[derive(Component, Clone, Debug, PartialEq)]
+#[require(NozzleVelocity)]
 pub struct FollowedToolpath(pub Arc<bevy_shotcrete::scene::toolpath::Toolpath>);
 
-/// Moves every [`FollowedToolpath`] nozzle to its pose for the middle of this step.
+/// Moves every [`FollowedToolpath`] nozzle to its pose for the middle of this step, and sets its
+/// [`NozzleVelocity`].
 pub fn follow_toolpaths(
     clock: Res<SimulationClock>,
     settings: Res<SimulationSettings>,
-    mut nozzles: Query<(&FollowedToolpath, &mut Transform, &mut GlobalTransform)>,
+    mut nozzles: Query<(&FollowedToolpath, &mut Transform, &mut GlobalTransform, &mut NozzleVelocity)>,
 ) {
     let t = clock.time_s + 0.5 * settings.dt_s;
-    for (path, mut transform, mut global) in &mut nozzles {
+    let dt = settings.dt_s;
+    for (path, mut transform, mut global, mut velocity) in &mut nozzles {
         let (position, direction) = path.0.pose_at(t);
+        // The tip's velocity over the step, from the path's poses at its ends.
+        velocity.0 = (path.0.pose_at(t + 0.5 * dt).0 - path.0.pose_at(t - 0.5 * dt).0) / dt;
         // A `Nozzle` sprays along its local -Z.
         let rotation = DQuat::from_rotation_arc(DVec3::NEG_Z, direction);
         *transform = Transform { translation: position.as_vec3(), rotation: rotation.as_quat(), scale: Vec3::ONE };
         *global = GlobalTransform::from(*transform);
+    }
+}
+
+/// Sets a nozzle's [`NozzleVelocity`], adding the component the first time.
+fn set_nozzle_velocity(world: &mut World, entity: Entity, velocity: DVec3) {
+    match world.get_mut::<NozzleVelocity>(entity) {
+        Some(mut v) => v.0 = velocity,
+        None => {
+            if let Ok(mut e) = world.get_entity_mut(entity) {
+                e.insert(NozzleVelocity(velocity));
+            }
+        }
     }
 }
 
@@ -269,6 +287,7 @@ pub fn drive_robots(world: &mut World, robots: &mut QueryState<&mut Robot>) {
     let t = world.resource::<SimulationClock>().time_s;
     let dt = world.resource::<SimulationSettings>().dt_s;
     let mut writes: Vec<(Entity, Transform, Option<GlobalTransform>)> = Vec::new();
+    let mut velocities: Vec<(Entity, DVec3)> = Vec::new();
     let mut joint_states: Vec<(Entity, f64)> = Vec::new();
     let mut synced = false;
     let mut reach_updates: Vec<(Entity, Vec<Aabb>)> = Vec::new();
@@ -290,6 +309,12 @@ pub fn drive_robots(world: &mut World, robots: &mut QueryState<&mut Robot>) {
             let transform =
                 Transform { translation: pose.translation.as_vec3(), rotation: rotation.as_quat(), scale: Vec3::ONE };
             writes.push((*nozzle, transform, Some(GlobalTransform::from(transform))));
+            // The tip's velocity over the step, from its poses at the step's ends (the emission adds it).
+            robot.trajectory.sample_into(t, &mut q);
+            let from = robot.root.mul(&tool.nozzle_pose(&robot.model, &q)).translation;
+            robot.trajectory.sample_into(t + dt, &mut q);
+            let to = robot.root.mul(&tool.nozzle_pose(&robot.model, &q)).translation;
+            velocities.push((*nozzle, (to - from) / dt));
         }
         // Half a step of slack: the clock accumulates rounding.
         let interval = robot.collider_sync_s;
@@ -360,6 +385,9 @@ pub fn drive_robots(world: &mut World, robots: &mut QueryState<&mut Robot>) {
         {
             *gt = g;
         }
+    }
+    for (entity, velocity) in velocities {
+        set_nozzle_velocity(world, entity, velocity);
     }
     for (entity, position) in joint_states {
         if let Some(mut js) = world.get_mut::<JointState>(entity) {

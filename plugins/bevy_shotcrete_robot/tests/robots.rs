@@ -581,3 +581,36 @@ fn skipping_free_flight_is_exact_with_moving_robots() {
         assert!(skipped.2 == tested.2, "{name}: heightfields differ");
     }
 }
+
+#[test]
+fn a_carried_nozzle_moves_its_particles_at_the_path_speed() {
+    // robot_wall.ron's raster runs its passes along the wall's u axis (world x) at 0.6 m/s: along a pass
+    // the velocity the drive gives the nozzle (added to every particle it emits) is 0.6 m/s along x, and
+    // summed over the steps it is how far the nozzle went.
+    let mut scene = common::scene("robot_wall.ron");
+    scene.nozzles[0].nozzle.rate_per_s = 1_000.0;
+    let mut app = app_for(&scene).unwrap();
+    let dt = scene.simulation.dt_s;
+    let (mut on_pass, mut run) = (0, None::<(DVec3, DVec3)>);
+    for _ in 0..1500 {
+        bevy_shotcrete::steps(app.world_mut(), 1);
+        let world = app.world_mut();
+        let mut q = world.query::<(&bevy_shotcrete::Nozzle, &GlobalTransform, &bevy_shotcrete::NozzleVelocity)>();
+        let (_, global, velocity) = q.single(world).unwrap();
+        let (at, v) = (global.translation().as_dvec3(), velocity.0);
+        // Along a pass (moving in x, not stepping up in y). The joints move linearly between the path's IK
+        // samples, which bends the tip's path off the straight pass a little: up to 2 % of the speed.
+        if v.x.abs() > 0.3 && v.y.abs() < 1e-3 {
+            on_pass += 1;
+            assert!((v.length() - 0.6).abs() < 0.012 && v.z.abs() < 0.012, "{v:?}");
+            // From the step the run began, the velocities summed are the displacement (the poses are for
+            // the steps' middles, the velocities over the steps: half a step apart, and single precision).
+            let (start, moved) = run.get_or_insert((at, DVec3::ZERO));
+            assert!((at - *start - *moved).length() < 2e-4, "went {}, velocities sum to {moved}", at - *start);
+            *moved += v * dt;
+        } else {
+            run = None;
+        }
+    }
+    assert!(on_pass > 500, "{on_pass} steps on a pass");
+}

@@ -416,7 +416,7 @@ pub fn scene_qualifies(settings: &SimulationSettings, index: &SurfaceIndex, obst
         && settings.dt_s.is_finite()
         && settings.dt_s > 0.0
         && obstacles_planned(index, obstacles)
-        && index.surfaces.iter().all(|s| s.material.cushion.is_none())
+        && index.surfaces.iter().all(|s| s.material.cushion.is_none() && s.coat.is_none())
 }
 
 /// No obstacles, or every one with its poses planned ahead.

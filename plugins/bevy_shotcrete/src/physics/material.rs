@@ -12,6 +12,7 @@
 //! their sources. The rebound numbers are editable defaults consistent with the published ranges, not
 //! calibrated measurements: Melbye's own curve is not public.
 
+use bevy::math::DVec3;
 use serde::{Deserialize, Serialize};
 
 /// Rebound probability against impact angle: `(angle_deg, fraction)` points, angles strictly increasing
@@ -152,8 +153,23 @@ pub struct Restitution {
     pub tangential: f64,
 }
 
-/// Cohesion failure of the fresh layer (see [`crate::stages::detach`]): the largest thickness difference
-/// between neighbouring heightfield cells the layer holds, on a wall and overhead.
+/// What the layer's `h_max` limits (see [`crate::stages::detach`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub enum FailureCriterion {
+    /// The reference paper's: the thickness difference between neighbouring cells. A difference over one
+    /// cell, so the layer a surface holds changes with the cell size.
+    #[default]
+    NeighbourDifference,
+    /// The layer's thickness itself, averaged over a patch: where the layer, averaged with Gaussian weights
+    /// of standard deviation `patch_m` (the size of a lump that tears away as one), grows thicker than
+    /// `h_max` (the thickest layer the orientation holds under its own weight), the patch sheds what lies
+    /// above it. The average counts the deposit's own spread over the cells, so the criterion is the same
+    /// at any cell size finer than the patch.
+    LayerLimit { patch_m: f64 },
+}
+
+/// Cohesion failure of the fresh layer (see [`crate::stages::detach`]): what the layer holds on a wall and
+/// overhead, as a difference between neighbouring cells or as a thickness ([`FailureCriterion`]).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Cohesion {
@@ -161,6 +177,9 @@ pub struct Cohesion {
     pub h_max_wall_m: f64,
     /// h_max under a ceiling (deposit-side normal pointing straight down), metres.
     pub h_max_overhead_m: f64,
+    /// What h_max limits; the paper's neighbour difference by default.
+    #[serde(default)]
+    pub criterion: FailureCriterion,
     /// Setting accelerator: h_max grows by this fraction per second since the cell's last deposit
     /// (`h_max (1 + rate t)`). 0 (the default) turns it off.
     #[serde(default)]
@@ -200,6 +219,36 @@ impl Cushion {
     }
 }
 
+/// Rebound by the struck face's orientation to gravity: the rebound probability of the curve (and
+/// cushion) is multiplied by a factor that runs from 1 on a wall (a face whose normal is horizontal) to
+/// `floor_factor` on a floor (normal straight up) and to `overhead_factor` under a ceiling (normal straight
+/// down), linear in the vertical component of the normal on either side; the product is capped at 1.
+/// On a floor gravity presses a particle into the layer during its impact, overhead it pulls it off
+/// (ACI 506R: floors 5-15 %, walls 15-30 %, overhead 25-50 %).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OrientationRebound {
+    /// The factor on a floor, within [0, 10].
+    pub floor_factor: f64,
+    /// The factor under a ceiling, within [0, 10].
+    pub overhead_factor: f64,
+}
+
+impl OrientationRebound {
+    /// The factor for a struck face of unit normal `normal` (pointing to the side the particle came from)
+    /// under `gravity`; 1 without gravity.
+    #[inline]
+    pub fn factor(&self, normal: DVec3, gravity: DVec3) -> f64 {
+        let g = gravity.length();
+        if !(g > 0.0) {
+            return 1.0;
+        }
+        // +1 on a floor, 0 on a wall, -1 overhead.
+        let up = (-normal.dot(gravity) / g).clamp(-1.0, 1.0);
+        if up >= 0.0 { 1.0 + (self.floor_factor - 1.0) * up } else { 1.0 + (self.overhead_factor - 1.0) * -up }
+    }
+}
+
 /// The material of a spray surface.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -214,6 +263,10 @@ pub struct SurfaceMaterial {
     /// Layer-dependent rebound; `None`: the rebound curve alone (the reference paper's model).
     #[serde(default)]
     pub cushion: Option<Cushion>,
+    /// Rebound by the struck face's orientation to gravity; `None`: the impact angle alone (the reference
+    /// paper's model).
+    #[serde(default)]
+    pub orientation: Option<OrientationRebound>,
 }
 
 impl SurfaceMaterial {
@@ -360,7 +413,12 @@ mod tests {
 
     #[test]
     fn h_max_runs_from_overhead_to_wall_and_grows_toward_a_floor() {
-        let c = Cohesion { h_max_wall_m: 0.02, h_max_overhead_m: 0.01, hardening_per_s: 0.0 };
+        let c = Cohesion {
+            h_max_wall_m: 0.02,
+            h_max_overhead_m: 0.01,
+            hardening_per_s: 0.0,
+            criterion: FailureCriterion::NeighbourDifference,
+        };
         assert_eq!(c.h_max(0.0), 0.01);
         assert!((c.h_max(45.0) - 0.015).abs() < 1e-15);
         assert_eq!(c.h_max(90.0), 0.02);

@@ -9,9 +9,12 @@ use serde::{Deserialize, Serialize};
 use super::robots::{ObstacleSpec, RobotSpec};
 use crate::physics::ballistics::Gravity;
 use crate::physics::geometry::SurfaceShape;
-use crate::physics::material::{Cohesion, Cushion, MaterialPreset, Rebound, Restitution, SurfaceMaterial};
+use crate::physics::material::{
+    Cohesion, Cushion, MaterialPreset, OrientationRebound, Rebound, Restitution, SurfaceMaterial,
+};
 use crate::settings::SimulationSettings;
 use crate::stages::emit::{Nozzle, NozzleMotion};
+use crate::surfaces::encasement::Encasement;
 use crate::targets::{SprayTarget, TargetRegion};
 
 use super::pose::Pose;
@@ -62,6 +65,8 @@ pub enum MaterialSpec {
         cohesion: Option<Cohesion>,
         #[serde(default)]
         cushion: Option<Cushion>,
+        #[serde(default)]
+        orientation: Option<OrientationRebound>,
     },
 }
 
@@ -69,13 +74,16 @@ impl MaterialSpec {
     pub fn material(&self) -> SurfaceMaterial {
         match self {
             MaterialSpec::Preset(p) => p.material(),
-            MaterialSpec::Custom { density_kg_m3, rebound, restitution, cohesion, cushion } => SurfaceMaterial {
-                density_kg_m3: *density_kg_m3,
-                rebound: rebound.clone(),
-                restitution: *restitution,
-                cohesion: *cohesion,
-                cushion: *cushion,
-            },
+            MaterialSpec::Custom { density_kg_m3, rebound, restitution, cohesion, cushion, orientation } => {
+                SurfaceMaterial {
+                    density_kg_m3: *density_kg_m3,
+                    rebound: rebound.clone(),
+                    restitution: *restitution,
+                    cohesion: *cohesion,
+                    cushion: *cushion,
+                    orientation: *orientation,
+                }
+            }
         }
     }
 }
@@ -92,6 +100,10 @@ pub struct SurfaceSpec {
     /// A key of the scene's `materials`.
     pub material: String,
     pub cell_size_m: f64,
+    /// A closed cylinder (a bar) encased by its own layer: the layer grows its radius section by section
+    /// ([`crate::surfaces::encasement`]). `None`: the bar keeps its radius (the reference paper's model).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub encasement: Option<Encasement>,
 }
 
 impl SurfaceSpec {
@@ -118,6 +130,9 @@ pub struct RebarGridSpec {
     pub bar_diameter_m: f64,
     pub material: String,
     pub cell_size_m: f64,
+    /// Every bar encased by its own layer ([`SurfaceSpec::encasement`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub encasement: Option<Encasement>,
 }
 
 /// The most bars one rebar grid may make.
@@ -158,6 +173,7 @@ impl RebarGridSpec {
                 },
                 material: self.material.clone(),
                 cell_size_m: self.cell_size_m,
+                encasement: self.encasement,
             });
         };
         let nx = count(w, sx);

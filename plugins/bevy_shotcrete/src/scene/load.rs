@@ -100,7 +100,11 @@ impl Scene {
         self.validate_simulation(&mut v);
         for (name, m) in &self.materials {
             let f = format!("materials[\"{name}\"]");
-            if let MaterialSpec::Custom { density_kg_m3, rebound, restitution, cohesion, cushion } = m {
+            if let MaterialSpec::Custom { density_kg_m3, rebound, restitution, cohesion, cushion, orientation } = m {
+                if let Some(o) = orientation {
+                    v.range(&format!("{f}.orientation.floor_factor"), o.floor_factor, 0.0, 10.0, "");
+                    v.range(&format!("{f}.orientation.overhead_factor"), o.overhead_factor, 0.0, 10.0, "");
+                }
                 if let Some(c) = cohesion {
                     // Infinite h_max is allowed: it switches failure off.
                     for (k, h) in [("h_max_wall_m", c.h_max_wall_m), ("h_max_overhead_m", c.h_max_overhead_m)] {
@@ -113,6 +117,9 @@ impl Scene {
                         }
                     }
                     v.range(&format!("{f}.cohesion.hardening_per_s"), c.hardening_per_s, 0.0, 1e3, "1/s");
+                    if let crate::physics::material::FailureCriterion::LayerLimit { patch_m } = c.criterion {
+                        v.range(&format!("{f}.cohesion.criterion.patch_m"), patch_m, 1e-4, 10.0, "m");
+                    }
                 }
                 if let Some(c) = cushion {
                     v.range(&format!("{f}.cushion.thickness_m"), c.thickness_m, 1e-6, 10.0, "m");
@@ -439,6 +446,17 @@ impl Scene {
             );
         }
         v.pose(&format!("{f}.pose"), &s.pose);
+        if let Some(e) = s.encasement {
+            v.range(&format!("{f}.encasement.section_m"), e.section_m, 1e-4, 1e5, "m");
+            v.range(&format!("{f}.encasement.max_growth_m"), e.max_growth_m, 0.0, 10.0, "m");
+            let closed = matches!(s.shape, SurfaceShape::Cylinder { arc_deg, .. } if arc_deg.1 - arc_deg.0 >= 360.0);
+            if !closed {
+                v.push(
+                    &format!("{f}.encasement"),
+                    "only a closed cylinder (a bar, arc_deg spanning 360) is encased".into(),
+                );
+            }
+        }
         match s.shape {
             SurfaceShape::Rectangle { size_m } => {
                 v.range(&format!("{f}.shape.size_m.0"), size_m.0, 1e-4, 1e5, "m");
@@ -479,6 +497,9 @@ fn validate_nozzle(v: &mut Validator, f: &str, n: &Nozzle) {
     v.range(&format!("{f}.aperture_diameter_m"), n.aperture_diameter_m, 0.0, 1.0, "m");
     if !(n.spread_deg.is_finite() && n.spread_deg >= 0.0 && n.spread_deg < 180.0) {
         v.push(&format!("{f}.spread_deg"), format!("{} is outside [0, 180) deg", n.spread_deg));
+    }
+    if let crate::stages::emit::SpeedProfile::EdgeFalloff { edge_fraction } = n.speed_profile {
+        v.range(&format!("{f}.speed_profile.edge_fraction"), edge_fraction, 1e-3, 1.0, "");
     }
     if let ConeDistribution::Gaussian { sigma_deg } = n.cone {
         v.range(&format!("{f}.cone.sigma_deg"), sigma_deg, 1e-3, 90.0, "deg");

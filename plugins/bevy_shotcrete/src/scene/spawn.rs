@@ -48,6 +48,9 @@ pub fn spawn_scene(world: &mut World, scene: &Scene) -> SpawnedScene {
         if !targets.is_empty() {
             entity.insert(SprayTargets(targets));
         }
+        if let Some(e) = s.encasement {
+            entity.insert(e);
+        }
         spawned.surfaces.push(entity.id());
     }
     for (i, n) in scene.nozzles.iter().enumerate() {

@@ -262,6 +262,7 @@ mod tests {
             pose: Pose::default(),
             material: "m".into(),
             cell_size_m: 0.1,
+            encasement: None,
         };
         let dir = write("s.csv", "time_s,u_m,v_m,standoff_m\n0,1.5,1.0,1.2\n");
         let frame = ToolpathFrame::Surface { surface: "wall".into(), side: Side::Front };

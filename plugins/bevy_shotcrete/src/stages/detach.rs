@@ -39,7 +39,7 @@ use crate::particles::{NewParticle, ParticleHistory, ParticlePool};
 use crate::physics::ballistics::Gravity;
 use crate::physics::geometry::{CONTACT_OFFSET, PlacedShape};
 use crate::physics::heightfield::Heightfield;
-use crate::physics::material::Cohesion;
+use crate::physics::material::{Cohesion, FailureCriterion};
 use crate::physics::rng::mix64;
 use crate::schedule::SimulationClock;
 use crate::settings::SimulationSettings;
@@ -77,6 +77,158 @@ pub struct SeedFill {
     /// which changes whenever a surface moves, the side the layer is on, gravity and the criterion).
     h_max_col: Vec<f64>,
     h_max_key: Option<(u64, bool, DVec3, Cohesion)>,
+    /// What the scans compare with h_max (the surface material's; the detachment system sets it).
+    pub criterion: FailureCriterion,
+    /// The patch averages of the layer-limit scan (its window) and the rows averaged along u on the way.
+    averaged: Vec<f64>,
+    along_u: Vec<f64>,
+}
+
+/// Gaussian weights of standard deviation `sigma` cells at whole-cell offsets `-r..=r`, `r = ceil(3 sigma)`
+/// (one weight of 1 for no spread).
+fn gaussian_taps(sigma: f64) -> Vec<f64> {
+    if !(sigma > 1e-3) {
+        return vec![1.0];
+    }
+    let r = (3.0 * sigma).ceil() as i64;
+    (-r..=r).map(|k| (-0.5 * (k as f64 / sigma).powi(2)).exp()).collect()
+}
+
+/// How many times a layer-limit scan brings the patches over their limit down before it stops: each
+/// round leaves at most the share of the excess that the weights outside the failing cells carry.
+const LAYER_LIMIT_ROUNDS: usize = 16;
+
+impl SeedFill {
+    /// The failing patches of a layer limit ([`FailureCriterion::LayerLimit`]) among the cells whose
+    /// patch average the deposits since the last scan (the marked box `dirty`, or the whole grid with
+    /// `everywhere`) can have changed.
+    ///
+    /// The patch average `a(c)` weighs the cells around `c` with a Gaussian of standard deviation
+    /// `sqrt(patch^2 - s^2)` along each axis, `s^2` being the variance the splat already spread each deposit
+    /// over (`du^2 / 6` for the bilinear tent, `du^2 / 12` for the nearest cell): the deposit is averaged
+    /// over the same patch at any cell size. Cells off the grid carry no weight. Where `a(c) > h_max(c)`
+    /// the cell keeps the share `h_max / a` of its thickness; the averages are taken again and the cut
+    /// repeated ([`LAYER_LIMIT_ROUNDS`] at most) until no patch is over its limit. Each 4-connected run of
+    /// cut cells is one failure. Nothing is cut below the limit's share, no cell below zero, and a cut
+    /// never raises an average, so it leaves nothing for the next scan.
+    pub fn layer_limit_failures(
+        &mut self,
+        hf: &Heightfield,
+        patch_m: f64,
+        splat: crate::physics::heightfield::Splat,
+        everywhere: bool,
+        h_max: impl Fn(usize, usize) -> f64,
+    ) -> Vec<Failure> {
+        let (nu, nv, h) = (hf.nu, hf.nv, &hf.thickness[..]);
+        let spread = match splat {
+            crate::physics::heightfield::Splat::Bilinear => 1.0 / 6.0,
+            crate::physics::heightfield::Splat::Nearest => 1.0 / 12.0,
+        };
+        let sigma = |d: f64| ((patch_m * patch_m - spread * d * d).max(0.0)).sqrt() / d;
+        let (wu, wv) = (gaussian_taps(sigma(hf.du)), gaussian_taps(sigma(hf.dv)));
+        let (ru, rv) = (wu.len() / 2, wv.len() / 2);
+        let window = if everywhere { Some((0, 0, nu - 1, nv - 1)) } else { hf.dirty };
+        let Some((i0, j0, i1, j1)) = window else { return Vec::new() };
+        // The cells whose average the marked box reaches, and the cells those averages read.
+        let (i0, j0, i1, j1) =
+            (i0.saturating_sub(ru), j0.saturating_sub(rv), (i1 + ru).min(nu - 1), (j1 + rv).min(nv - 1));
+        let (ia, ib, ja, jb) =
+            (i0.saturating_sub(ru), (i1 + ru).min(nu - 1), j0.saturating_sub(rv), (j1 + rv).min(nv - 1));
+        let (w, rows, wide) = (i1 - i0 + 1, j1 - j0 + 1, ib - ia + 1);
+        // The thickness the cuts work on: the read area, copied.
+        let mut work = std::mem::take(&mut self.along_u);
+        work.clear();
+        for j in ja..=jb {
+            work.extend_from_slice(&h[j * nu + ia..=j * nu + ib]);
+        }
+        let at = |work: &[f64], i: usize, j: usize| work[(j - ja) * wide + (i - ia)];
+        let limits: Vec<f64> = (0..w * rows).map(|x| h_max((j0 + x / w) * nu + i0 + x % w, i0 + x % w)).collect();
+        let mut averaged = std::mem::take(&mut self.averaged);
+        let mut row_avg = vec![0.0; (jb - ja + 1) * w];
+        let mut cut_any = false;
+        for _ in 0..LAYER_LIMIT_ROUNDS {
+            // Along u for the rows the averages along v read, then along v.
+            for j in ja..=jb {
+                for i in i0..=i1 {
+                    let (lo, hi) = (i.saturating_sub(ru), (i + ru).min(nu - 1));
+                    let (mut sum, mut weight) = (0.0, 0.0);
+                    for x in lo..=hi {
+                        let tap = wu[x + ru - i];
+                        sum += tap * at(&work, x, j);
+                        weight += tap;
+                    }
+                    row_avg[(j - ja) * w + (i - i0)] = sum / weight;
+                }
+            }
+            averaged.clear();
+            for j in j0..=j1 {
+                let (lo, hi) = (j.saturating_sub(rv), (j + rv).min(nv - 1));
+                for i in 0..w {
+                    let (mut sum, mut weight) = (0.0, 0.0);
+                    for y in lo..=hi {
+                        let tap = wv[y + rv - j];
+                        sum += tap * row_avg[(y - ja) * w + i];
+                        weight += tap;
+                    }
+                    averaged.push(sum / weight);
+                }
+            }
+            // Written so that a NaN average never cuts.
+            #[allow(clippy::neg_cmp_op_on_partial_ord)]
+            let over: Vec<usize> = (0..w * rows).filter(|&x| averaged[x] > limits[x]).collect();
+            if over.is_empty() {
+                break;
+            }
+            cut_any = true;
+            for x in over {
+                let k = (j0 + x / w - ja) * wide + (i0 + x % w - ia);
+                work[k] *= limits[x] / averaged[x];
+            }
+        }
+        let mut failures = Vec::new();
+        if cut_any {
+            // The cut cells (all in the window), grouped into 4-connected runs.
+            let removed_at = |x: usize| {
+                let (i, j) = (i0 + x % w, j0 + x / w);
+                (h[j * nu + i] - at(&work, i, j)).max(0.0)
+            };
+            self.marks.clear();
+            self.marks.resize(w * rows, 0);
+            for x in 0..w * rows {
+                if self.marks[x] != 0 || !(removed_at(x) > 0.0) {
+                    continue;
+                }
+                self.marks[x] = 1;
+                self.stack.clear();
+                self.stack.push(x);
+                let mut local = vec![x];
+                while let Some(y) = self.stack.pop() {
+                    let (i, j) = (y % w, y / w);
+                    let next = [
+                        (i > 0).then(|| y - 1),
+                        (i + 1 < w).then(|| y + 1),
+                        (j > 0).then(|| y - w),
+                        (j + 1 < rows).then(|| y + w),
+                    ];
+                    for n in next.into_iter().flatten() {
+                        if self.marks[n] == 0 && removed_at(n) > 0.0 {
+                            self.marks[n] = 1;
+                            self.stack.push(n);
+                            local.push(n);
+                        }
+                    }
+                }
+                let cells: Vec<usize> = local.iter().map(|&y| (j0 + y / w) * nu + i0 + y % w).collect();
+                let removed: Vec<f64> = local.iter().map(|&y| removed_at(y)).collect();
+                let level = local.iter().map(|&y| limits[y]).fold(f64::INFINITY, f64::min);
+                failures.push(Failure { cells, level, removed });
+            }
+            // (The seed fill's marks are sized to the grid; it sizes them again.)
+            self.marks.clear();
+        }
+        (self.averaged, self.along_u) = (averaged, work);
+        failures
+    }
 }
 
 impl SeedFill {
@@ -111,8 +263,12 @@ impl SeedFill {
             let row = &h[j * nu..(j + 1) * nu];
             let up = (j > 0).then(|| &h[(j - 1) * nu..j * nu]);
             let down = (j + 1 < nv).then(|| &h[(j + 1) * nu..(j + 2) * nu]);
+            let layer_limit = matches!(self.criterion, FailureCriterion::LayerLimit { .. });
             let stands_above = |i: usize| {
                 let (x, limit) = (row[i], h_max_col[i]);
+                if layer_limit {
+                    return x > limit;
+                }
                 (i > 0 && x - row[i - 1] > limit)
                     || (i + 1 < nu && x - row[i + 1] > limit)
                     || up.is_some_and(|u| x - u[i] > limit)
@@ -187,6 +343,7 @@ impl SeedFill {
                 .into_iter()
                 .flatten()
         };
+        let layer_limit = matches!(self.criterion, FailureCriterion::LayerLimit { .. });
         let mut failures = Vec::new();
         for (j, i0, i1) in rows {
             for i in i0..=i1.min(nu - 1) {
@@ -198,7 +355,11 @@ impl SeedFill {
                 if !limit.is_finite() {
                     continue;
                 }
-                let low = if i > 0 && j > 0 && i + 1 < nu && j + 1 < nv {
+                // Under a layer limit a cell seeds where it is thicker than the limit: as if it had a
+                // neighbour of no thickness.
+                let low = if layer_limit {
+                    0.0
+                } else if i > 0 && j > 0 && i + 1 < nu && j + 1 < nv {
                     h[c - 1].min(h[c + 1]).min(h[c - nu]).min(h[c + nu])
                 } else {
                     neighbours(c).map(|n| h[n]).fold(f64::INFINITY, f64::min)
@@ -241,6 +402,10 @@ impl SeedFill {
                 if !level.is_finite() {
                     level = low;
                 }
+                // Under a layer limit what lies above the limit falls: the region is cut down to it.
+                if layer_limit {
+                    level = theta;
+                }
                 let removed = cells.iter().map(|&x| (h[x] - level).max(0.0)).collect();
                 failures.push(Failure { cells, level, removed });
             }
@@ -282,6 +447,7 @@ pub fn detach_layers(
             continue;
         };
         hf.track_deposit_time = cohesion.hardening_per_s > 0.0;
+        fill.criterion = cohesion.criterion;
         let (nu, nv) = (hf.nu, hf.nv);
         let side = if tally.layer_on_front() { 1.0 } else { -1.0 };
         // h_max per column: constant on a plane, by angle on a cylinder; worked out again only when what
@@ -313,22 +479,34 @@ pub fn detach_layers(
             continue;
         }
         let h_max_col = std::mem::take(&mut fill.h_max_col);
-        let rows = fill.rows_to_scan(&hf, &h_max_col, everywhere);
-        hf.clear_dirty();
-        if rows.is_empty() {
-            (fill.rows, fill.h_max_col) = (rows, h_max_col);
-            continue;
-        }
-        let hf_ref = &*hf;
-        let failures = fill.find_in_rows(&hf_ref.thickness, nu, nv, rows.iter().copied(), |c, i| {
+        let limit_at = |hf: &Heightfield, c: usize, i: usize| {
             let base = h_max_col[i];
-            if hf_ref.track_deposit_time && !hf_ref.deposit_time.is_empty() {
-                base * (1.0 + cohesion.hardening_per_s * (now - hf_ref.deposit_time[c] as f64).max(0.0))
+            if hf.track_deposit_time && !hf.deposit_time.is_empty() {
+                base * (1.0 + cohesion.hardening_per_s * (now - hf.deposit_time[c] as f64).max(0.0))
             } else {
                 base
             }
-        });
-        (fill.rows, fill.h_max_col) = (rows, h_max_col);
+        };
+        let failures = if let FailureCriterion::LayerLimit { patch_m } = cohesion.criterion {
+            let hf_ref = &*hf;
+            let failures =
+                fill.layer_limit_failures(hf_ref, patch_m, settings.splat, everywhere, |c, i| limit_at(hf_ref, c, i));
+            hf.clear_dirty();
+            fill.h_max_col = h_max_col;
+            failures
+        } else {
+            let rows = fill.rows_to_scan(&hf, &h_max_col, everywhere);
+            hf.clear_dirty();
+            if rows.is_empty() {
+                (fill.rows, fill.h_max_col) = (rows, h_max_col);
+                continue;
+            }
+            let hf_ref = &*hf;
+            let failures =
+                fill.find_in_rows(&hf_ref.thickness, nu, nv, rows.iter().copied(), |c, i| limit_at(hf_ref, c, i));
+            (fill.rows, fill.h_max_col) = (rows, h_max_col);
+            failures
+        };
         let area = hf.cell_area();
         let density = surface.material.density_kg_m3;
         for failure in failures {
@@ -363,7 +541,7 @@ pub fn detach_layers(
                     }
                 }
                 let uv = centre / volume * DVec2::new(hf.du, hf.dv);
-                let (point, normal) = indexed.shape.point_at(uv);
+                let (point, normal) = indexed.point_at(uv);
                 let outward = normal * side;
                 let mass = volume * density;
                 // Shed from a target (most of its mass from cells whose centres lie on one): fall-out.
@@ -384,8 +562,11 @@ pub fn detach_layers(
                 mass_total += mass;
                 ledger.fallout_particles += 1;
             }
-            // The cut cells and their neighbours, which may now stand above them.
-            hf.mark_dirty(fi0, fj0, fi1, fj1);
+            // The cut cells and their neighbours, which may now stand above them (a layer limit's cuts only
+            // lower the averages: nothing to look at again).
+            if !matches!(cohesion.criterion, FailureCriterion::LayerLimit { .. }) {
+                hf.mark_dirty(fi0, fj0, fi1, fj1);
+            }
             tally.detachment_events += 1;
             tally.detached_mass_kg += mass_total;
             tally.deposited_mass_kg -= mass_total;

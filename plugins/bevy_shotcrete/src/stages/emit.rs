@@ -13,7 +13,12 @@
 //!   the cone's solid angle (`cos θ` uniform in `[cos(spread/2), 1]`, azimuth uniform); `Gaussian` draws the
 //!   two small-angle deflections from a normal distribution of standard deviation `sigma_deg` and rejects
 //!   those outside the cone (denser on the axis, as measured by Ginouse & Jolin);
-//! - has a speed drawn uniformly in `[speed_m_s.min, speed_m_s.max]`;
+//! - has a speed drawn uniformly in `[speed_m_s.min, speed_m_s.max]`, the speed on the axis; with the
+//!   [`SpeedProfile::EdgeFalloff`] profile it is scaled by `1 - (1 - edge_fraction) (θ / θ_edge)^2` at
+//!   `θ` off the axis, `θ_edge` being half the spread (measured sprays: 27-36 m/s in the centre, about
+//!   20 m/s at the edges);
+//! - with `inherit_velocity` (the default), has the nozzle tip's own velocity added: its [`NozzleMotion`]'s
+//!   and the [`NozzleVelocity`] that whatever carries the nozzle (a robot, a toolpath) sets;
 //! - has the mass `flow / rate_per_s`, with flow given in kg/s or in m^3/h with a density.
 //!
 //! Emission times are spaced exactly `1 / rate_per_s` apart across steps (the fraction left over from one
@@ -44,6 +49,40 @@ pub enum ConeDistribution {
     /// Small-angle deflections normal with standard deviation `sigma_deg`, truncated at the cone.
     Gaussian { sigma_deg: f64 },
 }
+
+/// How the speed of a particle depends on its direction in the cone.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub enum SpeedProfile {
+    /// The same speed range in every direction (the reference paper's model).
+    #[default]
+    Uniform,
+    /// The speed drawn from the range holds on the axis and falls quadratically in the angle off the
+    /// axis, to `edge_fraction` of it at the cone's edge (half the spread), within (0, 1].
+    EdgeFalloff { edge_fraction: f64 },
+}
+
+impl SpeedProfile {
+    /// The factor on the axis speed at `theta` radians off the axis, the cone's edge at `edge` radians.
+    #[inline]
+    pub fn factor(&self, theta: f64, edge: f64) -> f64 {
+        match *self {
+            SpeedProfile::Uniform => 1.0,
+            SpeedProfile::EdgeFalloff { edge_fraction } => {
+                if edge <= 0.0 {
+                    return 1.0;
+                }
+                let x = (theta / edge).min(1.0);
+                1.0 - (1.0 - edge_fraction) * x * x
+            }
+        }
+    }
+}
+
+/// The velocity of a nozzle's tip in the world frame, m/s, set by whatever moves the nozzle entity (a
+/// robot, a toolpath follower) for the current step. A nozzle's [`NozzleMotion`] adds its own.
+#[derive(Component, Clone, Copy, Debug, Default, PartialEq)]
+pub struct NozzleVelocity(pub DVec3);
 
 /// A speed interval in m/s.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -84,6 +123,13 @@ pub struct Nozzle {
     #[serde(default)]
     pub cone: ConeDistribution,
     pub speed_m_s: SpeedRange,
+    /// How the speed falls toward the edge of the cone; `Uniform` (the default) keeps one range throughout.
+    #[serde(default)]
+    pub speed_profile: SpeedProfile,
+    /// Add the nozzle tip's own velocity to its particles' (the default). `false`: particles leave at the
+    /// drawn velocity whatever the nozzle does, as in the reference paper.
+    #[serde(default = "yes")]
+    pub inherit_velocity: bool,
     /// Particles emitted per second.
     pub rate_per_s: f64,
     pub flow: Flow,
@@ -111,6 +157,8 @@ impl Default for Nozzle {
             spread_deg: 10.0,
             cone: ConeDistribution::Uniform,
             speed_m_s: SpeedRange { min: 25.0, max: 35.0 },
+            speed_profile: SpeedProfile::Uniform,
+            inherit_velocity: true,
             rate_per_s: 100_000.0,
             flow: Flow::VolumePerHour { m3_per_h: 10.0, density_kg_m3: 2300.0 },
             enabled: true,
@@ -138,8 +186,13 @@ impl Nozzle {
             ConeDistribution::Uniform => true,
             ConeDistribution::Gaussian { sigma_deg } => sigma_deg.is_finite() && sigma_deg > 0.0,
         };
+        let profile_ok = match self.speed_profile {
+            SpeedProfile::Uniform => true,
+            SpeedProfile::EdgeFalloff { edge_fraction } => edge_fraction > 0.0 && edge_fraction <= 1.0,
+        };
         finite
             && cone_ok
+            && profile_ok
             && self.aperture_diameter_m >= 0.0
             && (0.0..180.0).contains(&self.spread_deg)
             && self.speed_m_s.min >= 0.0
@@ -284,6 +337,21 @@ impl NozzleMotion {
         }
     }
 
+    /// The velocity of the tip at time `t`, m/s (world frame): the derivative of the offset's translation
+    /// (a central difference over a tenth of a millisecond, exact on the straight pieces of a path; at a
+    /// raster's corner the mean of the two pieces').
+    pub fn tip_velocity(&self, t: f64) -> DVec3 {
+        match *self {
+            NozzleMotion::Fixed => DVec3::ZERO,
+            NozzleMotion::Linear { velocity_m_s } => v3(velocity_m_s),
+            NozzleMotion::Sweep { advance_m_s, .. } => v3(advance_m_s),
+            NozzleMotion::Raster { .. } => {
+                const H: f64 = 5e-5;
+                (self.offset(t + H).0 - self.offset((t - H).max(0.0)).0) / (t + H - (t - H).max(0.0))
+            }
+        }
+    }
+
     /// The pose of the spray at time `t` given the entity's pose.
     pub fn pose_at(&self, base_position: DVec3, base_rotation: DQuat, t: f64) -> (DVec3, DQuat) {
         let (dp, dq) = self.offset(t);
@@ -343,10 +411,22 @@ impl<'a> EmissionSampler<'a> {
     /// compiler left it with `#[inline]` alone in some builds) the random state goes through memory.
     #[inline(always)]
     pub fn direction(&self, rng: &mut impl RngCore) -> DVec3 {
-        let (cos_theta, sin_theta) = match self.nozzle.cone {
+        self.direction_and_speed_factor(rng).0
+    }
+
+    /// [`EmissionSampler::direction`] and the factor the nozzle's [`SpeedProfile`] puts on the speed in
+    /// that direction.
+    #[inline(always)]
+    fn direction_and_speed_factor(&self, rng: &mut impl RngCore) -> (DVec3, f64) {
+        let profile = self.nozzle.speed_profile;
+        let (cos_theta, sin_theta, factor) = match self.nozzle.cone {
             ConeDistribution::Uniform => {
                 let c = (1.0 - rng.random::<f64>() * self.one_minus_cos_half).clamp(-1.0, 1.0);
-                (c, (1.0 - c * c).max(0.0).sqrt())
+                let factor = match profile {
+                    SpeedProfile::Uniform => 1.0,
+                    SpeedProfile::EdgeFalloff { .. } => profile.factor(c.acos(), self.half),
+                };
+                (c, (1.0 - c * c).max(0.0).sqrt(), factor)
             }
             ConeDistribution::Gaussian { sigma_deg } => {
                 let sigma = sigma_deg.to_radians();
@@ -355,13 +435,13 @@ impl<'a> EmissionSampler<'a> {
                     let r = (-2.0 * (1.0 - rng.random::<f64>()).ln()).sqrt() * sigma;
                     if r <= self.half {
                         let (s, c) = r.sin_cos();
-                        break (c, s);
+                        break (c, s, profile.factor(r, self.half));
                     }
                 }
             }
         };
         let (ca, sa) = unit_circle(rng);
-        DVec3::new(sin_theta * ca, sin_theta * sa, -cos_theta)
+        (DVec3::new(sin_theta * ca, sin_theta * sa, -cos_theta), factor)
     }
 
     /// Draws a start point on the aperture disc, in the nozzle's local frame.
@@ -391,9 +471,11 @@ impl<'a> EmissionSampler<'a> {
         rng: &mut impl RngCore,
     ) -> (DVec3, DVec3, u64) {
         let origin = position + rotate(self.origin(rng));
-        let direction = rotate(self.direction(rng));
+        let (local, factor) = self.direction_and_speed_factor(rng);
+        let direction = rotate(local);
         let speed = self.nozzle.speed_m_s;
-        (origin, direction * (speed.min + rng.random::<f64>() * (speed.max - speed.min)), rng.next_u64())
+        let axis_speed = speed.min + rng.random::<f64>() * (speed.max - speed.min);
+        (origin, direction * (axis_speed * factor), rng.next_u64())
     }
 }
 
@@ -439,13 +521,13 @@ pub fn emit_particles(
     settings: Res<SimulationSettings>,
     mut pool: ResMut<ParticlePool>,
     mut ledger: ResMut<MassLedger>,
-    mut nozzles: Query<(&Nozzle, &mut NozzleEmitter, &GlobalTransform, Option<&NozzleMotion>)>,
+    mut nozzles: Query<(&Nozzle, &mut NozzleEmitter, &GlobalTransform, Option<&NozzleMotion>, Option<&NozzleVelocity>)>,
     mut scratch: Local<Vec<NewParticle>>,
 ) {
     let (pool, ledger) = (&mut *pool, &mut *ledger);
     let dt = settings.dt_s;
     let t_end = clock.time_s + dt;
-    for (nozzle, mut emitter, global, motion) in &mut nozzles {
+    for (nozzle, mut emitter, global, motion, carried) in &mut nozzles {
         if !nozzle.enabled || nozzle.active_s.is_some_and(|(on, off)| clock.time_s < on || clock.time_s >= off) {
             continue;
         }
@@ -479,6 +561,13 @@ pub fn emit_particles(
             Some(_) => None,
         };
         let fixed_rotation = rotation_matrix(base_rotation);
+        // The tip's velocity added to every particle's (none added when it is zero, so a still nozzle's
+        // particles keep their drawn velocity to the bit).
+        let carried = carried.filter(|_| nozzle.inherit_velocity).map_or(DVec3::ZERO, |v| v.0);
+        let straight_tip_velocity = match straight {
+            Some((_, rate)) if nozzle.inherit_velocity => carried + rate,
+            _ => carried,
+        };
         // The step's particles are drawn first and put into the pool in one go; the counts and the mass
         // are summed one particle after another, as the ledger always has.
         let mut room = pool.free();
@@ -499,17 +588,24 @@ pub fn emit_particles(
             // One draw of the nozzle's portable stream seeds the particle's own fast stream, which draws
             // its emission and then its impacts.
             let mut particle_rng = ParticleRng(rng.next_u64());
-            let (position, velocity, seed) = match straight {
+            let (position, mut velocity, seed, tip_velocity) = match straight {
                 Some((p0, rate)) => {
                     let at = p0 + rate * (t_end - remaining - t_start);
-                    sampler.particle_in(at, &fixed_rotation, &mut particle_rng)
+                    let (p, v, seed) = sampler.particle_in(at, &fixed_rotation, &mut particle_rng);
+                    (p, v, seed, straight_tip_velocity)
                 }
                 None => {
-                    let pose = motion.map(|m| m.pose_at(base_position, base_rotation, t_end - remaining));
+                    let t = t_end - remaining;
+                    let pose = motion.map(|m| m.pose_at(base_position, base_rotation, t));
                     let (at, rotation) = pose.unwrap_or((base_position, base_rotation));
-                    sampler.particle(at, rotation, &mut particle_rng)
+                    let (p, v, seed) = sampler.particle(at, rotation, &mut particle_rng);
+                    let own = motion.filter(|_| nozzle.inherit_velocity).map_or(DVec3::ZERO, |m| m.tip_velocity(t));
+                    (p, v, seed, carried + own)
                 }
             };
+            if tip_velocity != DVec3::ZERO {
+                velocity += tip_velocity;
+            }
             if !(position.is_finite() && velocity.is_finite()) {
                 rejected += 1;
                 continue;

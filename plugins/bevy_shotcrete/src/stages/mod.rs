@@ -90,7 +90,13 @@ pub struct DepositPlugin;
 impl Plugin for DepositPlugin {
     fn build(&self, app: &mut App) {
         app.init_resource::<PendingDeposits>()
-            .add_systems(ShotcreteSchedule, deposit::deposit_particles.in_set(ShotcreteSystems::Deposit));
+            .add_systems(ShotcreteSchedule, deposit::deposit_particles.in_set(ShotcreteSystems::Deposit))
+            .add_systems(
+                ShotcreteSchedule,
+                crate::surfaces::encasement::grow_coats
+                    .after(deposit::deposit_particles)
+                    .in_set(ShotcreteSystems::Deposit),
+            );
     }
 }
 

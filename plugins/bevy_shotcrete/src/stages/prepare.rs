@@ -12,9 +12,11 @@ use crate::physics::ballistics::Gravity;
 use crate::physics::geometry::Aabb;
 use crate::physics::heightfield::{Heightfield, grid_size};
 use crate::settings::SimulationSettings;
+use crate::surfaces::encasement::{Coat, Encasement};
 use crate::surfaces::obstacle::ObstacleSet;
 use crate::surfaces::surface::next_revision;
 use crate::surfaces::{SpraySurface, SurfaceIndex};
+use bevy::math::DVec3;
 
 /// Brings the pool's capacity up to date with the settings and opens the step. When the settings or
 /// gravity change, every particle's collision-free time (bounded with the old ones) is dropped.
@@ -29,7 +31,7 @@ pub fn prepare_pool(settings: Res<SimulationSettings>, gravity: Res<Gravity>, mu
 }
 
 /// Surfaces whose settings or pose changed since the index was last built.
-type SurfaceChanged = (With<SpraySurface>, Or<(Changed<SpraySurface>, Changed<GlobalTransform>)>);
+type SurfaceChanged = (With<SpraySurface>, Or<(Changed<SpraySurface>, Changed<GlobalTransform>, Changed<Encasement>)>);
 
 /// The obstacle reach boxes the index uses: those known (a box not known yet is inverted, to be grown
 /// from the obstacle's collider later), none without obstacles.
@@ -49,7 +51,7 @@ pub fn sync_surfaces(
     mut removed: RemovedComponents<SpraySurface>,
     obstacles: Res<ObstacleSet>,
     changed: Query<(), SurfaceChanged>,
-    mut surfaces: Query<(Entity, &SpraySurface, &GlobalTransform, &mut Heightfield)>,
+    mut surfaces: Query<(Entity, &SpraySurface, &GlobalTransform, &mut Heightfield, Option<&Encasement>)>,
 ) {
     let any_removed = removed.read().count() > 0;
     // The set also changes when its tallies do (every impact): only new reach boxes matter here.
@@ -74,7 +76,7 @@ pub fn sync_surfaces(
     index.obstacles_unbounded = !obstacles.obstacles.is_empty() && obstacles.lifetime_reach.is_none();
     index.surfaces.clear();
     let mut rejected = 0;
-    for (entity, surface, global, mut heightfield) in &mut surfaces {
+    for (entity, surface, global, mut heightfield, encasement) in &mut surfaces {
         if !surface.is_usable() || !global.translation().is_finite() || !global.rotation().is_finite() {
             rejected += 1;
             continue;
@@ -84,7 +86,14 @@ pub fn sync_surfaces(
         if heightfield.nu != nu || heightfield.nv != nv || heightfield.thickness.len() != nu * nv {
             *heightfield = surface.empty_heightfield();
         }
-        index.surfaces.push(SurfaceIndex::entry(entity, surface, global));
+        let mut entry = SurfaceIndex::entry(entity, surface, global);
+        // An encased bar: its coat as its layer has grown it, and its box around the largest coat.
+        if let Some(coat) = encasement.and_then(|e| Coat::new(e, &entry.shape, &heightfield)) {
+            let pad = DVec3::splat(coat.max_growth_m);
+            entry.aabb = Aabb { min: entry.aabb.min - pad, max: entry.aabb.max + pad };
+            entry.coat = Some(coat);
+        }
+        index.surfaces.push(entry);
     }
     index.surfaces.sort_by_key(|s| s.entity);
     index.obstacle_reach = known_reach(&obstacles);

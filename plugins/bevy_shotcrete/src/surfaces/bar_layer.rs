@@ -644,6 +644,7 @@ mod tests {
             bar_diameter_m,
             material: "m".into(),
             cell_size_m: 0.01,
+            encasement: None,
         };
         let mut index = SurfaceIndex::default();
         for (k, bar) in grid.bars().into_iter().enumerate() {
@@ -1000,6 +1001,7 @@ mod tests {
                 axis: DVec3::X,
                 radius: r,
                 half_length,
+                solid: false,
             }
         };
         let bars = vec![bar(0.0, 0.8999996, 0.0), bar(0.15, 0.9000004, 5e-5), bar(0.3, 0.8999996, 0.0)];

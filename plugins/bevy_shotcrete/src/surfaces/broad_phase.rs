@@ -26,6 +26,9 @@ pub struct CylinderEntry {
     pub axis: DVec3,
     pub radius: f64,
     pub half_length: f64,
+    /// The whole inside counts as the cylinder (an encased bar at its largest coat, whose surface may lie
+    /// anywhere within), not only its wall (a tunnel is entered from inside).
+    pub solid: bool,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -215,7 +218,7 @@ impl CylinderTree {
                         let a = r.dot(e.axis);
                         let w = (r - e.axis * a).length();
                         let t_wall = if w < e.radius && a.abs() < e.half_length {
-                            reach(e.radius - w, speed, accel)
+                            if e.solid { 0.0 } else { reach(e.radius - w, speed, accel) }
                         } else {
                             let gap = e.aabb.gap(motion.p).length();
                             reach(gap.max((w - e.radius).abs()), speed, accel) - dt
@@ -565,6 +568,7 @@ mod tests {
             axis: DVec3::Y,
             radius: r,
             half_length: h,
+            solid: false,
         }
     }
 

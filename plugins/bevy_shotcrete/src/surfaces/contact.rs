@@ -77,7 +77,7 @@ pub fn earliest_hit(index: &SurfaceIndex, p0: DVec3, p1: DVec3) -> Option<(u32, 
     }
     if !index.cylinder_tree.is_empty() {
         index.for_each_cylinder_overlap(&Aabb::of_segment(p0, p1), |e| {
-            if let Some(hit) = index.surfaces[e.surface as usize].shape.intersect(p0, p1) {
+            if let Some(hit) = index.surfaces[e.surface as usize].intersect(p0, p1) {
                 consider(e.surface, hit);
             }
         });
@@ -177,6 +177,9 @@ pub fn resolve_step<O: ObstacleCaster + ?Sized>(
         let (_, v_hit) = flight.advance(p, v, t_hit);
         let draw = rng.next_f64();
         let resting = v_hit.dot(normal).abs() < limits.rest_speed_m_s;
+        // The struck face's orientation to gravity scales the rebound probability by `k`: the draw
+        // rebounds below `k p`, that is where `draw / k` lies below `p` (so the bins still settle it).
+        let k = material.orientation.map_or(1.0, |o| o.factor(normal, flight.gravity));
         let rebounds = || {
             let angle = impact_angle_deg(v_hit, normal);
             let p_rebound = match (material.cushion, contact) {
@@ -185,6 +188,7 @@ pub fn resolve_step<O: ObstacleCaster + ?Sized>(
                 }
                 _ => material.rebound_probability(angle),
             };
+            let p_rebound = if material.orientation.is_some() { (p_rebound * k).min(1.0) } else { p_rebound };
             // Written as the complement of adhering (`draw >= p`), as the test has always been.
             #[allow(clippy::neg_cmp_op_on_partial_ord)]
             let rebounds = !(draw >= p_rebound);
@@ -195,7 +199,13 @@ pub fn resolve_step<O: ObstacleCaster + ?Sized>(
             Contact::Surface { surface, .. } => {
                 let speed = v_hit.length();
                 let cos_angle = if speed == 0.0 { 1.0 } else { (v_hit.dot(normal).abs() / speed).clamp(0.0, 1.0) };
-                material.rebound_settled(&index.surfaces[surface as usize].rebound_bins, cos_angle, draw)
+                // A factor of 0 never rebounds: left to the probability.
+                if k > 0.0 {
+                    let scaled = if material.orientation.is_some() { draw / k } else { draw };
+                    material.rebound_settled(&index.surfaces[surface as usize].rebound_bins, cos_angle, scaled)
+                } else {
+                    None
+                }
             }
             Contact::Obstacle { .. } => None,
         };

@@ -9,12 +9,14 @@
 //!   [`ObstacleCaster`](obstacle::ObstacleCaster) trait;
 //! - [`planned_obstacles`]: obstacles whose poses are known ahead (a robot along its planned path), for
 //!   the flight plan;
+//! - [`encasement`]: bars whose own layer grows their radius, section by section;
 //! - [`contact`]: one flight segment against all of these, with rebound or adhesion ([`contact::resolve_step`]),
 //!   shared by the collide stage and the flight plan.
 
 pub mod bar_layer;
 pub mod broad_phase;
 pub mod contact;
+pub mod encasement;
 pub mod obstacle;
 pub mod planned_obstacles;
 pub mod surface;

@@ -106,6 +106,29 @@ pub struct IndexedSurface {
     /// The rebound curve's probability bounds by the cosine of the impact angle
     /// ([`crate::physics::material::ReboundBins`]; empty without a curve).
     pub rebound_bins: crate::physics::material::ReboundBins,
+    /// The coat of a bar that its own layer encases ([`crate::surfaces::encasement`]); `None` for the rest.
+    pub coat: Option<crate::surfaces::encasement::Coat>,
+}
+
+impl IndexedSurface {
+    /// The first place the segment `p0 -> p1` meets the surface (its coat, for an encased bar).
+    #[inline]
+    pub fn intersect(&self, p0: DVec3, p1: DVec3) -> Option<crate::physics::geometry::Hit> {
+        match &self.coat {
+            None => self.shape.intersect(p0, p1),
+            Some(coat) => coat.intersect(&self.shape, p0, p1),
+        }
+    }
+
+    /// The point of the layer's base at heightfield coordinates `uv` and the front's normal
+    /// ([`PlacedShape::point_at`]), on the coat for an encased bar.
+    pub fn point_at(&self, uv: bevy::math::DVec2) -> (DVec3, DVec3) {
+        let (point, normal) = self.shape.point_at(uv);
+        match &self.coat {
+            None => (point, normal),
+            Some(coat) => (point + normal * coat.growth_at(&self.shape, uv.y), normal),
+        }
+    }
 }
 
 /// Every surface, in entity order, with a compact copy of what the per-particle rejection test reads.
@@ -482,13 +505,15 @@ impl SurfaceIndex {
                     self.planes.push((frame.origin, frame.z));
                     self.plane_surfaces.push(k as u32);
                 }
+                // An encased bar at its largest coat (its box is widened by as much).
                 PlacedShape::Cylinder { frame, radius, half_length, .. } => cylinders.push(CylinderEntry {
                     surface: k as u32,
                     aabb: s.aabb,
                     origin: frame.origin,
                     axis: frame.y,
-                    radius: *radius,
+                    radius: *radius + s.coat.as_ref().map_or(0.0, |c| c.max_growth_m),
                     half_length: *half_length,
+                    solid: s.coat.is_some(),
                 }),
             }
         }
@@ -496,7 +521,8 @@ impl SurfaceIndex {
         self.clearance_boxes =
             self.surfaces.iter().filter(|s| matches!(s.shape, PlacedShape::Rectangle { .. })).map(|s| s.aabb).collect();
         self.clearance_shells.clear();
-        if cylinders.len() <= FEW_CYLINDERS {
+        // (A shell is the tube's wall alone: not for a coat that grows off it.)
+        if cylinders.len() <= FEW_CYLINDERS && self.surfaces.iter().all(|s| s.coat.is_none()) {
             self.clearance_shells.extend(cylinders.iter().map(|c| (c.aabb, c.origin, c.axis, c.radius)));
         }
         let (layers, rest) = BarLayer::group(cylinders.clone());
@@ -538,6 +564,7 @@ impl SurfaceIndex {
             material: surface.material.clone(),
             volume_per_kg: 1.0 / surface.material.density_kg_m3,
             rebound_bins: crate::physics::material::ReboundBins::of(&surface.material.rebound),
+            coat: None,
         }
     }
 }

@@ -14,6 +14,7 @@ fn wet_mix_with(cohesion: Option<Cohesion>, cushion: Option<Cushion>) -> Materia
         restitution: m.restitution,
         cohesion,
         cushion,
+        orientation: None,
     }
 }
 
@@ -64,6 +65,7 @@ fn fallout_lands_on_the_ground() {
             restitution: wall.restitution,
             cohesion: wall.cohesion.take(),
             cushion: None,
+            orientation: None,
         },
     );
     scene.surfaces[0].material = "sticky".into();
@@ -152,7 +154,12 @@ fn no_cushion_and_infinite_h_max_reproduce_the_core_model_bit_for_bit() {
         (ledger.on_target_mass_kg, ledger.rebound_waste_kg, ledger.fallout_waste_kg) = (0.0, 0.0, 0.0);
         (heightfield_bits(app.world_mut()), ledger)
     };
-    let infinite = Cohesion { h_max_wall_m: f64::INFINITY, h_max_overhead_m: f64::INFINITY, hardening_per_s: 0.0 };
+    let infinite = Cohesion {
+        h_max_wall_m: f64::INFINITY,
+        h_max_overhead_m: f64::INFINITY,
+        hardening_per_s: 0.0,
+        criterion: FailureCriterion::NeighbourDifference,
+    };
     let core = run(wet_mix_with(None, None));
     let off = run(wet_mix_with(Some(infinite), None));
     assert!(core.0 == off.0, "heightfields differ");
@@ -164,7 +171,12 @@ fn no_cushion_and_infinite_h_max_reproduce_the_core_model_bit_for_bit() {
 fn the_setting_accelerator_delays_failure() {
     let first_failure = |hardening_per_s: f64| {
         let mut scene = scene("overspray.ron");
-        let c = Cohesion { h_max_wall_m: 0.015, h_max_overhead_m: 0.006, hardening_per_s };
+        let c = Cohesion {
+            h_max_wall_m: 0.015,
+            h_max_overhead_m: 0.006,
+            hardening_per_s,
+            criterion: FailureCriterion::NeighbourDifference,
+        };
         scene.materials.insert("wet_mix".into(), wet_mix_with(Some(c), None));
         scene.nozzles[0].nozzle.active_s = None;
         let mut app = bevy_shotcrete::scene::headless_app(&scene);
@@ -183,7 +195,12 @@ fn the_setting_accelerator_delays_failure() {
 /// the wall's face (+z, toward the nozzle) then makes the wall a ceiling.
 fn a_layer_a_wall_holds(active_s: Option<(f64, f64)>, n: u64) -> App {
     let mut scene = scene("overspray.ron");
-    let c = Cohesion { h_max_wall_m: 1.0, h_max_overhead_m: 0.002, hardening_per_s: 0.0 };
+    let c = Cohesion {
+        h_max_wall_m: 1.0,
+        h_max_overhead_m: 0.002,
+        hardening_per_s: 0.0,
+        criterion: FailureCriterion::NeighbourDifference,
+    };
     scene.materials.insert("wet_mix".into(), wet_mix_with(Some(c), None));
     scene.nozzles[0].nozzle.active_s = active_s;
     let mut app = bevy_shotcrete::scene::headless_app(&scene);
@@ -220,4 +237,42 @@ fn a_criterion_that_shrinks_is_checked_over_the_whole_layer_not_only_where_it_ch
     turn_the_wall_into_a_ceiling(&mut app);
     steps(app.world_mut(), 30);
     assert!(app.world().resource::<MassLedger>().detachment_events > 0, "overhead, the layer falls");
+}
+
+/// The share of the emitted mass on the wall of `overspray.ron` after its nozzle has been held on the wall
+/// for the whole 2 s, with the wall's cells `cell_m` wide and the given criterion.
+fn share_a_held_nozzle_leaves(cell_m: f64, cohesion: Cohesion) -> f64 {
+    let mut scene = scene("overspray.ron");
+    scene.materials.insert("wet_mix".into(), wet_mix_with(Some(cohesion), None));
+    scene.nozzles[0].nozzle.active_s = None;
+    scene.surfaces[0].cell_size_m = cell_m;
+    let mut app = simulated(&scene);
+    let world = app.world_mut();
+    let emitted = world.resource::<MassLedger>().emitted_mass_kg;
+    let wall = world
+        .query::<(&Name, &SurfaceTally)>()
+        .iter(world)
+        .find(|(name, _)| name.as_str() == "wall")
+        .map(|(_, t)| t.deposited_mass_kg)
+        .expect("the wall");
+    wall / emitted
+}
+
+#[test]
+fn a_layer_limit_leaves_the_same_share_on_the_wall_at_any_cell_size() {
+    let limit = Cohesion {
+        h_max_wall_m: 0.05,
+        h_max_overhead_m: 0.02,
+        hardening_per_s: 0.0,
+        criterion: FailureCriterion::LayerLimit { patch_m: 0.03 },
+    };
+    let paper = Cohesion { h_max_wall_m: 0.015, h_max_overhead_m: 0.006, ..limit };
+    let paper = Cohesion { criterion: FailureCriterion::NeighbourDifference, ..paper };
+    let shares: Vec<f64> = [0.01, 0.02, 0.04].iter().map(|&c| share_a_held_nozzle_leaves(c, limit)).collect();
+    let papers: Vec<f64> = [0.01, 0.02, 0.04].iter().map(|&c| share_a_held_nozzle_leaves(c, paper)).collect();
+    eprintln!("layer limit {shares:?}, neighbour difference {papers:?}");
+    let spread = shares.iter().fold(0.0f64, |a, &b| a.max(b)) - shares.iter().fold(1.0f64, |a, &b| a.min(b));
+    assert!(spread <= 0.03, "shares {shares:?} differ by {spread}");
+    // The layer did fail: far less than the unlimited share stays.
+    assert!(shares.iter().all(|&s| s < 0.6), "{shares:?}");
 }

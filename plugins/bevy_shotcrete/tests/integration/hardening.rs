@@ -290,6 +290,7 @@ fn sealed_box(half: f64) -> SurfaceIndex {
         restitution: Restitution { normal: 1.0, tangential: 1.0 },
         cohesion: None,
         cushion: None,
+        orientation: None,
     };
     let mut index = SurfaceIndex::default();
     let faces = [
@@ -311,6 +312,7 @@ fn sealed_box(half: f64) -> SurfaceIndex {
             material: bouncy.clone(),
             volume_per_kg: 1.0 / 2300.0,
             rebound_bins: bevy_shotcrete::physics::material::ReboundBins::of(&bouncy.rebound),
+            coat: None,
         });
     }
     index.refresh_broad_phase();

@@ -5,8 +5,11 @@
 mod common;
 mod detachment;
 mod docs;
+mod encasement;
 mod flight_plan;
+mod footprint;
 mod hardening;
+mod orientation;
 mod physics;
 mod scene_files;
 mod targets;

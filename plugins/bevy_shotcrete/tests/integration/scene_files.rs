@@ -56,7 +56,8 @@ fn out_of_range_values_name_the_field_and_the_range() {
         ("dt_s: 0.001", "dt_s: NaN", "simulation.dt_s", "NaN is outside"),
         ("cell_size_m: 0.02", "cell_size_m: 0.00001", "surfaces[0].cell_size_m", "at most 16777216"),
         ("pool_capacity: 400000", "pool_capacity: 1000000000000", "simulation.pool_capacity", "[1, 20000000]"),
-        ("min: 22.0, max: 34.0", "min: 40.0, max: 34.0", "nozzles[0].nozzle.speed_m_s", "exceeds max"),
+        ("min: 27.0, max: 36.0", "min: 40.0, max: 36.0", "nozzles[0].nozzle.speed_m_s", "exceeds max"),
+        ("edge_fraction: 0.65", "edge_fraction: 1.5", "nozzles[0].nozzle.speed_profile.edge_fraction", "[0.001, 1]"),
         ("material: \"wet_mix\"", "material: \"concrete\"", "surfaces[0].material", "not in materials"),
     ];
     for (from, to, field, range) in cases {

@@ -31,6 +31,7 @@ pub fn material(curve: Vec<(f64, f64)>, normal: f64, tangential: f64) -> Surface
         restitution: Restitution { normal, tangential },
         cohesion: None,
         cushion: None,
+        orientation: None,
     }
 }
 
