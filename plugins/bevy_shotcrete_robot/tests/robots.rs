@@ -583,10 +583,10 @@ fn skipping_free_flight_is_exact_with_moving_robots() {
 }
 
 #[test]
-fn a_carried_nozzle_moves_its_particles_at_the_path_speed() {
+fn a_carried_nozzle_is_given_the_velocity_of_its_path() {
     // robot_wall.ron's raster runs its passes along the wall's u axis (world x) at 0.6 m/s: along a pass
-    // the velocity the drive gives the nozzle (added to every particle it emits) is 0.6 m/s along x, and
-    // summed over the steps it is how far the nozzle went.
+    // the velocity the drive gives the nozzle (which the emission adds to every particle, as
+    // `footprint.rs` tests) is 0.6 m/s along x, and summed over the steps it is how far the nozzle went.
     let mut scene = common::scene("robot_wall.ron");
     scene.nozzles[0].nozzle.rate_per_s = 1_000.0;
     let mut app = app_for(&scene).unwrap();
@@ -606,7 +606,7 @@ fn a_carried_nozzle_moves_its_particles_at_the_path_speed() {
             // From the step the run began, the velocities summed are the displacement (the poses are for
             // the steps' middles, the velocities over the steps: half a step apart, and single precision).
             let (start, moved) = run.get_or_insert((at, DVec3::ZERO));
-            assert!((at - *start - *moved).length() < 2e-4, "went {}, velocities sum to {moved}", at - *start);
+            assert!((at - *start - *moved).length() < 2e-5, "went {}, velocities sum to {moved}", at - *start);
             *moved += v * dt;
         } else {
             run = None;

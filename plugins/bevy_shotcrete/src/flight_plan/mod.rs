@@ -12,10 +12,11 @@
 //!
 //! # When it holds
 //! In most scenes particles do not act on one another's flight: the surfaces stand still, there are no
-//! obstacles, and no material's rebound depends on the layer already there (no cushion). A particle's
-//! flight is then settled when it leaves the nozzle. It holds when [`SimulationSettings::forecast`] is set,
-//! the integrator is analytic without drag, free-flight skipping is on, no obstacle is listed (nor any
-//! obstacle box) and no surface material has a cushion. Whenever the surfaces, the settings, gravity or the
+//! obstacles, and no material's rebound depends on the layer already there (no cushion) nor any bar's shape
+//! (no encasement). A particle's flight is then settled when it leaves the nozzle. It holds when
+//! [`SimulationSettings::forecast`] is set, the integrator is analytic without drag, free-flight skipping
+//! is on, every obstacle's poses are planned ahead, no surface material has a cushion and no bar is
+//! encased. Whenever the surfaces, the settings, gravity or the
 //! pool are replaced or changed, the plans are dropped and every particle goes back to the pool's arrays;
 //! the step-by-step stages go on from that state, or a new plan is made from it.
 //!

@@ -155,6 +155,7 @@ pub struct Restitution {
 
 /// What the layer's `h_max` limits (see [`crate::stages::detach`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub enum FailureCriterion {
     /// The reference paper's: the thickness difference between neighbouring cells. A difference over one
     /// cell, so the layer a surface holds changes with the cell size.

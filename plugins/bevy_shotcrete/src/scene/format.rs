@@ -102,7 +102,7 @@ pub struct SurfaceSpec {
     pub cell_size_m: f64,
     /// A closed cylinder (a bar) encased by its own layer: the layer grows its radius section by section
     /// ([`crate::surfaces::encasement`]). `None`: the bar keeps its radius (the reference paper's model).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default)]
     pub encasement: Option<Encasement>,
 }
 
@@ -131,7 +131,7 @@ pub struct RebarGridSpec {
     pub material: String,
     pub cell_size_m: f64,
     /// Every bar encased by its own layer ([`SurfaceSpec::encasement`]).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default)]
     pub encasement: Option<Encasement>,
 }
 

@@ -77,8 +77,6 @@ pub struct SeedFill {
     /// which changes whenever a surface moves, the side the layer is on, gravity and the criterion).
     h_max_col: Vec<f64>,
     h_max_key: Option<(u64, bool, DVec3, Cohesion)>,
-    /// What the scans compare with h_max (the surface material's; the detachment system sets it).
-    pub criterion: FailureCriterion,
     /// The patch averages of the layer-limit scan (its window) and the rows averaged along u on the way.
     averaged: Vec<f64>,
     along_u: Vec<f64>,
@@ -109,8 +107,9 @@ impl SeedFill {
     /// over the same patch at any cell size. Cells off the grid carry no weight. Where `a(c) > h_max(c)`
     /// the cell keeps the share `h_max / a` of its thickness; the averages are taken again and the cut
     /// repeated ([`LAYER_LIMIT_ROUNDS`] at most) until no patch is over its limit. Each 4-connected run of
-    /// cut cells is one failure. Nothing is cut below the limit's share, no cell below zero, and a cut
-    /// never raises an average, so it leaves nothing for the next scan.
+    /// cut cells is one failure. Nothing is cut below the limit's share and no cell below zero. A cut never
+    /// raises an average, so the cuts mark nothing for the next scan: what the last round may leave over
+    /// the limit waits for the next deposit near it.
     pub fn layer_limit_failures(
         &mut self,
         hf: &Heightfield,
@@ -130,11 +129,25 @@ impl SeedFill {
         let window = if everywhere { Some((0, 0, nu - 1, nv - 1)) } else { hf.dirty };
         let Some((i0, j0, i1, j1)) = window else { return Vec::new() };
         // The cells whose average the marked box reaches, and the cells those averages read.
-        let (i0, j0, i1, j1) =
-            (i0.saturating_sub(ru), j0.saturating_sub(rv), (i1 + ru).min(nu - 1), (j1 + rv).min(nv - 1));
+        let (i0, j0, i1, j1) = (
+            i0.min(nu - 1).saturating_sub(ru),
+            j0.min(nv - 1).saturating_sub(rv),
+            (i1 + ru).min(nu - 1),
+            (j1 + rv).min(nv - 1),
+        );
         let (ia, ib, ja, jb) =
             (i0.saturating_sub(ru), (i1 + ru).min(nu - 1), j0.saturating_sub(rv), (j1 + rv).min(nv - 1));
         let (w, rows, wide) = (i1 - i0 + 1, j1 - j0 + 1, ib - ia + 1);
+        let limits: Vec<f64> = (0..w * rows).map(|x| h_max((j0 + x / w) * nu + i0 + x % w, i0 + x % w)).collect();
+        // An average is never above the thickest cell it reads: where no cell of the read area is thicker
+        // than the least limit, nothing can fail (most scans of a layer thinner than its limit end here).
+        let least = limits.iter().copied().fold(f64::INFINITY, f64::min);
+        let thickest =
+            (ja..=jb).flat_map(|j| h[j * nu + ia..=j * nu + ib].iter().copied()).fold(f64::NEG_INFINITY, f64::max);
+        #[allow(clippy::neg_cmp_op_on_partial_ord)]
+        if !(thickest > least) {
+            return Vec::new();
+        }
         // The thickness the cuts work on: the read area, copied.
         let mut work = std::mem::take(&mut self.along_u);
         work.clear();
@@ -142,7 +155,6 @@ impl SeedFill {
             work.extend_from_slice(&h[j * nu + ia..=j * nu + ib]);
         }
         let at = |work: &[f64], i: usize, j: usize| work[(j - ja) * wide + (i - ia)];
-        let limits: Vec<f64> = (0..w * rows).map(|x| h_max((j0 + x / w) * nu + i0 + x % w, i0 + x % w)).collect();
         let mut averaged = std::mem::take(&mut self.averaged);
         let mut row_avg = vec![0.0; (jb - ja + 1) * w];
         let mut cut_any = false;
@@ -263,12 +275,8 @@ impl SeedFill {
             let row = &h[j * nu..(j + 1) * nu];
             let up = (j > 0).then(|| &h[(j - 1) * nu..j * nu]);
             let down = (j + 1 < nv).then(|| &h[(j + 1) * nu..(j + 2) * nu]);
-            let layer_limit = matches!(self.criterion, FailureCriterion::LayerLimit { .. });
             let stands_above = |i: usize| {
                 let (x, limit) = (row[i], h_max_col[i]);
-                if layer_limit {
-                    return x > limit;
-                }
                 (i > 0 && x - row[i - 1] > limit)
                     || (i + 1 < nu && x - row[i + 1] > limit)
                     || up.is_some_and(|u| x - u[i] > limit)
@@ -343,7 +351,6 @@ impl SeedFill {
                 .into_iter()
                 .flatten()
         };
-        let layer_limit = matches!(self.criterion, FailureCriterion::LayerLimit { .. });
         let mut failures = Vec::new();
         for (j, i0, i1) in rows {
             for i in i0..=i1.min(nu - 1) {
@@ -355,11 +362,7 @@ impl SeedFill {
                 if !limit.is_finite() {
                     continue;
                 }
-                // Under a layer limit a cell seeds where it is thicker than the limit: as if it had a
-                // neighbour of no thickness.
-                let low = if layer_limit {
-                    0.0
-                } else if i > 0 && j > 0 && i + 1 < nu && j + 1 < nv {
+                let low = if i > 0 && j > 0 && i + 1 < nu && j + 1 < nv {
                     h[c - 1].min(h[c + 1]).min(h[c - nu]).min(h[c + nu])
                 } else {
                     neighbours(c).map(|n| h[n]).fold(f64::INFINITY, f64::min)
@@ -402,10 +405,6 @@ impl SeedFill {
                 if !level.is_finite() {
                     level = low;
                 }
-                // Under a layer limit what lies above the limit falls: the region is cut down to it.
-                if layer_limit {
-                    level = theta;
-                }
                 let removed = cells.iter().map(|&x| (h[x] - level).max(0.0)).collect();
                 failures.push(Failure { cells, level, removed });
             }
@@ -447,7 +446,6 @@ pub fn detach_layers(
             continue;
         };
         hf.track_deposit_time = cohesion.hardening_per_s > 0.0;
-        fill.criterion = cohesion.criterion;
         let (nu, nv) = (hf.nu, hf.nv);
         let side = if tally.layer_on_front() { 1.0 } else { -1.0 };
         // h_max per column: constant on a plane, by angle on a cylinder; worked out again only when what

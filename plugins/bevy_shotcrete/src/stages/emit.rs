@@ -11,8 +11,9 @@
 //! - flies off in a direction inside the spray cone of full angle `spread_deg` about the axis, drawn
 //!   independently of its start point, by [`ConeDistribution`]: `Uniform` spreads directions evenly over
 //!   the cone's solid angle (`cos θ` uniform in `[cos(spread/2), 1]`, azimuth uniform); `Gaussian` draws the
-//!   two small-angle deflections from a normal distribution of standard deviation `sigma_deg` and rejects
-//!   those outside the cone (denser on the axis, as measured by Ginouse & Jolin);
+//!   two small-angle deflections from a normal distribution of standard deviation `sigma_deg`, truncated at
+//!   the cone (drawn from the truncated distribution in one draw; denser on the axis, as measured by
+//!   Ginouse & Jolin);
 //! - has a speed drawn uniformly in `[speed_m_s.min, speed_m_s.max]`, the speed on the axis; with the
 //!   [`SpeedProfile::EdgeFalloff`] profile it is scaled by `1 - (1 - edge_fraction) (θ / θ_edge)^2` at
 //!   `θ` off the axis, `θ_edge` being half the spread (measured sprays: 27-36 m/s in the centre, about
@@ -399,12 +400,25 @@ pub struct EmissionSampler<'a> {
     half: f64,
     one_minus_cos_half: f64,
     radius: f64,
+    /// For a Gaussian cone, the share of the untruncated deflections that lie inside it,
+    /// `1 - exp(-half^2 / 2 sigma^2)`.
+    inside_share: f64,
 }
 
 impl<'a> EmissionSampler<'a> {
     pub fn new(nozzle: &'a Nozzle) -> Self {
         let half = (nozzle.spread_deg * 0.5).to_radians();
-        Self { nozzle, half, one_minus_cos_half: 1.0 - half.cos(), radius: 0.5 * nozzle.aperture_diameter_m }
+        let inside_share = match nozzle.cone {
+            ConeDistribution::Uniform => 1.0,
+            ConeDistribution::Gaussian { sigma_deg } => -(-0.5 * (half / sigma_deg.to_radians()).powi(2)).exp_m1(),
+        };
+        Self {
+            nozzle,
+            half,
+            one_minus_cos_half: 1.0 - half.cos(),
+            radius: 0.5 * nozzle.aperture_diameter_m,
+            inside_share,
+        }
     }
 
     /// Draws a spray direction in the nozzle's local frame (axis -Z). Always inline: out of line (as the
@@ -429,15 +443,14 @@ impl<'a> EmissionSampler<'a> {
                 (c, (1.0 - c * c).max(0.0).sqrt(), factor)
             }
             ConeDistribution::Gaussian { sigma_deg } => {
+                // The length of a 2D normal deflection (Rayleigh) truncated at the cone's edge, by inverting
+                // its distribution over the share of it inside the cone: one draw, at any spread (a cone
+                // of no spread leaves along the axis).
                 let sigma = sigma_deg.to_radians();
-                loop {
-                    // The length of a 2D normal deflection (Rayleigh), by inverting its distribution.
-                    let r = (-2.0 * (1.0 - rng.random::<f64>()).ln()).sqrt() * sigma;
-                    if r <= self.half {
-                        let (s, c) = r.sin_cos();
-                        break (c, s, profile.factor(r, self.half));
-                    }
-                }
+                let u = rng.random::<f64>() * self.inside_share;
+                let r = ((-2.0 * (-u).ln_1p()).sqrt() * sigma).min(self.half);
+                let (s, c) = r.sin_cos();
+                (c, s, profile.factor(r, self.half))
             }
         };
         let (ca, sa) = unit_circle(rng);
@@ -685,6 +698,33 @@ mod tests {
         // P(r <= sigma) for a 2D normal is 1 - e^{-1/2} = 0.393 (truncation at 3.3 sigma changes it by < 0.5 %).
         let f = inner as f64 / 20_000.0;
         assert!((f - 0.3935).abs() < 0.015, "{f}");
+    }
+
+    #[test]
+    fn a_gaussian_cone_of_no_spread_leaves_along_its_axis_and_a_narrow_one_fills_it_as_the_normal_does() {
+        let axis =
+            Nozzle { spread_deg: 0.0, cone: ConeDistribution::Gaussian { sigma_deg: 3.0 }, ..Default::default() };
+        let mut r = rng();
+        for _ in 0..100 {
+            assert_eq!(sample_direction(&axis, &mut r), DVec3::NEG_Z);
+        }
+        // A cone far narrower than the deflection (1° against 30°): nearly flat inside, so the share within
+        // half the cone's angle is close to the area share, 1/4 (exactly (1 - e^-a/4) / (1 - e^-a) with
+        // a = (1° / 30°)^2 / 2, the cone's half-angle against the deflection's deviation).
+        let narrow =
+            Nozzle { spread_deg: 2.0, cone: ConeDistribution::Gaussian { sigma_deg: 30.0 }, ..Default::default() };
+        let n = 40_000;
+        let inner = (0..n)
+            .filter(|_| {
+                let theta = (-sample_direction(&narrow, &mut r).z).acos().to_degrees();
+                assert!(theta <= 1.0 + 1e-9);
+                theta <= 0.5
+            })
+            .count();
+        let a: f64 = 0.5 * (1.0f64 / 30.0).powi(2);
+        let expected = (1.0 - (-a / 4.0).exp()) / (1.0 - (-a).exp());
+        let sigma = (expected * (1.0 - expected) / n as f64).sqrt();
+        assert!((inner as f64 / n as f64 - expected).abs() < 5.0 * sigma, "{inner} of {n}, expected {expected}");
     }
 
     #[test]

@@ -220,8 +220,11 @@ impl CylinderTree {
                         let t_wall = if w < e.radius && a.abs() < e.half_length {
                             if e.solid { 0.0 } else { reach(e.radius - w, speed, accel) }
                         } else {
+                            // (A solid cylinder's surface may lie anywhere inside it: past its end, only
+                            // the distance outside its radius counts.)
+                            let off_wall = if e.solid { (w - e.radius).max(0.0) } else { (w - e.radius).abs() };
                             let gap = e.aabb.gap(motion.p).length();
-                            reach(gap.max((w - e.radius).abs()), speed, accel) - dt
+                            reach(gap.max(off_wall), speed, accel) - dt
                         };
                         best = best.min(t_box.max(t_wall));
                     }

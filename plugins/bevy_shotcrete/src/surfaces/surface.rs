@@ -48,7 +48,9 @@ impl SpraySurface {
             && match &m.rebound {
                 crate::physics::material::Rebound::Curve(c) => c.check().is_ok(),
                 crate::physics::material::Rebound::AlwaysAdhere => true,
-            };
+            }
+            && m.orientation
+                .is_none_or(|o| (0.0..=10.0).contains(&o.floor_factor) && (0.0..=10.0).contains(&o.overhead_factor));
         if !(shape_ok && material_ok && positive(self.cell_size_m)) {
             return false;
         }

@@ -168,37 +168,33 @@ fn no_cushion_and_infinite_h_max_reproduce_the_core_model_bit_for_bit() {
 }
 
 #[test]
-fn the_setting_accelerator_delays_failure() {
-    let first_failure = |hardening_per_s: f64| {
-        let mut scene = scene("overspray.ron");
-        let c = Cohesion {
-            h_max_wall_m: 0.015,
-            h_max_overhead_m: 0.006,
-            hardening_per_s,
-            criterion: FailureCriterion::NeighbourDifference,
-        };
-        scene.materials.insert("wet_mix".into(), wet_mix_with(Some(c), None));
-        scene.nozzles[0].nozzle.active_s = None;
-        let mut app = bevy_shotcrete::scene::headless_app(&scene);
-        (0..3000u64)
-            .find(|_| {
-                steps(app.world_mut(), 1);
-                app.world().resource::<MassLedger>().detachment_events > 0
-            })
-            .expect("fails within 3 s")
-    };
-    assert!(first_failure(50.0) > first_failure(0.0));
+fn the_setting_accelerator_holds_a_layer_that_has_aged() {
+    // A layer sprayed for 0.4 s and left 0.6 s: turned overhead (h_max 2 mm), it falls without the
+    // accelerator. With 50/s every cell has aged at least 0.6 s since its last deposit, so its h_max is
+    // at least 2 mm (1 + 50 * 0.6) = 62 mm, thicker than anything there: it holds.
+    for (hardening_per_s, falls) in [(0.0, true), (50.0, false)] {
+        let mut app = a_layer_a_wall_holds_hardening(Some((0.0, 0.4)), 1000, hardening_per_s);
+        turn_the_wall_into_a_ceiling(&mut app);
+        steps(app.world_mut(), 30);
+        let events = app.world().resource::<MassLedger>().detachment_events;
+        assert_eq!(events > 0, falls, "{events} failures with hardening {hardening_per_s}/s");
+    }
 }
 
 /// `overspray.ron` with h_max 1 m on a wall and 2 mm overhead, its nozzle held on the wall while `active_s`
 /// says, after `n` steps: a layer of several millimetres that a wall holds. Gravity turned to point out of
 /// the wall's face (+z, toward the nozzle) then makes the wall a ceiling.
 fn a_layer_a_wall_holds(active_s: Option<(f64, f64)>, n: u64) -> App {
+    a_layer_a_wall_holds_hardening(active_s, n, 0.0)
+}
+
+/// [`a_layer_a_wall_holds`] with a setting accelerator.
+fn a_layer_a_wall_holds_hardening(active_s: Option<(f64, f64)>, n: u64, hardening_per_s: f64) -> App {
     let mut scene = scene("overspray.ron");
     let c = Cohesion {
         h_max_wall_m: 1.0,
         h_max_overhead_m: 0.002,
-        hardening_per_s: 0.0,
+        hardening_per_s,
         criterion: FailureCriterion::NeighbourDifference,
     };
     scene.materials.insert("wet_mix".into(), wet_mix_with(Some(c), None));

@@ -10,17 +10,16 @@ use bevy_shotcrete::surfaces::encasement::Encasement;
 /// it, in metres, where the spray is densest (`None` when nothing is encased: the bar's own radius), and
 /// the bar's deposited mass.
 fn gap_behind_the_bar(encasement: Option<Encasement>, steps: u64) -> (f64, f64) {
-    let settings = SimulationSettings { dt_s: 0.001, seed: 3, ..Default::default() };
+    let (gap, mass, _) = spray_the_bar(encasement, steps, 0.0, true);
+    (gap, mass)
+}
+
+/// [`gap_behind_the_bar`] with the nozzle `aim_x` metres along the bar (its ends at ±0.5 m) and free-flight
+/// skipping as given; also every heightfield's thickness, cell by cell.
+fn spray_the_bar(encasement: Option<Encasement>, steps: u64, aim_x: f32, skip: bool) -> (f64, f64, Vec<f64>) {
+    let settings = SimulationSettings { dt_s: 0.001, seed: 3, skip_free_flight: skip, ..Default::default() };
     let mut app = app(settings, bevy::math::DVec3::ZERO);
-    let wall = spawn_at(
-        &mut app,
-        Transform::IDENTITY,
-        SpraySurface {
-            shape: SurfaceShape::Rectangle { size_m: (1.0, 1.0) },
-            material: MaterialPreset::CatchPlane.material(),
-            cell_size_m: 0.005,
-        },
-    );
+    let wall = catch_plane(&mut app, Transform::IDENTITY, (1.0, 1.0), 0.005);
     let bar = spawn_at(
         &mut app,
         Transform::from_xyz(0.0, 0.0, 0.025).with_rotation(Quat::from_rotation_z(std::f32::consts::FRAC_PI_2)),
@@ -40,7 +39,7 @@ fn gap_behind_the_bar(encasement: Option<Encasement>, steps: u64) -> (f64, f64) 
         flow: Flow::VolumePerHour { m3_per_h: 10.0, density_kg_m3: 2300.0 },
         ..Default::default()
     };
-    spawn_at(&mut app, Transform::from_xyz(0.0, 0.0, 1.0).looking_at(Vec3::ZERO, Vec3::Y), nozzle);
+    spawn_at(&mut app, Transform::from_xyz(aim_x, 0.0, 1.0).looking_at(Vec3::new(aim_x, 0.0, 0.0), Vec3::Y), nozzle);
     bevy_shotcrete::steps(app.world_mut(), steps);
     let world = app.world_mut();
     let hf = world.get::<Heightfield>(wall).unwrap();
@@ -52,7 +51,8 @@ fn gap_behind_the_bar(encasement: Option<Encasement>, steps: u64) -> (f64, f64) 
     let growth = entry.coat.as_ref().map_or(0.0, |c| c.growth_m[c.growth_m.len() / 2]);
     let mass = world.get::<SurfaceTally>(bar).unwrap().deposited_mass_kg;
     eprintln!("coat {growth:.4} m, wall layer behind {behind:.4} m, bar {mass:.3} kg");
-    (0.025 - (0.006 + growth) - behind, mass)
+    let bits = world.query::<&Heightfield>().iter(world).flat_map(|h| h.thickness.clone()).collect();
+    (0.025 - (0.006 + growth) - behind, mass, bits)
 }
 
 #[test]
@@ -69,4 +69,20 @@ fn a_bar_encased_by_its_layer_closes_the_void_behind_it() {
     assert!(late <= 0.0, "the coat has not met the wall's layer: {late} m left");
     // A coat catches more than the bare bar did: the bar's share grows with its radius.
     assert!(late_mass > 1.5 * bare_mass && early_mass < late_mass, "{bare_mass} kg bare, {late_mass} kg encased");
+}
+
+#[test]
+fn skipping_free_flight_past_an_encased_bar_changes_nothing_at_its_end() {
+    // Aimed at the bar's end, where a coated bar's surface may lie anywhere within its largest coat: the
+    // skipped steps must be ones that could not reach it.
+    let encased = Some(Encasement { section_m: 0.02, max_growth_m: 0.05 });
+    let (_, skipped_mass, skipped) = spray_the_bar(encased, 400, 0.5, true);
+    let (_, tested_mass, tested) = spray_the_bar(encased, 400, 0.5, false);
+    assert!(skipped_mass > 0.0 && (skipped_mass - tested_mass).abs() <= 1e-12 * tested_mass);
+    // The same deposits, summed in another order where particles were woken at other steps (as the
+    // skipping test of the core has it: thickness to 1e-12 relative).
+    assert_eq!(skipped.len(), tested.len());
+    for (k, (a, b)) in skipped.iter().zip(&tested).enumerate() {
+        assert!((a - b).abs() <= 1e-12 * a.abs().max(b.abs()), "cell {k}: {a} skipped, {b} tested");
+    }
 }

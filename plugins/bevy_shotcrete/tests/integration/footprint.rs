@@ -7,23 +7,22 @@ use bevy::prelude::*;
 use bevy_shotcrete::prelude::*;
 
 /// A catch plane of 2 m x 2 m at z = 0 facing +z, cells `cell_m`, and a nozzle 1 m in front of it
-/// spraying toward -z; returns the app after `steps` steps and the plane's entity.
-fn spray_on_plane(nozzle: Nozzle, motion: Option<NozzleMotion>, g: DVec3, cell_m: f64, n: u64) -> (App, Entity) {
+/// spraying toward -z, with a scripted motion or the velocity a robot's drive would give it; returns the
+/// app after `steps` steps and the plane's entity.
+fn spray_on_plane(
+    nozzle: Nozzle,
+    moved: Option<(NozzleMotion, NozzleVelocity)>,
+    g: DVec3,
+    cell_m: f64,
+    n: u64,
+) -> (App, Entity) {
     let settings = SimulationSettings { dt_s: 0.001, seed: 7, ..Default::default() };
     let mut app = app(settings, g);
-    let plane = spawn_at(
-        &mut app,
-        Transform::IDENTITY,
-        SpraySurface {
-            shape: SurfaceShape::Rectangle { size_m: (2.0, 2.0) },
-            material: MaterialPreset::CatchPlane.material(),
-            cell_size_m: cell_m,
-        },
-    );
+    let plane = catch_plane(&mut app, Transform::IDENTITY, (2.0, 2.0), cell_m);
     let tip = Transform::from_xyz(0.0, 0.0, 1.0).looking_to(Vec3::NEG_Z, Vec3::Y);
     let e = spawn_at(&mut app, tip, nozzle);
-    if let Some(m) = motion {
-        app.world_mut().entity_mut(e).insert(m);
+    if let Some(moved) = moved {
+        app.world_mut().entity_mut(e).insert(moved);
     }
     bevy_shotcrete::steps(app.world_mut(), n);
     (app, plane)
@@ -122,27 +121,13 @@ fn the_speed_falls_toward_the_edge_of_the_cone_as_measured() {
 /// carrying it would set (`carried`).
 fn centroid_of_a_moving_nozzle(inherit_velocity: bool, carried: bool) -> f64 {
     let nozzle = Nozzle { inherit_velocity, ..pencil(30.0, 20_000.0) };
-    let motion = NozzleMotion::Linear { velocity_m_s: (1.0, 0.0, 0.0) };
-    let (mut app, plane) = if carried {
-        let settings = SimulationSettings { dt_s: 0.001, seed: 7, ..Default::default() };
-        let mut app = app(settings, DVec3::new(0.0, -9.81, 0.0));
-        let plane = spawn_at(
-            &mut app,
-            Transform::IDENTITY,
-            SpraySurface {
-                shape: SurfaceShape::Rectangle { size_m: (2.0, 2.0) },
-                material: MaterialPreset::CatchPlane.material(),
-                cell_size_m: 0.01,
-            },
-        );
-        let tip = Transform::from_xyz(0.0, 0.0, 1.0).looking_to(Vec3::NEG_Z, Vec3::Y);
-        let e = spawn_at(&mut app, tip, nozzle);
-        app.world_mut().entity_mut(e).insert(NozzleVelocity(DVec3::X));
-        bevy_shotcrete::steps(app.world_mut(), 300);
-        (app, plane)
+    // A scripted motion at 1 m/s, or none with the velocity the drive of a robot carrying it would set.
+    let moved = if carried {
+        (NozzleMotion::Fixed, NozzleVelocity(DVec3::X))
     } else {
-        spray_on_plane(nozzle, Some(motion), DVec3::new(0.0, -9.81, 0.0), 0.01, 300)
+        (NozzleMotion::Linear { velocity_m_s: (1.0, 0.0, 0.0) }, NozzleVelocity(DVec3::ZERO))
     };
+    let (mut app, plane) = spray_on_plane(nozzle, Some(moved), DVec3::new(0.0, -9.81, 0.0), 0.01, 300);
     // Stop spraying and let the last particles land.
     let world = app.world_mut();
     let mut q = world.query::<&mut Nozzle>();

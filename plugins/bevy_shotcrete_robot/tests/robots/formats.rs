@@ -259,12 +259,12 @@ fn a_free_nozzle_follows_its_toolpath_file() {
         let world = app.world_mut();
         world.query_filtered::<Entity, With<bevy_shotcrete_robot::drive::FollowedToolpath>>().single(world).unwrap()
     };
-    for (steps, x) in [(250u64, -0.2495), (500, 0.2505)] {
+    for (steps, x) in [(250u64, -0.2505), (500, 0.2495)] {
         bevy_shotcrete::steps(app.world_mut(), steps);
         let g = app.world().get::<GlobalTransform>(nozzle).unwrap();
         let p = g.translation();
-        // The middle of the step just taken: 0.5 ms before the clock.
-        assert!((p.x as f64 - x).abs() < 2e-3 && (p.z - 1.0).abs() < 1e-5, "{p}");
+        // The middle of the step just taken: 0.5 ms before the clock (single precision).
+        assert!((p.x as f64 - x).abs() < 1e-6 && (p.z - 1.0).abs() < 1e-5, "{p}");
         assert!((g.forward().as_vec3() - Vec3::NEG_Z).length() < 1e-5, "sprays along the path's direction");
     }
     // Spraying straight up (+Z), opposite to a nozzle's own axis: turned half round, not lost.

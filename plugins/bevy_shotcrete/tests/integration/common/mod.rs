@@ -23,6 +23,19 @@ pub fn spawn_at(app: &mut App, transform: Transform, bundle: impl Bundle) -> Ent
     app.world_mut().spawn((bundle, transform, GlobalTransform::from(transform))).id()
 }
 
+/// A catch-plane rectangle of `size_m` at `transform`, cells `cell_m` wide (everything that lands stays).
+pub fn catch_plane(app: &mut App, transform: Transform, size_m: (f64, f64), cell_m: f64) -> Entity {
+    spawn_at(
+        app,
+        transform,
+        SpraySurface {
+            shape: SurfaceShape::Rectangle { size_m },
+            material: MaterialPreset::CatchPlane.material(),
+            cell_size_m: cell_m,
+        },
+    )
+}
+
 /// A material whose rebound probability follows `curve`, with the given restitution.
 pub fn material(curve: Vec<(f64, f64)>, normal: f64, tangential: f64) -> SurfaceMaterial {
     SurfaceMaterial {
