@@ -14,7 +14,7 @@ import subprocess
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-WIDTH, HEIGHT = 2.0, 1.5  # the raster of scenes/wall.ron
+WIDTH, HEIGHT = 2.0, 1.6  # the raster of scenes/wall.ron
 SPACINGS = [0.15, 0.2, 0.25, 0.3, 0.4]
 SPEEDS = [0.6, 0.8, 1.0, 1.25, 1.6]
 FLIGHT_S = 0.3  # the last particles' flight after the nozzle's last pass

@@ -90,7 +90,8 @@ fn each_kind_of_waste_is_the_mass_that_made_it() {
 #[test]
 fn forecast_and_step_by_step_split_the_waste_alike() {
     let run = |forecast: bool| {
-        let mut scene = quick(scene("wall.ron"), 1.2, 0.2);
+        // Into the second pass, the first that sprays onto the target.
+        let mut scene = quick(scene("wall.ron"), 2.5, 0.2);
         scene.simulation.forecast = forecast;
         let app = simulated(&scene);
         waste(&app)
