@@ -77,9 +77,9 @@ pub struct SeedFill {
     /// which changes whenever a surface moves, the side the layer is on, gravity and the criterion).
     h_max_col: Vec<f64>,
     h_max_key: Option<(u64, bool, DVec3, Cohesion)>,
-    /// The patch averages of the layer-limit scan (its window) and the rows averaged along u on the way.
+    /// The layer-limit scan's patch averages (over its window) and the thickness its cuts work on.
     averaged: Vec<f64>,
-    along_u: Vec<f64>,
+    work: Vec<f64>,
 }
 
 /// Gaussian weights of standard deviation `sigma` cells at whole-cell offsets `-r..=r`, `r = ceil(3 sigma)`
@@ -90,6 +90,19 @@ fn gaussian_taps(sigma: f64) -> Vec<f64> {
     }
     let r = (3.0 * sigma).ceil() as i64;
     (-r..=r).map(|k| (-0.5 * (k as f64 / sigma).powi(2)).exp()).collect()
+}
+
+/// The mean of `value` over cells `i - r ..= i + r` of `0..n` weighted by `taps` (`2r + 1` of them, centred on
+/// `i`); cells off the grid carry no weight.
+#[inline]
+fn weighted_mean(taps: &[f64], r: usize, n: usize, i: usize, value: impl Fn(usize) -> f64) -> f64 {
+    let (mut sum, mut weight) = (0.0, 0.0);
+    for x in i.saturating_sub(r)..=(i + r).min(n - 1) {
+        let tap = taps[x + r - i];
+        sum += tap * value(x);
+        weight += tap;
+    }
+    sum / weight
 }
 
 /// How many times a layer-limit scan brings the patches over their limit down before it stops: each
@@ -149,7 +162,7 @@ impl SeedFill {
             return Vec::new();
         }
         // The thickness the cuts work on: the read area, copied.
-        let mut work = std::mem::take(&mut self.along_u);
+        let mut work = std::mem::take(&mut self.work);
         work.clear();
         for j in ja..=jb {
             work.extend_from_slice(&h[j * nu + ia..=j * nu + ib]);
@@ -162,28 +175,12 @@ impl SeedFill {
             // Along u for the rows the averages along v read, then along v.
             for j in ja..=jb {
                 for i in i0..=i1 {
-                    let (lo, hi) = (i.saturating_sub(ru), (i + ru).min(nu - 1));
-                    let (mut sum, mut weight) = (0.0, 0.0);
-                    for x in lo..=hi {
-                        let tap = wu[x + ru - i];
-                        sum += tap * at(&work, x, j);
-                        weight += tap;
-                    }
-                    row_avg[(j - ja) * w + (i - i0)] = sum / weight;
+                    row_avg[(j - ja) * w + (i - i0)] = weighted_mean(&wu, ru, nu, i, |x| at(&work, x, j));
                 }
             }
             averaged.clear();
             for j in j0..=j1 {
-                let (lo, hi) = (j.saturating_sub(rv), (j + rv).min(nv - 1));
-                for i in 0..w {
-                    let (mut sum, mut weight) = (0.0, 0.0);
-                    for y in lo..=hi {
-                        let tap = wv[y + rv - j];
-                        sum += tap * row_avg[(y - ja) * w + i];
-                        weight += tap;
-                    }
-                    averaged.push(sum / weight);
-                }
+                averaged.extend((0..w).map(|i| weighted_mean(&wv, rv, nv, j, |y| row_avg[(y - ja) * w + i])));
             }
             // Written so that a NaN average never cuts.
             #[allow(clippy::neg_cmp_op_on_partial_ord)]
@@ -238,7 +235,7 @@ impl SeedFill {
             // (The seed fill's marks are sized to the grid; it sizes them again.)
             self.marks.clear();
         }
-        (self.averaged, self.along_u) = (averaged, work);
+        (self.averaged, self.work) = (averaged, work);
         failures
     }
 }
