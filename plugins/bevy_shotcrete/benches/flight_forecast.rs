@@ -122,6 +122,7 @@ fn emitted(pose: &bevy::prelude::Transform, nozzle: &Nozzle) -> Vec<Flyer> {
                 safe_until_s: 0.0,
                 first_step_time_s: None,
                 fresh: true,
+                obstacles_clear_s: f64::NEG_INFINITY,
             }
         })
         .collect()

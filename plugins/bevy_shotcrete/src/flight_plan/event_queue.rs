@@ -133,7 +133,9 @@ mod tests {
             Entry::Adhered { surface, uv, front } => FlightEvent::Adhered { surface, uv, front },
             Entry::Obstacle { obstacle, speed_m_s, adhered } => FlightEvent::Obstacle { obstacle, speed_m_s, adhered },
             Entry::Retired { fate, non_finite } => FlightEvent::Retired { fate, non_finite },
-            Entry::Continue { safe_until_s } => FlightEvent::Continue { safe_until_s },
+            Entry::Continue { safe_until_s, obstacles_clear_s } => {
+                FlightEvent::Continue { safe_until_s, obstacles_clear_s }
+            }
         }
     }
 
@@ -221,14 +223,17 @@ mod tests {
         a.record(1, 1, FlightEvent::Moved { position: state.0, velocity: state.1, rng: state.2 });
         let mut b = Batch::new(9, 4);
         b.record(1, 5, FlightEvent::Moved { position: state.1, velocity: state.0, rng: 3 });
-        b.record(4, 5, FlightEvent::Continue { safe_until_s: 0.25 });
+        b.record(4, 5, FlightEvent::Continue { safe_until_s: 0.25, obstacles_clear_s: 0.5 });
         let mut calendar = EventQueue::new(16);
         calendar.add(9, &mut a);
         calendar.add(9, &mut b);
         let step = calendar.take(10);
         assert_eq!(step.happenings, vec![(1, Entry::Moved { state: 0 }), (5, Entry::Moved { state: 1 })]);
         assert_eq!(step.moved, vec![state, (state.1, state.0, 3)], "a later part's states are renumbered");
-        assert_eq!(calendar.take(13).happenings, vec![(5, Entry::Continue { safe_until_s: 0.25 })]);
+        assert_eq!(
+            calendar.take(13).happenings,
+            vec![(5, Entry::Continue { safe_until_s: 0.25, obstacles_clear_s: 0.5 })]
+        );
     }
 
     #[test]

@@ -50,6 +50,8 @@ pub(super) struct SharedBatch {
     due: u64,
     queue: Vec<Queued>,
     chunk: usize,
+    /// The steps of `times` flown ([`super::PlanContext::with_stop`]).
+    stop: usize,
     /// The next chunk to claim (past the last: none left).
     next: AtomicUsize,
     parts: Mutex<Parts>,
@@ -69,21 +71,39 @@ impl SharedBatch {
         let chunk = chunk.max(1);
         let chunks = queue.len().div_ceil(chunk);
         let parts = Parts { chunks: (0..chunks).map(|_| None).collect(), ..Default::default() };
+        let stop = times.len().saturating_sub(1);
         Self {
             scene,
             times,
             due,
             queue,
             chunk,
+            stop,
             next: AtomicUsize::new(0),
             parts: Mutex::new(parts),
             complete: AtomicBool::new(false),
         }
     }
 
+    /// The same batch flying only the first `stop` steps of its times.
+    pub(super) fn with_stop(mut self, stop: usize) -> Self {
+        self.stop = stop;
+        self
+    }
+
     /// The step the batch must be scheduled in: the step its forecast starts in.
     pub(super) fn due(&self) -> u64 {
         self.due
+    }
+
+    /// How many chunks the queue is cut into.
+    pub(super) fn chunks(&self) -> usize {
+        self.chunk_count()
+    }
+
+    /// The particles the batch forecasts.
+    pub(super) fn queue(&self) -> &[Queued] {
+        &self.queue
     }
 
     fn chunk_count(&self) -> usize {
@@ -112,7 +132,7 @@ impl SharedBatch {
 
     fn forecast_chunk(&self, k: usize) {
         let end = ((k + 1) * self.chunk).min(self.queue.len());
-        let part = self.scene.forecast(&self.times, self.due, &self.queue[k * self.chunk..end]);
+        let part = self.scene.forecast_first(&self.times, self.stop, self.due, &self.queue[k * self.chunk..end]);
         let mut parts = lock(&self.parts);
         // Stored first, kept (a chunk taken over is forecast twice; gone once the batch is finished).
         if parts.chunks.get(k).is_none_or(Option::is_some) {
@@ -304,6 +324,7 @@ mod tests {
                     safe_until_s: f64::NEG_INFINITY,
                     first_step_time_s: None,
                     fresh: true,
+                    obstacles_clear_s: f64::NEG_INFINITY,
                 };
                 Queued { id: k as u32, flyer, emitted_in: None }
             })

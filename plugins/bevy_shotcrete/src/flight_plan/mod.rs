@@ -105,8 +105,8 @@ pub enum FlightEvent {
     /// stopped being finite.
     Retired { fate: Fate, non_finite: bool },
     /// Its forecast ends here, at the calendar's end: forecast it again from the next step on, with this
-    /// free-flight bound.
-    Continue { safe_until_s: f64 },
+    /// free-flight bound (and no planned obstacle near its parabola before `obstacles_clear_s`).
+    Continue { safe_until_s: f64, obstacles_clear_s: f64 },
 }
 
 /// A happening as a forecast part and the calendar keep it (24 bytes, 32 with its step and particle): a
@@ -138,6 +138,7 @@ enum Entry {
     },
     Continue {
         safe_until_s: f64,
+        obstacles_clear_s: f64,
     },
 }
 
@@ -174,7 +175,9 @@ impl Batch {
             FlightEvent::Adhered { surface, uv, front } => Entry::Adhered { surface, uv, front },
             FlightEvent::Obstacle { obstacle, speed_m_s, adhered } => Entry::Obstacle { obstacle, speed_m_s, adhered },
             FlightEvent::Retired { fate, non_finite } => Entry::Retired { fate, non_finite },
-            FlightEvent::Continue { safe_until_s } => Entry::Continue { safe_until_s },
+            FlightEvent::Continue { safe_until_s, obstacles_clear_s } => {
+                Entry::Continue { safe_until_s, obstacles_clear_s }
+            }
         };
         self.planned.push(Planned { step: step as u32, id, entry });
     }
@@ -393,6 +396,7 @@ fn queued(pool: &ParticlePool, id: u32, emitted: Option<(u64, f64)>) -> Queued {
             safe_until_s: held.safe_until_s,
             first_step_time_s: emitted.map(|(_, tau)| tau),
             fresh: emitted.is_some(),
+            obstacles_clear_s: f64::NEG_INFINITY,
         },
         emitted_in: emitted.map(|(step, _)| step),
     }
@@ -483,6 +487,9 @@ pub struct PlanContext<'a> {
     /// Start times of the steps from the one the forecast starts in: `times[k]` starts step `k` of the
     /// forecast; the forecast covers `times.len() - 1` steps.
     pub times: &'a [f64],
+    /// The steps flown (at most `times.len() - 1`): the forecast ends with [`FlightEvent::Continue`] in the
+    /// last of them.
+    pub stop: usize,
     /// The free-flight bound's gravity terms, worked out once for every flight.
     motion: crate::surfaces::broad_phase::FreeFlight,
     /// The obstacles: none, or every one with its poses planned ([`ObstacleSet::planned`]).
@@ -506,7 +513,13 @@ impl<'a> PlanContext<'a> {
             ObstacleSet { obstacles: Vec::new(), reach: Vec::new(), lifetime_reach: None, planned: None };
         let foresight = FlightAssumption::Parabola { dt_s };
         let motion = crate::surfaces::broad_phase::FreeFlight::new(DVec3::ZERO, DVec3::ZERO, flight.gravity, foresight);
-        Self { flight, index, limits, bounds, max_age_s, dt_s, times, motion, obstacles: &NO_OBSTACLES }
+        let stop = times.len().saturating_sub(1);
+        Self { flight, index, limits, bounds, max_age_s, dt_s, times, stop, motion, obstacles: &NO_OBSTACLES }
+    }
+
+    /// The same context, flying only the first `stop` steps of its times (their bounds still look over all).
+    pub fn with_stop(self, stop: usize) -> Self {
+        Self { stop: stop.clamp(1, self.times.len().saturating_sub(1).max(1)), ..self }
     }
 
     /// The same context with obstacles, all of them planned.
@@ -552,6 +565,8 @@ pub struct Flyer {
     pub first_step_time_s: Option<f64>,
     /// Not yet bounded since emission: the bound is taken from its emission state first.
     pub fresh: bool,
+    /// A look along its parabola found no planned obstacle near before this time (`-inf`: none made).
+    pub obstacles_clear_s: f64,
 }
 
 /// The first step from `from + 1` on (offsets into `times`) in which a particle safe until `safe` is
@@ -581,7 +596,7 @@ fn wake_step(times: &[f64], from: usize, safe: f64, dt: f64) -> usize {
 /// `ctx.times` until it adheres or retires or the window ends; `record(step, happening)` is told what
 /// happens, in order.
 pub fn plan_flight(ctx: &PlanContext, flyer: Flyer, mut record: impl FnMut(usize, FlightEvent)) {
-    let PlanContext { flight, index, limits, bounds, max_age_s, dt_s: dt, times, motion, obstacles } = *ctx;
+    let PlanContext { flight, index, limits, bounds, max_age_s, dt_s: dt, times, stop, motion, obstacles } = *ctx;
     let planned = obstacles.planned.as_deref();
     let g = flight.gravity;
     let (lo, hi) = bounds.unwrap_or((DVec3::NEG_INFINITY, DVec3::INFINITY));
@@ -598,7 +613,7 @@ pub fn plan_flight(ctx: &PlanContext, flyer: Flyer, mut record: impl FnMut(usize
     // (up to where an earlier look along the same parabola found nothing near: `clear_to`).
     // Each look reaches some steps past the surfaces' bound, so that the tests near a surface find the
     // way there looked at already.
-    let mut clear_to = f64::NEG_INFINITY;
+    let mut clear_to = flyer.obstacles_clear_s;
     let obstacle_bound = |p: DVec3, v: DVec3, anchor: f64, from: f64, safe: f64, clear_to: &mut f64| -> f64 {
         let Some(planned) = planned else { return safe };
         if safe.min(times[horizon]) <= *clear_to {
@@ -621,7 +636,7 @@ pub fn plan_flight(ctx: &PlanContext, flyer: Flyer, mut record: impl FnMut(usize
         };
     }
     let mut k = 0;
-    while k < horizon {
+    while k < stop {
         let (t_start, t_end) = (times[k], times[k + 1]);
         if safe_until_s > t_end {
             first_step_time = None;
@@ -703,7 +718,7 @@ pub fn plan_flight(ctx: &PlanContext, flyer: Flyer, mut record: impl FnMut(usize
         }
         k += 1;
     }
-    record(horizon - 1, FlightEvent::Continue { safe_until_s });
+    record(stop - 1, FlightEvent::Continue { safe_until_s, obstacles_clear_s: clear_to });
 }
 
 /// Forecasts each of `queue` into `out` (see [`PlanScene::forecast`]). Out of line, with the index
@@ -781,9 +796,15 @@ impl PlanScene {
     /// Forecasts `queue` over the steps `times` starts, the first being step `from`: the happenings, by
     /// step, in queue order.
     fn forecast(&self, times: &[f64], from: u64, queue: &[Queued]) -> Batch {
+        self.forecast_first(times, times.len().saturating_sub(1), from, queue)
+    }
+
+    /// [`PlanScene::forecast`] of only the first `stop` steps of `times` (see [`PlanContext::with_stop`]).
+    fn forecast_first(&self, times: &[f64], stop: usize, from: u64, queue: &[Queued]) -> Batch {
         let ctx =
             PlanContext::new(self.flight, &self.index, self.limits, self.bounds, self.max_age_s, self.dt_s, times)
-                .with_obstacles(&self.obstacles);
+                .with_obstacles(&self.obstacles)
+                .with_stop(stop);
         let mut out = self.part(from, queue.len() * 2);
         fly_all(&self.index, &ctx, from, queue, &mut out);
         out
@@ -875,15 +896,14 @@ pub fn plan_flights(
     }
     if new_ones > 0 {
         let bounds = settings.bounds_box();
-        let mut lead = index.clearance_time(at, velocity, gravity.0, bounds);
-        // And before any can come near a planned obstacle, wherever it is along its path.
-        if let Some(planned) = forecast.scene.as_ref().and_then(|s| s.obstacles.planned.as_deref()) {
-            for b in planned.lifetime_boxes() {
-                lead = lead.min(crate::surfaces::surface::box_clearance_time(at, velocity, gravity.0, &b));
-            }
-        }
-        let lead_steps = (lead.min(settings.max_lifetime_s) / dt).floor();
-        let wait = if lead_steps >= 2.0 { (lead_steps as u64 - 2).min(forecast.horizon() as u64 - 1) } else { 0 };
+        let lead = index.clearance_time(at, velocity, gravity.0, bounds);
+        let planned = forecast.scene.as_ref().and_then(|s| s.obstacles.planned.clone());
+        let wait = match planned {
+            // Near planned obstacles (a carried nozzle sits on its link), each new particle's first steps
+            // are forecast now, and the rest later, as the boxes of the particles past them allow.
+            Some(_) => forecast.start_near_obstacles(&mut pool, now, first_queued, settings.parallel),
+            None => wait_steps(lead.min(settings.max_lifetime_s), dt, forecast.horizon()),
+        };
         forecast.queue_due = forecast.queue_due.min(now + wait);
     }
     let mut urgent = std::mem::take(&mut forecast.urgent);
@@ -956,6 +976,104 @@ pub fn plan_flights(
     forecast.queue = queue;
 }
 
+/// The steps a queue may wait, from now, when none of it can reach anything before `lead` seconds: a step
+/// to spare on each side for rounding.
+fn wait_steps(lead: f64, dt: f64, horizon: usize) -> u64 {
+    let lead_steps = (lead / dt).floor();
+    if lead_steps >= 2.0 { (lead_steps as u64 - 2).min(horizon as u64 - 1) } else { 0 }
+}
+
+/// How many steps of a new particle near planned obstacles are forecast at once (see
+/// [`FlightPlan::start_near_obstacles`]).
+const FIRST_STEPS: usize = 2;
+
+/// A new particle near planned obstacles waits in the queue only if nothing can happen to it for this many
+/// steps: otherwise its forecast goes on from the calendar at once.
+const MIN_WAIT_STEPS: u64 = 8;
+
+impl FlightPlan {
+    /// The new particles, `queue[first..]`, leave a nozzle on a planned obstacle (most likely): the box
+    /// around them overlaps the nozzle's link, so no lead for them all could be had from it. Their first
+    /// [`FIRST_STEPS`] steps are forecast now (shared with the helper), each with its own free-flight bound
+    /// looking over the whole window. Those with nothing happening in those steps and a bound at least
+    /// [`MIN_WAIT_STEPS`] ahead wait in the queue (no longer new, with that bound and how far the look
+    /// found no obstacle) for the rest of their forecast, which the helper then works on while the steps
+    /// go on; the others' happenings, ending as at a calendar's end, go to the calendar now. Returns the
+    /// steps the queue may wait for them.
+    fn start_near_obstacles(&mut self, pool: &mut ParticlePool, now: u64, first: usize, parallel: bool) -> u64 {
+        let Some(scene) = self.scene.clone() else { return 0 };
+        let dt = scene.dt_s;
+        let times = self.times.window().to_vec();
+        let horizon = times.len() - 1;
+        if horizon < 2 * FIRST_STEPS + MIN_WAIT_STEPS as usize {
+            return 0;
+        }
+        // Waiting batches first, so that the calendar keeps their order.
+        while !self.pending.is_empty() {
+            self.join_pending();
+        }
+        let new: Vec<Queued> = self.queue.drain(first..).collect();
+        let chunk = self.chunk_override.unwrap_or(PLANNED_FORECAST_CHUNK);
+        let batch = helper::SharedBatch::new(scene, times, now, new, if parallel { chunk } else { usize::MAX })
+            .with_stop(FIRST_STEPS);
+        let batch = std::sync::Arc::new(batch);
+        if parallel && batch.chunks() >= 2 {
+            self.helper.hand_over(batch.clone());
+        }
+        let parts = batch.finish(std::iter::empty(), || self.helper.gone());
+        let t0 = self.times.window()[0];
+        let mut soonest = f64::INFINITY;
+        let mut resumed = 0;
+        let new = batch.queue();
+        let mut kept: Vec<Batch> = Vec::with_capacity(parts.len());
+        let mut q = new.iter();
+        for mut part in parts {
+            // Each particle's happenings in turn, in queue order.
+            let mut k = 0;
+            let mut out = Vec::with_capacity(part.planned.len());
+            while k < part.planned.len() {
+                let id = part.planned[k].id;
+                let start = k;
+                while k < part.planned.len() && part.planned[k].id == id {
+                    k += 1;
+                }
+                let entry = q.find(|e| e.id == id).copied();
+                let goes_on = match (part.planned[start..k].first(), k - start, entry) {
+                    (
+                        Some(&Planned { step, entry: Entry::Continue { safe_until_s, obstacles_clear_s }, .. }),
+                        1,
+                        Some(e),
+                    ) if step as usize == FIRST_STEPS - 1 && safe_until_s >= t0 + (MIN_WAIT_STEPS + 2) as f64 * dt => {
+                        Some((e, safe_until_s, obstacles_clear_s))
+                    }
+                    _ => None,
+                };
+                match goes_on {
+                    Some((e, safe_until_s, obstacles_clear_s)) => {
+                        pool.held_mut(id).safe_until_s = safe_until_s;
+                        let mut waiting = queued(pool, id, None);
+                        waiting.flyer.obstacles_clear_s = obstacles_clear_s;
+                        debug_assert_eq!(waiting.flyer.position, e.flyer.position);
+                        self.queue.push(waiting);
+                        soonest = soonest.min(safe_until_s);
+                        resumed += 1;
+                    }
+                    None => out.extend_from_slice(&part.planned[start..k]),
+                }
+            }
+            part.planned = out;
+            kept.push(part);
+        }
+        self.count(new.len());
+        self.schedule(kept);
+        if let Some(queue) = batch.into_queue() {
+            self.spare_queue = queue;
+            self.spare_queue.clear();
+        }
+        if resumed == 0 { u64::MAX - now } else { wait_steps(soonest - t0, dt, horizon) }
+    }
+}
+
 /// Applies what the calendar holds for this step. Runs in [`crate::ShotcreteSystems::Collide`] instead of
 /// collision.
 #[allow(clippy::too_many_arguments)]
@@ -1024,7 +1142,7 @@ pub fn apply_flight_plan(
                 ledger.count_escape(fate, mass_kg);
                 ledger.count_off_target(history, mass_kg);
             }
-            Entry::Continue { safe_until_s } => {
+            Entry::Continue { safe_until_s, .. } => {
                 pool.held_mut(id).safe_until_s = safe_until_s;
                 forecast.urgent.push(queued(pool, id, None));
             }

@@ -11,11 +11,14 @@
 //! pieces in the step's interval. The step-by-step collision and the flight plan ask through the same
 //! [`PlannedStep`], so the two find the same hits to the bit.
 //!
-//! The free-flight bound ([`PlannedObstacles::clear_until`]): over a tree of the intervals (each node the box
-//! around its intervals' pieces), the particle's parabola is boxed over each node's span of time and the
-//! node entered only where the boxes overlap; within an interval the span is halved down to two steps. So a
-//! flight is tested against the links only in the steps it may spend near one of them, at the pose they
-//! have then.
+//! The free-flight bound ([`PlannedObstacles::clear_until`]) bounds each piece's swept volume over a span
+//! of intervals by the piece at the middle one widened by how far any point of the piece travels from it
+//! (the sums of the corners' moves from interval to interval, kept as running totals, so any span's
+//! figure is two reads). The flight's time is halved down to two steps; in each half only the pieces
+//! that came near in the whole are tried again, each against its pose and travel in that half. A flight
+//! that leaves a carried nozzle is near the nozzle head only in its first steps and moves away from the
+//! head faster than the head moves, so it is tested against the links only in the steps it may spend
+//! near one of them, at the pose they have then.
 
 use std::sync::Arc;
 
@@ -74,7 +77,7 @@ impl Piece {
     /// Whether the segment `p0 -> p1` widened by `widen` on every side (its box being `b`) may overlap
     /// the piece: neither the world axes nor the piece's own separate them (the other axes of the full
     /// test are left out, so this errs toward overlapping).
-    #[inline]
+    #[inline(always)]
     fn near(&self, b: &Aabb, p0: DVec3, p1: DVec3, widen: f64) -> bool {
         if !self.aabb.overlaps(b) {
             return false;
@@ -122,10 +125,13 @@ pub struct MoverPlan {
     pub pieces: u32,
     /// `intervals * pieces` pieces, interval by interval.
     boxes: Vec<Piece>,
-    /// The interval tree: node 1 the root, node `k`'s children `2k` and `2k + 1`, the leaves (intervals)
-    /// from `leaves` on; each the box around its intervals' pieces.
-    tree: Vec<Aabb>,
-    leaves: usize,
+    /// `intervals * pieces` running totals, interval by interval: how far the corners of each piece have
+    /// moved, at most, from interval 0 to each (the sum of the largest corner's move between intervals).
+    travel: Vec<f64>,
+    /// By interval: the running total of the largest of the pieces' moves between intervals.
+    travel_any: Vec<f64>,
+    /// By interval: the box around its pieces.
+    interval_boxes: Vec<Aabb>,
     /// The first collider's index over all movers.
     first_collider: u32,
 }
@@ -154,15 +160,12 @@ impl MoverPlan {
             return Err(format!("interval {interval_s} s from {origin_s} s"));
         }
         let intervals = boxes.len() / pieces as usize;
+        let (travel, travel_any) = running_travel(boxes, pieces as usize);
         let boxes: Vec<Piece> = boxes.iter().map(Piece::new).collect();
-        let leaves = intervals.next_power_of_two();
-        let mut tree = vec![EMPTY; 2 * leaves];
-        for (n, each) in boxes.chunks(pieces as usize).enumerate() {
-            tree[leaves + n] = each.iter().map(|p| p.aabb).reduce(union).unwrap_or(EMPTY);
-        }
-        for k in (1..leaves).rev() {
-            tree[k] = union(tree[2 * k], tree[2 * k + 1]);
-        }
+        let interval_boxes = boxes
+            .chunks(pieces as usize)
+            .map(|each| each.iter().map(|p| p.aabb).reduce(union).unwrap_or(EMPTY))
+            .collect();
         let mut first_piece = 0;
         let colliders = colliders
             .iter()
@@ -179,8 +182,9 @@ impl MoverPlan {
             colliders,
             pieces,
             boxes,
-            tree,
-            leaves,
+            travel,
+            travel_any,
+            interval_boxes,
             first_collider: 0,
         })
     }
@@ -195,8 +199,9 @@ impl MoverPlan {
     /// middle is at `t_mid_s` (what a supplier moving its colliders interval by interval must use too).
     #[inline]
     pub fn interval_at(origin_s: f64, interval_s: f64, intervals: u32, t_mid_s: f64) -> u32 {
-        let x = ((t_mid_s - origin_s) / interval_s).floor();
-        // (NaN and negative to the first; an infinite interval has one.)
+        let x = (t_mid_s - origin_s) / interval_s;
+        // (NaN and negative to the first; an infinite interval has one. A cast truncates: the floor of a
+        // number not below 0, without a call into the maths library.)
         if x >= 0.0 { (x.min(intervals.saturating_sub(1) as f64)) as u32 } else { 0 }
     }
 
@@ -210,75 +215,134 @@ impl MoverPlan {
     /// The box around every piece in interval `n`.
     #[inline]
     pub fn interval_box(&self, n: u32) -> Aabb {
-        self.tree[self.leaves + n as usize]
-    }
-
-    /// The span of step middles of intervals `first..last` (exclusive), open-ended at the ends.
-    fn span(&self, first: usize, last: usize) -> (f64, f64) {
-        let a = if first == 0 { f64::NEG_INFINITY } else { self.origin_s + first as f64 * self.interval_s };
-        let b =
-            if last >= self.intervals as usize { f64::INFINITY } else { self.origin_s + last as f64 * self.interval_s };
-        (a, b)
+        self.interval_boxes[n as usize]
     }
 
     /// The earliest time in `[from, limit]` at which the flight may be near one of the colliders in a step,
     /// or `None` (see [`PlannedObstacles::clear_until`]).
     fn first_near(&self, arc: &Parabola, from: f64, limit: f64, dt: f64) -> Option<f64> {
-        let whole = (from, limit, arc.bounds(from, limit));
-        self.visit(1, 0, self.leaves, arc, (from, limit, dt), whole)
+        if from.is_nan() || limit.is_nan() || from > limit {
+            return None;
+        }
+        // Every piece is a candidate over the whole look.
+        let mut candidates: Vec<u32> = (0..self.pieces).collect();
+        self.refine(arc, (from, limit), dt, 0..self.pieces as usize, &mut candidates)
     }
 
-    /// [`MoverPlan::first_near`] within node `node` (intervals `first..last`); `outer` is the time span and
-    /// the flight's box of the node above (the same span, most of the way down: its box is not worked out
-    /// again).
-    fn visit(
+    /// The start of the first part of `[t0, t1]`, down to two steps long, in which the flight may come near
+    /// a piece among `candidates[range]` (indices into an interval's pieces) in a step of that time: the
+    /// steps that fly then belong to intervals `n0..=n1` (their middles within a step of the time). Over
+    /// one or two intervals each piece is tried as it stands in each; over more, the pieces lie within their
+    /// travel of the piece in the middle interval. Near: the flight's box (widened by that travel) overlaps
+    /// the piece's box, and its chord, widened by the travel and by how far the parabola strays from it,
+    /// the piece. The candidates near in `[t0, t1]` are pushed after the others for
+    /// the halves (those not near in the whole are near in neither half).
+    fn refine(
         &self,
-        node: usize,
-        first: usize,
-        last: usize,
         arc: &Parabola,
-        (from, limit, dt): (f64, f64, f64),
-        outer: (f64, f64, Aabb),
+        (t0, t1): (f64, f64),
+        dt: f64,
+        range: std::ops::Range<usize>,
+        candidates: &mut Vec<u32>,
     ) -> Option<f64> {
-        if first >= self.intervals as usize {
+        let (n0, n1) = (self.interval_of(t0 - dt), self.interval_of(t1 + dt));
+        let (b, (p0, p1, sag)) = (arc.bounds(t0, t1), arc.chord(t0, t1));
+        let start = candidates.len();
+        // The box around all the pieces first.
+        let any = if n1 - n0 <= 1 {
+            b.overlaps(&self.interval_box(n0)) || b.overlaps(&self.interval_box(n1))
+        } else {
+            let middle = n0 + (n1 - n0) / 2;
+            let d = (self.travel_any[middle as usize] - self.travel_any[n0 as usize])
+                .max(self.travel_any[n1 as usize] - self.travel_any[middle as usize]);
+            widened(&b, d).overlaps(&self.interval_box(middle))
+        };
+        if !any {
             return None;
         }
-        // A step belongs to an interval by its middle: its flight lies within half a step of the span
-        // (a whole step, for rounding).
-        let (a, b) = self.span(first, last);
-        let (t0, t1) = ((a - dt).max(from), (b + dt).min(limit));
-        // (NaN: nothing to look at.)
-        if t0.is_nan() || t1.is_nan() || t0 > t1 {
-            return None;
+        let p = self.pieces as usize;
+        for i in range {
+            let k = candidates[i] as usize;
+            if near_over(&self.boxes, &self.travel, p, k, (n0, n1), &b, (p0, p1, sag)) {
+                candidates.push(k as u32);
+            }
         }
-        let flight = if (t0, t1) == (outer.0, outer.1) { outer.2 } else { arc.bounds(t0, t1) };
-        if !flight.overlaps(&self.tree[node]) {
-            return None;
-        }
-        if last - first == 1 {
-            return self.refine(first as u32, arc, t0, t1, dt);
-        }
-        let mid = (first + last) / 2;
-        let here = (t0, t1, flight);
-        self.visit(2 * node, first, mid, arc, (from, limit, dt), here)
-            .or_else(|| self.visit(2 * node + 1, mid, last, arc, (from, limit, dt), here))
+        let end = candidates.len();
+        let found = if end == start {
+            None
+        } else if t1 - t0 <= 2.0 * dt || (t1 - t0).is_nan() {
+            Some(t0)
+        } else {
+            let mid = 0.5 * (t0 + t1);
+            self.refine(arc, (t0, mid), dt, start..end, candidates)
+                .or_else(|| self.refine(arc, (mid, t1), dt, start..end, candidates))
+        };
+        candidates.truncate(start);
+        found
     }
+}
 
-    /// The start of the first part of `[t0, t1]`, down to two steps long, in which the flight may come
-    /// near a piece of interval `n`: its box overlaps the piece's, and its chord, widened by how far the
-    /// parabola strays from it, the piece.
-    fn refine(&self, n: u32, arc: &Parabola, t0: f64, t1: f64, dt: f64) -> Option<f64> {
-        let b = arc.bounds(t0, t1);
-        let (p0, p1, sag) = arc.chord(t0, t1);
-        if !self.boxes(n).iter().any(|p| p.near(&b, p0, p1, sag)) {
-            return None;
-        }
-        if t1 - t0 <= 2.0 * dt || (t1 - t0).is_nan() {
-            return Some(t0);
-        }
-        let mid = 0.5 * (t0 + t1);
-        self.refine(n, arc, t0, mid, dt).or_else(|| self.refine(n, arc, mid, t1, dt))
+/// Whether a flight (its box `b`, its chord `p0 -> p1` and how far it strays from it) may come near box
+/// `k` of `stride` per interval (`boxes`, with their running totals of `travel`) in a step of intervals
+/// `n0..=n1`: over one or two intervals the box as it stands in each; over more, the box in the middle one
+/// widened by how far it travels from there.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn near_over(
+    boxes: &[Piece],
+    travel: &[f64],
+    stride: usize,
+    k: usize,
+    (n0, n1): (u32, u32),
+    b: &Aabb,
+    (p0, p1, sag): (DVec3, DVec3, f64),
+) -> bool {
+    let at = |n: u32| n as usize * stride + k;
+    let near_in = |n: u32, d: f64| boxes[at(n)].near(&widened(b, d), p0, p1, sag + d);
+    if n1 - n0 <= 1 {
+        return near_in(n0, 0.0) || (n1 != n0 && near_in(n1, 0.0));
     }
+    let middle = n0 + (n1 - n0) / 2;
+    let d = (travel[at(middle)] - travel[at(n0)]).abs().max((travel[at(n1)] - travel[at(middle)]).abs());
+    near_in(middle, d)
+}
+
+/// `b` widened by `d` on every side.
+#[inline]
+fn widened(b: &Aabb, d: f64) -> Aabb {
+    Aabb { min: b.min - DVec3::splat(d), max: b.max + DVec3::splat(d) }
+}
+
+/// The running totals of the pieces' travel (see [`MoverPlan::travel`]) for `placed`, lists of `pieces`
+/// interval by interval: each piece's largest corner move from one interval to the next (a rigid move of a
+/// box takes every point of it no farther than its farthest corner goes), and the largest over the pieces.
+fn running_travel(placed: &[PlacedPiece], pieces: usize) -> (Vec<f64>, Vec<f64>) {
+    let corners = |p: &PlacedPiece| {
+        let (half, centre, rotation) = (p.half.abs() + DVec3::splat(PLANNED_BOX_PAD_M), p.centre, p.rotation);
+        (0..8).map(move |c| {
+            let sign = DVec3::new(
+                if c & 1 == 0 { -1.0 } else { 1.0 },
+                if c & 2 == 0 { -1.0 } else { 1.0 },
+                if c & 4 == 0 { -1.0 } else { 1.0 },
+            );
+            centre + rotation * (half * sign)
+        })
+    };
+    let mut travel = vec![0.0; placed.len()];
+    let mut travel_any = vec![0.0; placed.len() / pieces];
+    for n in 1..placed.len() / pieces {
+        let mut most = 0.0f64;
+        for k in 0..pieces {
+            let (was, now) = (&placed[(n - 1) * pieces + k], &placed[n * pieces + k]);
+            let moved = corners(was).zip(corners(now)).map(|(a, b)| a.distance(b)).fold(0.0, f64::max);
+            // (A step to spare for the rounding of the sums and of the boxes' corners.)
+            let moved = moved * (1.0 + 1e-9) + 1e-9;
+            travel[n * pieces + k] = travel[(n - 1) * pieces + k] + moved;
+            most = most.max(moved);
+        }
+        travel_any[n] = travel_any[n - 1] + most;
+    }
+    (travel, travel_any)
 }
 
 /// The parabola `p + v s + g s^2 / 2`, `s` the time since `anchor_s`.
@@ -403,11 +467,6 @@ impl PlannedObstacles {
             }
         }
         soonest
-    }
-
-    /// A box around every piece of every interval, by mover.
-    pub fn lifetime_boxes(&self) -> impl Iterator<Item = Aabb> + '_ {
-        self.movers.iter().map(|m| m.tree[1])
     }
 }
 
