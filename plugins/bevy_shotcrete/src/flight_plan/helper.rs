@@ -28,7 +28,7 @@ pub(super) const SHARED_CHUNK: usize = 64;
 const SPIN_BEFORE_YIELD: std::time::Duration = std::time::Duration::from_micros(200);
 
 /// How long the helper goes on looking for a new batch once it has none: about a step's time in scenes
-/// whose new particles are due at once (those near planned obstacles).
+/// whose new particles have their first steps forecast at once (those near planned obstacles).
 const KEEP_LOOKING: std::time::Duration = std::time::Duration::from_micros(100);
 
 /// How long the stepping thread waits for the helper's chunk before it forecasts that chunk as well: a

@@ -85,7 +85,7 @@ const LOOK_PAST_STEPS: f64 = 16.0;
 
 /// Particles in each chunk of a queue due at once that is shared with the helper, when the flights pass
 /// planned obstacles (they cost microseconds each, and near a carried nozzle every step's new particles
-/// are due at once).
+/// have their first steps forecast at once).
 const PLANNED_FORECAST_CHUNK: usize = 32;
 
 /// Something the forecast says happens to a particle in a step.
@@ -931,8 +931,8 @@ pub fn plan_flights(
         }
         let planned = forecast.scene.as_ref().is_some_and(|s| s.obstacles.planned.is_some());
         if planned && settings.parallel && queue.len() >= 2 * PLANNED_FORECAST_CHUNK {
-            // Shared with the helper, which is most likely still looking for work (the last step's
-            // queue was due at once too): cheaper than waking a thread of the pool.
+            // Shared with the helper, which is most likely still looking for work (the last step's new
+            // particles had their first steps forecast at once): cheaper than waking a thread of the pool.
             let scene = forecast.scene.clone().expect("a scene while flight_plan_holds");
             let times = forecast.times.window().to_vec();
             let batch = std::mem::take(&mut queue);
@@ -1008,10 +1008,6 @@ impl FlightPlan {
         if horizon < 2 * FIRST_STEPS + MIN_WAIT_STEPS as usize {
             return 0;
         }
-        // Waiting batches first, so that the calendar keeps their order.
-        while !self.pending.is_empty() {
-            self.join_pending();
-        }
         let new: Vec<Queued> = self.queue.drain(first..).collect();
         let chunk = self.chunk_override.unwrap_or(PLANNED_FORECAST_CHUNK);
         let batch = helper::SharedBatch::new(scene, times, now, new, if parallel { chunk } else { usize::MAX })
@@ -1020,7 +1016,9 @@ impl FlightPlan {
         if parallel && batch.chunks() >= 2 {
             self.helper.hand_over(batch.clone());
         }
-        let parts = batch.finish(std::iter::empty(), || self.helper.gone());
+        // While the helper finishes its chunk, chunks of the batches handed to it earlier are forecast here.
+        let helper = &self.helper;
+        let parts = batch.finish(self.pending.iter().map(|b| &**b), || helper.gone());
         let t0 = self.times.window()[0];
         let mut soonest = f64::INFINITY;
         let mut resumed = 0;
