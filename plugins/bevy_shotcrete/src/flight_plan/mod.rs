@@ -898,12 +898,17 @@ pub fn plan_flights(
         let bounds = settings.bounds_box();
         let lead = index.clearance_time(at, velocity, gravity.0, bounds);
         let planned = forecast.scene.as_ref().and_then(|s| s.obstacles.planned.clone());
-        let wait = match planned {
+        // And before any can come near a planned obstacle, wherever it is along its path.
+        let lead = planned
+            .iter()
+            .flat_map(|p| p.lifetime_boxes())
+            .fold(lead, |lead, b| lead.min(crate::surfaces::surface::box_clearance_time(at, velocity, gravity.0, &b)));
+        let mut wait = wait_steps(lead.min(settings.max_lifetime_s), dt, forecast.horizon());
+        if planned.is_some() && wait < MIN_WAIT_STEPS {
             // Near planned obstacles (a carried nozzle sits on its link), each new particle's first steps
-            // are forecast now, and the rest later, as the boxes of the particles past them allow.
-            Some(_) => forecast.start_near_obstacles(&mut pool, now, first_queued, settings.parallel),
-            None => wait_steps(lead.min(settings.max_lifetime_s), dt, forecast.horizon()),
-        };
+            // are forecast now, and the rest later, as each one's own bound allows.
+            wait = forecast.start_near_obstacles(&mut pool, now, first_queued, settings.parallel);
+        }
         forecast.queue_due = forecast.queue_due.min(now + wait);
     }
     let mut urgent = std::mem::take(&mut forecast.urgent);

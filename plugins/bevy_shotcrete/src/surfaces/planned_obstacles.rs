@@ -132,6 +132,8 @@ pub struct MoverPlan {
     travel_any: Vec<f64>,
     /// By interval: the box around its pieces.
     interval_boxes: Vec<Aabb>,
+    /// The box around every piece of every interval.
+    lifetime_box: Aabb,
     /// The first collider's index over all movers.
     first_collider: u32,
 }
@@ -162,7 +164,7 @@ impl MoverPlan {
         let intervals = boxes.len() / pieces as usize;
         let (travel, travel_any) = running_travel(boxes, pieces as usize);
         let boxes: Vec<Piece> = boxes.iter().map(Piece::new).collect();
-        let interval_boxes = boxes
+        let interval_boxes: Vec<Aabb> = boxes
             .chunks(pieces as usize)
             .map(|each| each.iter().map(|p| p.aabb).reduce(union).unwrap_or(EMPTY))
             .collect();
@@ -184,6 +186,7 @@ impl MoverPlan {
             boxes,
             travel,
             travel_any,
+            lifetime_box: interval_boxes.iter().copied().reduce(union).unwrap_or(EMPTY),
             interval_boxes,
             first_collider: 0,
         })
@@ -467,6 +470,11 @@ impl PlannedObstacles {
             }
         }
         soonest
+    }
+
+    /// A box around every piece of every interval, by mover.
+    pub fn lifetime_boxes(&self) -> impl Iterator<Item = Aabb> + '_ {
+        self.movers.iter().map(|m| m.lifetime_box)
     }
 }
 
