@@ -43,6 +43,9 @@
 //! (several batches may be in flight, scheduled in the order they started). In the step a batch is due, the
 //! stepping thread forecasts the chunks the helper has not reached. Particles shed by cohesion failure, and
 //! flights that run past the event queue's end ([`MAX_HORIZON_STEPS`]), are forecast at the next step.
+//! New particles that the planned obstacles' boxes leave no such lead (they leave a nozzle on a link) have
+//! their first steps forecast at once, each with its own bound, and wait in the queue for the rest
+//! ([`FlightPlan::start_near_obstacles`]).
 //!
 //! # Planned particles
 //! The particles with a plan leave the pool's arrays for [`crate::particles::PlannedParticle`] records: the
@@ -104,8 +107,9 @@ pub enum FlightEvent {
     /// It leaves the air otherwise (out of bounds, expired, unreachable); `non_finite` when its state
     /// stopped being finite.
     Retired { fate: Fate, non_finite: bool },
-    /// Its forecast ends here, at the calendar's end: forecast it again from the next step on, with this
-    /// free-flight bound (and no planned obstacle near its parabola before `obstacles_clear_s`).
+    /// Its forecast ends here, at the calendar's end or the forecast's last step
+    /// ([`PlanContext::with_stop`]): forecast it again from the next step on, with this free-flight bound
+    /// (and no planned obstacle near its parabola before `obstacles_clear_s`).
     Continue { safe_until_s: f64, obstacles_clear_s: f64 },
 }
 
@@ -244,8 +248,8 @@ pub struct FlightPlan {
     times: StepTimes,
     /// The step the clock is at (that `times` starts with).
     base_step: u64,
-    /// New particles waiting, the earliest step by which one must be forecast, and the step the queue
-    /// began.
+    /// Particles waiting (new ones, and new ones near planned obstacles past their first steps), the
+    /// earliest step by which one must be forecast, and the step the queue began.
     queue: Vec<Queued>,
     queue_due: u64,
     queue_since: u64,
@@ -593,8 +597,8 @@ fn wake_step(times: &[f64], from: usize, safe: f64, dt: f64) -> usize {
 }
 
 /// Works out one particle's flight, step by step as the step-by-step systems fly it, from step 0 of
-/// `ctx.times` until it adheres or retires or the window ends; `record(step, happening)` is told what
-/// happens, in order.
+/// `ctx.times` until it adheres or retires or `ctx.stop` steps are flown; `record(step, happening)` is
+/// told what happens, in order.
 pub fn plan_flight(ctx: &PlanContext, flyer: Flyer, mut record: impl FnMut(usize, FlightEvent)) {
     let PlanContext { flight, index, limits, bounds, max_age_s, dt_s: dt, times, stop, motion, obstacles } = *ctx;
     let planned = obstacles.planned.as_deref();
@@ -992,8 +996,8 @@ fn wait_steps(lead: f64, dt: f64, horizon: usize) -> u64 {
 /// [`FlightPlan::start_near_obstacles`]).
 const FIRST_STEPS: usize = 2;
 
-/// A new particle near planned obstacles waits in the queue only if nothing can happen to it for this many
-/// steps: otherwise its forecast goes on from the calendar at once.
+/// A new particle near planned obstacles waits in the queue only if its bound lies this many steps past
+/// its first ones: otherwise its forecast goes on, as at a calendar's end, at the step after them.
 const MIN_WAIT_STEPS: u64 = 8;
 
 impl FlightPlan {
@@ -1008,6 +1012,9 @@ impl FlightPlan {
     fn start_near_obstacles(&mut self, pool: &mut ParticlePool, now: u64, first: usize, parallel: bool) -> u64 {
         let Some(scene) = self.scene.clone() else { return 0 };
         let dt = scene.dt_s;
+        // A queue due before the steps after the first ones would forecast those steps again: then none
+        // waits.
+        let may_wait = self.queue_due >= now + FIRST_STEPS as u64;
         let times = self.times.window().to_vec();
         let horizon = times.len() - 1;
         if horizon < 2 * FIRST_STEPS + MIN_WAIT_STEPS as usize {
@@ -1046,7 +1053,10 @@ impl FlightPlan {
                         Some(&Planned { step, entry: Entry::Continue { safe_until_s, obstacles_clear_s }, .. }),
                         1,
                         Some(e),
-                    ) if step as usize == FIRST_STEPS - 1 && safe_until_s >= t0 + (MIN_WAIT_STEPS + 2) as f64 * dt => {
+                    ) if may_wait
+                        && step as usize == FIRST_STEPS - 1
+                        && safe_until_s >= t0 + (MIN_WAIT_STEPS + 2) as f64 * dt =>
+                    {
                         Some((e, safe_until_s, obstacles_clear_s))
                     }
                     _ => None,

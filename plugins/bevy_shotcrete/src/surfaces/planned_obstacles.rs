@@ -14,7 +14,7 @@
 //! The free-flight bound ([`PlannedObstacles::clear_until`]) bounds each piece's swept volume over a span
 //! of intervals by the piece at the middle one widened by how far any point of the piece travels from it
 //! (the sums of the corners' moves from interval to interval, kept as running totals, so any span's
-//! figure is two reads). The flight's time is halved down to two steps; in each half only the pieces
+//! figure is three reads). The flight's time is halved down to two steps; in each half only the pieces
 //! that came near in the whole are tried again, each against its pose and travel in that half. A flight
 //! that leaves a carried nozzle is near the nozzle head only in its first steps and moves away from the
 //! head faster than the head moves, so it is tested against the links only in the steps it may spend
@@ -238,8 +238,8 @@ impl MoverPlan {
     /// one or two intervals each piece is tried as it stands in each; over more, the pieces lie within their
     /// travel of the piece in the middle interval. Near: the flight's box (widened by that travel) overlaps
     /// the piece's box, and its chord, widened by the travel and by how far the parabola strays from it,
-    /// the piece. The candidates near in `[t0, t1]` are pushed after the others for
-    /// the halves (those not near in the whole are near in neither half).
+    /// the piece. The candidates near in `[t0, t1]` are pushed after the others for the halves: a piece the
+    /// flight may meet in a step of a half is near in every span holding that step, the whole too.
     fn refine(
         &self,
         arc: &Parabola,
