@@ -97,16 +97,7 @@ impl SharedBatch {
     }
 
     /// How many chunks the queue is cut into.
-    pub(super) fn chunks(&self) -> usize {
-        self.chunk_count()
-    }
-
-    /// The particles the batch forecasts.
-    pub(super) fn queue(&self) -> &[Queued] {
-        &self.queue
-    }
-
-    fn chunk_count(&self) -> usize {
+    pub(super) fn chunk_count(&self) -> usize {
         self.queue.len().div_ceil(self.chunk)
     }
 

@@ -1021,11 +1021,12 @@ impl FlightPlan {
             return 0;
         }
         let new: Vec<Queued> = self.queue.drain(first..).collect();
+        let new_ones = new.len();
         let chunk = self.chunk_override.unwrap_or(PLANNED_FORECAST_CHUNK);
         let batch = helper::SharedBatch::new(scene, times, now, new, if parallel { chunk } else { usize::MAX })
             .with_stop(FIRST_STEPS);
         let batch = std::sync::Arc::new(batch);
-        if parallel && batch.chunks() >= 2 {
+        if parallel && batch.chunk_count() >= 2 {
             self.helper.hand_over(batch.clone());
         }
         // While the helper finishes its chunk, chunks of the batches handed to it earlier are forecast here.
@@ -1034,9 +1035,7 @@ impl FlightPlan {
         let t0 = self.times.window()[0];
         let mut soonest = f64::INFINITY;
         let mut resumed = 0;
-        let new = batch.queue();
         let mut kept: Vec<Batch> = Vec::with_capacity(parts.len());
-        let mut q = new.iter();
         for mut part in parts {
             // Each particle's happenings in turn, in queue order.
             let mut k = 0;
@@ -1047,26 +1046,21 @@ impl FlightPlan {
                 while k < part.planned.len() && part.planned[k].id == id {
                     k += 1;
                 }
-                let entry = q.find(|e| e.id == id).copied();
-                let goes_on = match (part.planned[start..k].first(), k - start, entry) {
-                    (
-                        Some(&Planned { step, entry: Entry::Continue { safe_until_s, obstacles_clear_s }, .. }),
-                        1,
-                        Some(e),
-                    ) if may_wait
-                        && step as usize == FIRST_STEPS - 1
-                        && safe_until_s >= t0 + (MIN_WAIT_STEPS + 2) as f64 * dt =>
+                let goes_on = match part.planned[start..k] {
+                    [Planned { step, entry: Entry::Continue { safe_until_s, obstacles_clear_s }, .. }]
+                        if may_wait
+                            && step as usize == FIRST_STEPS - 1
+                            && safe_until_s >= t0 + (MIN_WAIT_STEPS + 2) as f64 * dt =>
                     {
-                        Some((e, safe_until_s, obstacles_clear_s))
+                        Some((safe_until_s, obstacles_clear_s))
                     }
                     _ => None,
                 };
                 match goes_on {
-                    Some((e, safe_until_s, obstacles_clear_s)) => {
+                    Some((safe_until_s, obstacles_clear_s)) => {
                         pool.held_mut(id).safe_until_s = safe_until_s;
                         let mut waiting = queued(pool, id, None);
                         waiting.flyer.obstacles_clear_s = obstacles_clear_s;
-                        debug_assert_eq!(waiting.flyer.position, e.flyer.position);
                         self.queue.push(waiting);
                         soonest = soonest.min(safe_until_s);
                         resumed += 1;
@@ -1077,7 +1071,7 @@ impl FlightPlan {
             part.planned = out;
             kept.push(part);
         }
-        self.count(new.len());
+        self.count(new_ones);
         self.schedule(kept);
         if let Some(queue) = batch.into_queue() {
             self.spare_queue = queue;
