@@ -16,6 +16,7 @@ use bevy_shotcrete::flight_plan::{FlightEvent, Flyer, PlanContext, plan_flight};
 use bevy_shotcrete::physics::ballistics::{Flight, Gravity};
 use bevy_shotcrete::prelude::*;
 use bevy_shotcrete::scene::Scene;
+use bevy_shotcrete::surfaces::planned_obstacles::NearbyPieces;
 use bevy_shotcrete::surfaces::surface::SurfaceIndex;
 use rand::{Rng, SeedableRng};
 
@@ -60,8 +61,9 @@ fn main() {
     let mut rounds: Vec<f64> = (0..9)
         .map(|round| {
             let start = Instant::now();
+            let mut nearby = NearbyPieces::default();
             for f in &flyers {
-                plan_flight(&ctx, *f, |k, h| {
+                plan_flight(&ctx, *f, &mut nearby, |k, h| {
                     if round == 0 {
                         happenings += 1;
                         digest = digest.rotate_left(5) ^ (k as u64) ^ fold(&h);

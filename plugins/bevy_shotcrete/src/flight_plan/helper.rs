@@ -46,7 +46,7 @@ pub(super) fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 /// A queue to forecast from step `due` over `times`, in chunks either thread may take.
 pub(super) struct SharedBatch {
     scene: PlanScene,
-    times: Vec<f64>,
+    times: super::StepWindow,
     due: u64,
     queue: Vec<Queued>,
     chunk: usize,
@@ -67,7 +67,7 @@ struct Parts {
 }
 
 impl SharedBatch {
-    pub(super) fn new(scene: PlanScene, times: Vec<f64>, due: u64, queue: Vec<Queued>, chunk: usize) -> Self {
+    pub(super) fn new(scene: PlanScene, times: super::StepWindow, due: u64, queue: Vec<Queued>, chunk: usize) -> Self {
         let chunk = chunk.max(1);
         let chunks = queue.len().div_ceil(chunk);
         let parts = Parts { chunks: (0..chunks).map(|_| None).collect(), ..Default::default() };
@@ -326,7 +326,7 @@ mod tests {
     fn shared(n: usize, chunk: usize) -> (SharedBatch, Batch) {
         let (scene, times, queue) = scene_and_queue(n);
         let alone = scene.forecast(&times, 0, &queue);
-        (SharedBatch::new(scene, times, 0, queue, chunk), alone)
+        (SharedBatch::new(scene, times.into(), 0, queue, chunk), alone)
     }
 
     /// Waits up to ten seconds for `done` (a test fails rather than hangs).

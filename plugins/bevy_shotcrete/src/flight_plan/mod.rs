@@ -68,9 +68,9 @@ use crate::schedule::SimulationClock;
 use crate::settings::ContactLimits;
 use crate::settings::SimulationSettings;
 use crate::surfaces::broad_phase::{FlightAssumption, lesser};
-use crate::surfaces::contact::{Contact, Deposit, PendingDeposits, resolve_step};
+use crate::surfaces::contact::{Contact, Deposit, PendingDeposits, StepOutcome, resolve_step};
 use crate::surfaces::obstacle::{ObstacleCaster, ObstacleHit, ObstacleSet};
-use crate::surfaces::planned_obstacles::PlannedStep;
+use crate::surfaces::planned_obstacles::{NearbyPieces, PlannedStep};
 use crate::surfaces::surface::SurfaceIndex;
 
 mod event_queue;
@@ -199,36 +199,70 @@ struct Queued {
 }
 
 /// The start times of a window of steps, built by the clock's own sums (each the one before plus `dt`),
-/// so that they are the clock's times to the bit.
+/// so that they are the clock's times to the bit. They are kept in blocks of twice the window, shared with
+/// the batches that fly over them ([`StepTimes::shared`]) instead of copied for each.
 #[derive(Clone, Debug, Default)]
 struct StepTimes {
-    values: Vec<f64>,
+    block: std::sync::Arc<[f64]>,
     start: usize,
+    steps: usize,
 }
 
 impl StepTimes {
     fn new(t0: f64, dt: f64, steps: usize) -> Self {
-        let mut values = Vec::with_capacity(2 * steps + 2);
+        Self { block: Self::sums(t0, dt, 2 * steps + 2), start: 0, steps }
+    }
+
+    /// `count` times from `t0` on, each the one before plus `dt`.
+    fn sums(t0: f64, dt: f64, count: usize) -> std::sync::Arc<[f64]> {
+        let mut values = Vec::with_capacity(count);
         values.push(t0);
-        for k in 0..steps {
-            values.push(values[k] + dt);
+        for k in 1..count {
+            values.push(values[k - 1] + dt);
         }
-        Self { values, start: 0 }
+        values.into()
     }
 
     /// `[t_start(now), t_start(now + 1), ...]`: one more than the steps in the window.
     fn window(&self) -> &[f64] {
-        &self.values[self.start..]
+        &self.block[self.start..self.start + self.steps + 1]
+    }
+
+    /// The window from its step `from` on, shared.
+    fn shared(&self, from: usize) -> StepWindow {
+        let (start, end) = (self.start + from, self.start + self.steps + 1);
+        StepWindow { block: self.block.clone(), start: start.min(end), end }
     }
 
     fn advance(&mut self, dt: f64) {
-        let last = *self.values.last().expect("a window is never empty");
-        self.values.push(last + dt);
         self.start += 1;
-        if self.start * 2 > self.values.len() {
-            self.values.drain(..self.start);
+        if self.start + self.steps + 1 > self.block.len() {
+            self.block = Self::sums(self.block[self.start], dt, 2 * self.steps + 2);
             self.start = 0;
         }
+    }
+}
+
+/// Step times shared by the batches that fly over them: a part of a block of [`StepTimes`].
+#[derive(Clone, Debug)]
+pub(super) struct StepWindow {
+    block: std::sync::Arc<[f64]>,
+    start: usize,
+    end: usize,
+}
+
+impl std::ops::Deref for StepWindow {
+    type Target = [f64];
+
+    fn deref(&self) -> &[f64] {
+        &self.block[self.start..self.end]
+    }
+}
+
+impl From<Vec<f64>> for StepWindow {
+    fn from(times: Vec<f64>) -> Self {
+        let end = times.len();
+        Self { block: times.into(), start: 0, end }
     }
 }
 
@@ -598,8 +632,14 @@ fn wake_step(times: &[f64], from: usize, safe: f64, dt: f64) -> usize {
 
 /// Works out one particle's flight, step by step as the step-by-step systems fly it, from step 0 of
 /// `ctx.times` until it adheres or retires or `ctx.stop` steps are flown; `record(step, happening)` is
-/// told what happens, in order.
-pub fn plan_flight(ctx: &PlanContext, flyer: Flyer, mut record: impl FnMut(usize, FlightEvent)) {
+/// told what happens, in order. `nearby` keeps what the looks for planned obstacles found near, for the
+/// flights forecast after this one (with the same context).
+pub fn plan_flight(
+    ctx: &PlanContext,
+    flyer: Flyer,
+    nearby: &mut NearbyPieces,
+    mut record: impl FnMut(usize, FlightEvent),
+) {
     let PlanContext { flight, index, limits, bounds, max_age_s, dt_s: dt, times, stop, motion, obstacles } = *ctx;
     let planned = obstacles.planned.as_deref();
     let g = flight.gravity;
@@ -612,19 +652,28 @@ pub fn plan_flight(ctx: &PlanContext, flyer: Flyer, mut record: impl FnMut(usize
         let reach = index.time_to_reach_from(motion.from(position, velocity), dt, bounds);
         safe_until_s = birth_s + lesser(reach, max_age_s);
     }
+    // The surfaces' bound alone (a queued particle's may also hold an obstacle's, which only makes it
+    // sooner): steps before it are tested for obstacles alone.
+    let mut surfaces_safe_s = safe_until_s;
     let horizon = times.len() - 1;
     // Obstacles bound the flight apart from the surfaces: from the start, and after every step tested
     // (up to where an earlier look along the same parabola found nothing near: `clear_to`).
     // Each look reaches some steps past the surfaces' bound, so that the tests near a surface find the
     // way there looked at already.
     let mut clear_to = flyer.obstacles_clear_s;
-    let obstacle_bound = |p: DVec3, v: DVec3, anchor: f64, from: f64, safe: f64, clear_to: &mut f64| -> f64 {
+    let obstacle_bound = |p: DVec3,
+                          v: DVec3,
+                          anchor: f64,
+                          (from, safe): (f64, f64),
+                          clear_to: &mut f64,
+                          nearby: &mut NearbyPieces|
+     -> f64 {
         let Some(planned) = planned else { return safe };
         if safe.min(times[horizon]) <= *clear_to {
             return safe;
         }
         let limit = (safe + LOOK_PAST_STEPS * dt).min(times[horizon]);
-        let t = planned.clear_until(p, v, g, anchor, from, limit, dt);
+        let t = planned.clear_until(p, v, g, anchor, from, limit, dt, nearby);
         if t >= limit {
             *clear_to = limit;
         }
@@ -636,7 +685,7 @@ pub fn plan_flight(ctx: &PlanContext, flyer: Flyer, mut record: impl FnMut(usize
         safe_until_s = if flyer.fresh {
             f64::NEG_INFINITY
         } else {
-            obstacle_bound(position, velocity, anchor_s, times[0], safe_until_s, &mut clear_to)
+            obstacle_bound(position, velocity, anchor_s, (times[0], surfaces_safe_s), &mut clear_to, nearby)
         };
     }
     let mut k = 0;
@@ -671,23 +720,31 @@ pub fn plan_flight(ctx: &PlanContext, flyer: Flyer, mut record: impl FnMut(usize
             };
             let no_layer = |_: u32, _: DVec2| 0.0;
             let caster = match planned {
-                Some(p) => StepObstacles::Planned(p.at(t_start + 0.5 * dt)),
+                Some(p) => StepObstacles::Planned(p.at_near(t_start + 0.5 * dt, nearby)),
                 None => StepObstacles::None,
             };
-            resolve_step(
-                &flight,
-                index,
-                (&caster, obstacles),
-                p0,
-                v0,
-                p1,
-                v1,
-                tau,
-                &mut rng,
-                limits,
-                no_layer,
-                on_rebound,
-            )
+            // Tested for an obstacle only, when no surface can be met in the step along this parabola: in
+            // full (the surfaces too, after a rebound off the obstacle) only where one is struck. With
+            // nothing struck, the full test leaves the step's end as it is.
+            let surfaces_clear = surfaces_safe_s > t_end;
+            if surfaces_clear && caster.first_hit(p0, p1).is_none() {
+                StepOutcome { position: p1, velocity: v1, adhered: None }
+            } else {
+                resolve_step(
+                    &flight,
+                    index,
+                    (&caster, obstacles),
+                    p0,
+                    v0,
+                    p1,
+                    v1,
+                    tau,
+                    &mut rng,
+                    limits,
+                    no_layer,
+                    on_rebound,
+                )
+            }
         };
         if step.adhered.is_some() || rebounded {
             (position, velocity, anchor_s) = (step.position, step.velocity, t_end);
@@ -695,9 +752,13 @@ pub fn plan_flight(ctx: &PlanContext, flyer: Flyer, mut record: impl FnMut(usize
         }
         let age = t_end - birth_s;
         if step.adhered.is_none() {
-            let reach = index.time_to_reach_from(motion.from(step.position, step.velocity), dt, bounds);
-            safe_until_s = t_end + lesser(reach, max_age_s - age);
-            safe_until_s = obstacle_bound(position, velocity, anchor_s, t_end, safe_until_s, &mut clear_to);
+            // The surfaces' bound holds along the same parabola until it is reached.
+            if rebounded || surfaces_safe_s <= t_end {
+                let reach = index.time_to_reach_from(motion.from(step.position, step.velocity), dt, bounds);
+                surfaces_safe_s = t_end + lesser(reach, max_age_s - age);
+            }
+            safe_until_s =
+                obstacle_bound(position, velocity, anchor_s, (t_end, surfaces_safe_s), &mut clear_to, nearby);
         }
         let retired = |fate, non_finite| FlightEvent::Retired { fate, non_finite };
         let end = match step.adhered {
@@ -731,13 +792,14 @@ pub fn plan_flight(ctx: &PlanContext, flyer: Flyer, mut record: impl FnMut(usize
 #[inline(never)]
 fn fly_all(index: &SurfaceIndex, ctx: &PlanContext, from: u64, queue: &[Queued], out: &mut Batch) {
     let ctx = PlanContext { index, ..*ctx };
+    let mut nearby = NearbyPieces::default();
     for q in queue {
         let mut flyer = q.flyer;
         if q.emitted_in != Some(from) {
             flyer.first_step_time_s = None;
         }
         let id = q.id;
-        plan_flight(&ctx, flyer, |k, happening| out.record(k, id, happening));
+        plan_flight(&ctx, flyer, &mut nearby, |k, happening| out.record(k, id, happening));
     }
 }
 
@@ -943,7 +1005,7 @@ pub fn plan_flights(
             // Shared with the helper, which is most likely still looking for work (the last step's new
             // particles had their first steps forecast at once): cheaper than waking a thread of the pool.
             let scene = forecast.scene.clone().expect("a scene while flight_plan_holds");
-            let times = forecast.times.window().to_vec();
+            let times = forecast.times.shared(0);
             let batch = std::mem::take(&mut queue);
             forecast.count(batch.len());
             let chunk = forecast.chunk_override.unwrap_or(PLANNED_FORECAST_CHUNK);
@@ -961,7 +1023,7 @@ pub fn plan_flights(
     {
         let due = forecast.queue_due;
         let scene = forecast.scene.clone().expect("a scene while flight_plan_holds");
-        let times = forecast.times.window()[(due - now) as usize..].to_vec();
+        let times = forecast.times.shared((due - now) as usize);
         let batch = std::mem::take(&mut queue);
         let launched = batch.len();
         forecast.count(launched);
@@ -1015,7 +1077,7 @@ impl FlightPlan {
         // A queue due before the steps after the first ones would forecast those steps again: then none
         // waits.
         let may_wait = self.queue_due >= now + FIRST_STEPS as u64;
-        let times = self.times.window().to_vec();
+        let times = self.times.shared(0);
         let horizon = times.len() - 1;
         if horizon < 2 * FIRST_STEPS + MIN_WAIT_STEPS as usize {
             return 0;
@@ -1225,8 +1287,10 @@ mod tests {
                 t += dt;
                 assert_eq!(x, t);
             }
+            let kept = times.shared(1);
             times.advance(dt);
             clock += dt;
+            assert_eq!(&*kept, &times.window()[..8], "a shared window keeps its times");
         }
     }
 

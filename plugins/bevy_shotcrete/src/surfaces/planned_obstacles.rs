@@ -119,6 +119,8 @@ pub struct MoverPlan {
     pub origin_s: f64,
     /// Infinite for colliders that stand still (one interval).
     pub interval_s: f64,
+    /// `1 / interval_s`.
+    per_interval: f64,
     pub intervals: u32,
     pub colliders: Vec<PlannedCollider>,
     /// Boxes per interval (all the colliders' pieces).
@@ -180,6 +182,7 @@ impl MoverPlan {
         Ok(Self {
             origin_s,
             interval_s,
+            per_interval: 1.0 / interval_s,
             intervals: intervals as u32,
             colliders,
             pieces,
@@ -208,6 +211,14 @@ impl MoverPlan {
         if x >= 0.0 { (x.min(intervals.saturating_sub(1) as f64)) as u32 } else { 0 }
     }
 
+    /// [`MoverPlan::interval_of`] by a product instead of a quotient, which may round to the next interval
+    /// at an interval's bound: for the bounds, which look a step beyond the steps they cover.
+    #[inline]
+    fn interval_near(&self, t_s: f64) -> u32 {
+        let x = (t_s - self.origin_s) * self.per_interval;
+        if x >= 0.0 { (x.min(self.intervals.saturating_sub(1) as f64)) as u32 } else { 0 }
+    }
+
     /// The pieces in interval `n`.
     #[inline]
     fn boxes(&self, n: u32) -> &[Piece] {
@@ -222,14 +233,82 @@ impl MoverPlan {
     }
 
     /// The earliest time in `[from, limit]` at which the flight may be near one of the colliders in a step,
-    /// or `None` (see [`PlannedObstacles::clear_until`]).
-    fn first_near(&self, arc: &Parabola, from: f64, limit: f64, dt: f64) -> Option<f64> {
+    /// or `None` (see [`PlannedObstacles::clear_until`]): tried against the pieces of `region`, made again
+    /// around this flight unless it holds it.
+    fn first_near(
+        &self,
+        arc: &Parabola,
+        (from, limit): (f64, f64),
+        dt: f64,
+        regions: &mut MoverRegions,
+        candidates: &mut Vec<u32>,
+    ) -> Option<f64> {
         if from.is_nan() || limit.is_nan() || from > limit {
             return None;
         }
-        // Every piece is a candidate over the whole look.
-        let mut candidates: Vec<u32> = (0..self.pieces).collect();
-        self.refine(arc, (from, limit), dt, 0..self.pieces as usize, &mut candidates)
+        let (b, _) = arc.span(from, limit);
+        let region = match regions.holding(&b, from, limit) {
+            Some(k) => &regions.slots[k],
+            None => {
+                let region = regions.replaced();
+                self.make_region(region, &b, (from, limit), dt);
+                region
+            }
+        };
+        if region.pieces.is_empty() {
+            return None;
+        }
+        candidates.clear();
+        candidates.extend_from_slice(&region.pieces);
+        let all = 0..candidates.len();
+        // The first steps apart: a flight that leaves a carried nozzle is near its head only then, and the
+        // rest, starting farther from the head than the head travels over it, is cleared at once.
+        let head = from + HEAD_STEPS * dt;
+        if limit - head > HEAD_STEPS * dt {
+            self.refine(arc, (from, head), dt, all.clone(), candidates)
+                .or_else(|| self.refine(arc, (head, limit), dt, all, candidates))
+        } else {
+            self.refine(arc, (from, limit), dt, all, candidates)
+        }
+    }
+
+    /// Makes `region` around a flight's box `b` over the times `[from, limit]`, grown by a quarter of the
+    /// box's longest side and of the time (the flights looked along next mostly left the same nozzle in the
+    /// same step), with every piece that a look within it may find near at its top: the piece's box, over
+    /// the steps' intervals, as it stands in each (over one or two), or in any of them widened by twice the
+    /// piece's travel over them all (a look's own middle interval and its travel from there lie within it).
+    fn make_region(&self, region: &mut Region, b: &Aabb, (from, limit): (f64, f64), dt: f64) {
+        let grow = REGION_GROWTH * (b.max - b.min).max_element() + REGION_MARGIN_M;
+        let later = REGION_GROWTH * (limit - from);
+        let (area, from_s, to_s) = (widened(b, grow), from - later, limit + later);
+        let (n0, n1) = (self.interval_near(from_s - dt), self.interval_near(to_s + dt));
+        region.area = area;
+        (region.from_s, region.to_s) = (from_s, to_s);
+        region.pieces.clear();
+        let p = self.pieces as usize;
+        let at = |n: u32, k: usize| n as usize * p + k;
+        let middle = n0 + (n1 - n0) / 2;
+        // The box around all the pieces first (widened by the most any piece travels).
+        let any = if n1 - n0 <= 1 {
+            self.interval_box(n0).overlaps(&area) || self.interval_box(n1).overlaps(&area)
+        } else {
+            let w = self.travel_any[n1 as usize] - self.travel_any[n0 as usize];
+            self.interval_box(middle).overlaps(&widened(&area, 2.0 * w))
+        };
+        if !any {
+            return;
+        }
+        for k in 0..p {
+            let near = if n1 - n0 <= 1 {
+                self.boxes[at(n0, k)].aabb.overlaps(&area) || self.boxes[at(n1, k)].aabb.overlaps(&area)
+            } else {
+                let w = self.travel[at(n1, k)] - self.travel[at(n0, k)];
+                self.boxes[at(middle, k)].aabb.overlaps(&widened(&area, 2.0 * w))
+            };
+            if near {
+                region.pieces.push(k as u32);
+            }
+        }
     }
 
     /// The start of the first part of `[t0, t1]`, down to two steps long, in which the flight may come near
@@ -248,8 +327,8 @@ impl MoverPlan {
         range: std::ops::Range<usize>,
         candidates: &mut Vec<u32>,
     ) -> Option<f64> {
-        let (n0, n1) = (self.interval_of(t0 - dt), self.interval_of(t1 + dt));
-        let (b, (p0, p1, sag)) = (arc.bounds(t0, t1), arc.chord(t0, t1));
+        let (n0, n1) = (self.interval_near(t0 - dt), self.interval_near(t1 + dt));
+        let (b, (p0, p1, sag)) = arc.span(t0, t1);
         let start = candidates.len();
         // The box around all the pieces first.
         let any = if n1 - n0 <= 1 {
@@ -348,13 +427,18 @@ fn running_travel(placed: &[PlacedPiece], pieces: usize) -> (Vec<f64>, Vec<f64>)
     (travel, travel_any)
 }
 
-/// The parabola `p + v s + g s^2 / 2`, `s` the time since `anchor_s`.
+/// The parabola `p + v s + g s^2 / 2`, `s` the time since `anchor_s`, with what every part of a look
+/// reads of it worked out once: where each coordinate turns (its time and value, `NaN` without gravity
+/// along it) and the length of `g`.
 #[derive(Clone, Copy, Debug)]
 struct Parabola {
     p: DVec3,
     v: DVec3,
     g: DVec3,
     anchor_s: f64,
+    apex_s: DVec3,
+    apex: DVec3,
+    g_length: f64,
 }
 
 /// How far a flight's box is widened beyond the parabola's: the chords of the steps are worked out with
@@ -362,37 +446,134 @@ struct Parabola {
 const ARC_PAD_M: f64 = 1e-6;
 
 impl Parabola {
-    /// The chord over `[t0, t1]` and how far the parabola (and every chord between two of its points in
-    /// that time) strays from it at most: `|g| (t1 - t0)^2 / 8`, with the box's margins.
-    #[inline]
-    fn chord(&self, t0: f64, t1: f64) -> (DVec3, DVec3, f64) {
-        let (s0, s1) = (t0 - self.anchor_s, t1 - self.anchor_s);
-        let at = |s: f64| self.p + self.v * s + self.g * (0.5 * s * s);
-        let (a, b) = (at(s0), at(s1));
-        let span = t1 - t0;
-        let scale = a.abs().max(b.abs()).max_element();
-        (a, b, self.g.length() * span * span / 8.0 + ARC_PAD_M + scale * 1e-12)
+    fn new(p: DVec3, v: DVec3, g: DVec3, anchor_s: f64) -> Self {
+        let (mut apex_s, mut apex) = (DVec3::NAN, DVec3::NAN);
+        for k in 0..3 {
+            if g[k] != 0.0 {
+                apex_s[k] = -v[k] / g[k];
+                apex[k] = p[k] + v[k] * apex_s[k] + 0.5 * g[k] * apex_s[k] * apex_s[k];
+            }
+        }
+        Self { p, v, g, anchor_s, apex_s, apex, g_length: g.length() }
     }
 
-    /// The box around the parabola over the times `[t0, t1]`.
+    /// Over the times `[t0, t1]`: the box around the parabola, its chord, and how far the parabola (and
+    /// every chord between two of its points in that time) strays from the chord at most: `|g| (t1 -
+    /// t0)^2 / 8`, with the box's margins.
     #[inline]
-    fn bounds(&self, t0: f64, t1: f64) -> Aabb {
+    fn span(&self, t0: f64, t1: f64) -> (Aabb, (DVec3, DVec3, f64)) {
         let (s0, s1) = (t0 - self.anchor_s, t1 - self.anchor_s);
         let at = |s: f64| self.p + self.v * s + self.g * (0.5 * s * s);
         let (a, b) = (at(s0), at(s1));
         let (mut lo, mut hi) = (a.min(b), a.max(b));
         for k in 0..3 {
-            if self.g[k] != 0.0 {
-                let apex = -self.v[k] / self.g[k];
-                if apex > s0 && apex < s1 {
-                    let x = self.p[k] + self.v[k] * apex + 0.5 * self.g[k] * apex * apex;
-                    lo[k] = lo[k].min(x);
-                    hi[k] = hi[k].max(x);
-                }
+            // (False for a NaN time: no gravity along this axis.)
+            if self.apex_s[k] > s0 && self.apex_s[k] < s1 {
+                lo[k] = lo[k].min(self.apex[k]);
+                hi[k] = hi[k].max(self.apex[k]);
             }
         }
         let pad = DVec3::splat(ARC_PAD_M) + lo.abs().max(hi.abs()) * 1e-12;
-        Aabb { min: lo - pad, max: hi + pad }
+        let span = t1 - t0;
+        let scale = a.abs().max(b.abs()).max_element();
+        let sag = self.g_length * span * span / 8.0 + ARC_PAD_M + scale * 1e-12;
+        (Aabb { min: lo - pad, max: hi + pad }, (a, b, sag))
+    }
+}
+
+/// How many steps at the start of a look are tried apart from the rest ([`MoverPlan::first_near`]).
+const HEAD_STEPS: f64 = 4.0;
+
+/// How much a region is grown beyond the flight it is made around, as a share of the box's longest side
+/// and of the look's time ([`NearbyPieces`]).
+const REGION_GROWTH: f64 = 0.25;
+
+/// And by this much more, in metres.
+const REGION_MARGIN_M: f64 = 0.02;
+
+/// The pieces of each mover that may come near a region over a span of time, kept for the looks that
+/// follow: the particles forecast one after another mostly left the same nozzle in the same step, and their
+/// flights lie close together. A look whose flight box and time lie within the mover's region is tried
+/// against those pieces only; otherwise the region is made again around it. A piece left out is one the
+/// look would not find near at its top, so what the looks find does not depend on the regions (nor on
+/// which flights were looked along before), only how many pieces they try.
+#[derive(Clone, Debug, Default)]
+pub struct NearbyPieces {
+    /// By mover.
+    regions: Vec<MoverRegions>,
+    /// The candidates of a look, kept to spare an allocation per look.
+    candidates: Vec<u32>,
+}
+
+impl NearbyPieces {
+    /// Keeps regions for `movers` movers, made anew if they were kept for another count.
+    fn regions(&mut self, movers: usize) {
+        if self.regions.len() != movers {
+            self.regions = vec![MoverRegions::default(); movers];
+        }
+    }
+
+    /// The pieces of mover `m` that a segment with the box `seg` in the step whose middle is at `t_mid_s`
+    /// may come near, if a region kept holds it: a piece left out has no box in the region's time that
+    /// overlaps the region.
+    #[inline]
+    fn pieces_near(&self, m: usize, seg: &Aabb, t_mid_s: f64) -> Option<&[u32]> {
+        let regions = self.regions.get(m)?;
+        regions.holding(seg, t_mid_s, t_mid_s).map(|k| &regions.slots[k].pieces[..])
+    }
+}
+
+/// How many regions are kept for each mover: flights leaving the nozzle, flights nearing the surfaces and
+/// rebounds are looked along in turn.
+const REGION_SLOTS: usize = 4;
+
+/// The regions kept for one mover, the oldest replaced first.
+#[derive(Clone, Debug, Default)]
+struct MoverRegions {
+    slots: [Region; REGION_SLOTS],
+    next: usize,
+}
+
+impl MoverRegions {
+    /// The first region that holds the box `b` over `[from, limit]`.
+    #[inline]
+    fn holding(&self, b: &Aabb, from: f64, limit: f64) -> Option<usize> {
+        self.slots.iter().position(|r| r.holds(b, from, limit))
+    }
+
+    /// The region to make anew.
+    fn replaced(&mut self) -> &mut Region {
+        let k = self.next;
+        self.next = (k + 1) % REGION_SLOTS;
+        &mut self.slots[k]
+    }
+}
+
+/// A region of space over a span of time, and the pieces of a mover that may come near it in a step then
+/// (ascending).
+#[derive(Clone, Debug)]
+struct Region {
+    area: Aabb,
+    from_s: f64,
+    to_s: f64,
+    pieces: Vec<u32>,
+}
+
+impl Default for Region {
+    fn default() -> Self {
+        // Holds nothing: made at the first look.
+        Self { area: EMPTY, from_s: f64::INFINITY, to_s: f64::NEG_INFINITY, pieces: Vec::new() }
+    }
+}
+
+impl Region {
+    /// Whether the flight box `b` over `[from, limit]` lies within the region.
+    #[inline]
+    fn holds(&self, b: &Aabb, from: f64, limit: f64) -> bool {
+        from >= self.from_s
+            && limit <= self.to_s
+            && self.area.min.cmple(b.min).all()
+            && b.max.cmple(self.area.max).all()
     }
 }
 
@@ -423,7 +604,13 @@ impl PlannedObstacles {
 
     /// The caster for the step whose middle is at `t_mid_s`.
     pub fn at(&self, t_mid_s: f64) -> PlannedStep<'_> {
-        PlannedStep { plan: self, t_mid_s }
+        PlannedStep { plan: self, t_mid_s, nearby: None }
+    }
+
+    /// [`PlannedObstacles::at`], trying only the pieces `nearby` keeps near a region where the region holds
+    /// the segment (the others' boxes do not overlap it then): the same hits.
+    pub fn at_near<'a>(&'a self, t_mid_s: f64, nearby: &'a NearbyPieces) -> PlannedStep<'a> {
+        PlannedStep { plan: self, t_mid_s, nearby: Some(nearby) }
     }
 
     /// Every piece box over the intervals of the steps whose middles lie in `[from_mid_s, to_mid_s]`, by
@@ -446,7 +633,8 @@ impl PlannedObstacles {
 
     /// A time before which no step that ends earlier can bring the flight `(p, v)` at `anchor_s` (under
     /// gravity `g`) to an obstacle, looking from `from_s` (the start of the first step not yet tested) up
-    /// to `limit_s`; `limit_s` itself when nothing is near before it. Steps of `dt_s`.
+    /// to `limit_s`; `limit_s` itself when nothing is near before it. Steps of `dt_s`. `nearby` keeps the
+    /// pieces near the last flights looked along (for this plan's looks only).
     #[allow(clippy::too_many_arguments)]
     pub fn clear_until(
         &self,
@@ -457,14 +645,17 @@ impl PlannedObstacles {
         from_s: f64,
         limit_s: f64,
         dt_s: f64,
+        nearby: &mut NearbyPieces,
     ) -> f64 {
         if !(p.is_finite() && v.is_finite() && from_s.is_finite() && limit_s < f64::INFINITY) {
             return f64::NEG_INFINITY;
         }
-        let arc = Parabola { p, v, g, anchor_s };
+        let arc = Parabola::new(p, v, g, anchor_s);
         let mut soonest = limit_s;
-        for m in &self.movers {
-            if let Some(t) = m.first_near(&arc, from_s, soonest, dt_s) {
+        nearby.regions(self.movers.len());
+        let NearbyPieces { regions, candidates } = nearby;
+        for (m, regions) in self.movers.iter().zip(regions) {
+            if let Some(t) = m.first_near(&arc, (from_s, soonest), dt_s, regions, candidates) {
                 // The step that reaches `t` ends at or after it: a step to spare for rounding.
                 soonest = soonest.min(t - dt_s);
             }
@@ -483,6 +674,8 @@ impl PlannedObstacles {
 pub struct PlannedStep<'a> {
     plan: &'a PlannedObstacles,
     t_mid_s: f64,
+    /// The pieces kept near the flights looked along, tried instead of every piece where they hold.
+    nearby: Option<&'a NearbyPieces>,
 }
 
 impl PlannedStep<'_> {
@@ -490,9 +683,16 @@ impl PlannedStep<'_> {
     /// step.
     #[inline]
     pub fn near(&self, seg: &Aabb, p0: DVec3, p1: DVec3) -> bool {
-        self.plan.movers.iter().any(|m| {
+        self.plan.movers.iter().enumerate().any(|(j, m)| {
             let n = m.interval_of(self.t_mid_s);
-            m.interval_box(n).overlaps(seg) && m.boxes(n).iter().any(|b| b.near_segment(seg, p0, p1))
+            if !m.interval_box(n).overlaps(seg) {
+                return false;
+            }
+            let boxes = m.boxes(n);
+            match self.nearby.and_then(|nearby| nearby.pieces_near(j, seg, self.t_mid_s)) {
+                Some(listed) => listed.iter().any(|&k| boxes[k as usize].near_segment(seg, p0, p1)),
+                None => boxes.iter().any(|b| b.near_segment(seg, p0, p1)),
+            }
         })
     }
 }
@@ -501,15 +701,28 @@ impl ObstacleCaster for PlannedStep<'_> {
     fn first_hit(&self, p0: DVec3, p1: DVec3) -> Option<ObstacleHit> {
         let seg = Aabb::of_segment(p0, p1);
         let mut best: Option<ObstacleHit> = None;
-        for m in &self.plan.movers {
+        for (j, m) in self.plan.movers.iter().enumerate() {
             let n = m.interval_of(self.t_mid_s);
             if !m.interval_box(n).overlaps(&seg) {
                 continue;
             }
             let boxes = m.boxes(n);
+            let listed = self.nearby.and_then(|nearby| nearby.pieces_near(j, &seg, self.t_mid_s));
+            // Through the listed pieces (ascending) collider by collider.
+            let mut next = 0;
             for (c, collider) in m.colliders.iter().enumerate() {
-                let pieces = &boxes[collider.first_piece as usize..(collider.first_piece + collider.pieces) as usize];
-                if !pieces.iter().any(|b| b.near_segment(&seg, p0, p1)) {
+                let (first, end) = (collider.first_piece as usize, (collider.first_piece + collider.pieces) as usize);
+                let near = match listed {
+                    Some(listed) => {
+                        let from = next;
+                        while next < listed.len() && (listed[next] as usize) < end {
+                            next += 1;
+                        }
+                        listed[from..next].iter().any(|&k| boxes[k as usize].near_segment(&seg, p0, p1))
+                    }
+                    None => boxes[first..end].iter().any(|b| b.near_segment(&seg, p0, p1)),
+                };
+                if !near {
                     continue;
                 }
                 let Some((t, normal)) = self.plan.caster.cast(m.first_collider + c as u32, n, p0, p1) else {
@@ -570,17 +783,35 @@ mod tests {
         // At rest at x = 5.5 inside the cube's path: the cube is there in interval 5, from 0.5 s.
         let g = DVec3::ZERO;
         let (p, v) = (DVec3::new(5.5, 0.5, 0.5), DVec3::ZERO);
-        let t = plan.clear_until(p, v, g, 0.0, 0.0, 2.0, dt);
+        let t = plan.clear_until(p, v, g, 0.0, 0.0, 2.0, dt, &mut NearbyPieces::default());
         assert!(t <= 0.5 - dt && t > 0.5 - 5.0 * dt, "wakes just before 0.5 s, not at {t}");
         // Above the cube's path: never near before the limit.
-        let t = plan.clear_until(DVec3::new(5.5, 1.5, 0.5), v, g, 0.0, 0.0, 2.0, dt);
+        let t = plan.clear_until(DVec3::new(5.5, 1.5, 0.5), v, g, 0.0, 0.0, 2.0, dt, &mut NearbyPieces::default());
         assert_eq!(t, 2.0);
         // Falling onto the path from 1.2 m above it after it has passed: x = 0.5 is held by interval 0,
         // and the particle reaches y = 1 (inside the pad) at about 0.2 s, when the cube is at x = 2.
-        let t = plan.clear_until(DVec3::new(0.5, 1.2, 0.5), v, DVec3::new(0.0, -9.81, 0.0), 0.0, 0.0, 2.0, dt);
+        let t = plan.clear_until(
+            DVec3::new(0.5, 1.2, 0.5),
+            v,
+            DVec3::new(0.0, -9.81, 0.0),
+            0.0,
+            0.0,
+            2.0,
+            dt,
+            &mut NearbyPieces::default(),
+        );
         assert_eq!(t, 2.0, "the cube has moved on: {t}");
         // The same fall in x = 2.5, where the cube is from 0.2 s to 0.3 s.
-        let t = plan.clear_until(DVec3::new(2.5, 1.2, 0.5), v, DVec3::new(0.0, -9.81, 0.0), 0.0, 0.0, 2.0, dt);
+        let t = plan.clear_until(
+            DVec3::new(2.5, 1.2, 0.5),
+            v,
+            DVec3::new(0.0, -9.81, 0.0),
+            0.0,
+            0.0,
+            2.0,
+            dt,
+            &mut NearbyPieces::default(),
+        );
         assert!(t > 0.15 && t < 0.21, "{t}");
     }
 
@@ -606,6 +837,72 @@ mod tests {
         let (p0, p1) = (DVec3::new(0.75, 0.75, 0.0), DVec3::new(3.0, 3.0, 0.0));
         assert!(piece.aabb.overlaps(&Aabb::of_segment(p0, p1)));
         assert!(!piece.near_segment(&Aabb::of_segment(p0, p1), p0, p1));
+    }
+
+    /// Reports a hit at every cast, the sooner the later the collider: which one a step's test returns
+    /// tells which colliders it cast.
+    struct Touch;
+    impl PlannedCaster for Touch {
+        fn cast(&self, collider: u32, _: u32, _: DVec3, p1: DVec3) -> Option<(f64, DVec3)> {
+            Some((0.5 - 0.1 * collider as f64, -p1.normalize_or_zero()))
+        }
+    }
+
+    /// A bar of two colliders, three pieces each, swinging about the y axis 0.05 rad per interval of 5 ms.
+    fn swinging_bar() -> PlannedObstacles {
+        let mut pieces = Vec::new();
+        for n in 0..40 {
+            let turn = bevy::math::DQuat::from_rotation_y(0.05 * n as f64);
+            for k in 0..6 {
+                let centre = turn * DVec3::new(0.25 + 0.5 * k as f64, 1.0, 0.0);
+                pieces.push(PlacedPiece { centre, rotation: turn, half: DVec3::new(0.25, 0.1, 0.1) });
+            }
+        }
+        let mover = MoverPlan::new(0.0, 0.005, &[(0, 3), (1, 3)], &pieces).unwrap();
+        PlannedObstacles::new(vec![mover], Arc::new(Touch), 2)
+    }
+
+    #[test]
+    fn the_pieces_kept_near_earlier_flights_change_no_look_and_no_hit() {
+        use rand::{Rng, SeedableRng};
+        let plan = swinging_bar();
+        let (g, dt) = (DVec3::new(0.0, -9.81, 0.0), 0.001);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut kept = NearbyPieces::default();
+        let (mut near, mut hits) = (0, 0);
+        for flight in 0..400 {
+            // Bursts of alike flights (as a nozzle's): falling onto the bar where it is then, leaving its
+            // outer end outward, or far from it.
+            let burst = flight / 20;
+            let from = 0.008 * burst as f64 + rng.random_range(0.0..0.001);
+            let turn = bevy::math::DQuat::from_rotation_y(10.0 * from);
+            let jitter =
+                DVec3::new(rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1));
+            let speed = rng.random_range(5.0..30.0);
+            let (p, v) = match burst % 3 {
+                0 => (turn * DVec3::new(0.5 + 0.1 * burst as f64, 1.4, 0.0) + jitter, (jitter - DVec3::Y) * speed),
+                1 => (turn * DVec3::new(3.05, 1.0, 0.0) + jitter, (turn * DVec3::X + jitter) * speed),
+                _ => (DVec3::new(0.0, 1.0, 4.0) + jitter, (DVec3::Z + jitter) * speed),
+            };
+            let limit = from + rng.random_range(0.005..0.12);
+            let shared = plan.clear_until(p, v, g, from, from, limit, dt, &mut kept);
+            let alone = plan.clear_until(p, v, g, from, from, limit, dt, &mut NearbyPieces::default());
+            assert_eq!(shared.to_bits(), alone.to_bits(), "flight {flight}: {shared} against {alone}");
+            near += usize::from(shared < limit);
+            // Its steps tested against the pieces kept, and against every piece.
+            for k in 0..((limit - from) / dt) as usize {
+                let (t0, t1) = (from + k as f64 * dt, from + (k + 1) as f64 * dt);
+                let at = |t: f64| p + v * (t - from) + 0.5 * g * (t - from) * (t - from);
+                let (p0, p1) = (at(t0), at(t1));
+                let listed = plan.at_near(0.5 * (t0 + t1), &kept).first_hit(p0, p1);
+                let every = plan.at(0.5 * (t0 + t1)).first_hit(p0, p1);
+                assert_eq!(listed, every, "flight {flight}, step {k}");
+                hits += usize::from(every.is_some());
+            }
+        }
+        // Both cases are met: flights near the bar and clear of it, steps that strike it.
+        assert!(near > 40 && near < 360, "{near} of 400 flights near");
+        assert!(hits > 20, "{hits} steps strike");
     }
 
     #[test]
