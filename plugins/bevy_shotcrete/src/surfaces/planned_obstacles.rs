@@ -790,28 +790,14 @@ mod tests {
         assert_eq!(t, 2.0);
         // Falling onto the path from 1.2 m above it after it has passed: x = 0.5 is held by interval 0,
         // and the particle reaches y = 1 (inside the pad) at about 0.2 s, when the cube is at x = 2.
-        let t = plan.clear_until(
-            DVec3::new(0.5, 1.2, 0.5),
-            v,
-            DVec3::new(0.0, -9.81, 0.0),
-            0.0,
-            0.0,
-            2.0,
-            dt,
-            &mut NearbyPieces::default(),
-        );
+        let fall = |x: f64| {
+            let g = DVec3::new(0.0, -9.81, 0.0);
+            plan.clear_until(DVec3::new(x, 1.2, 0.5), v, g, 0.0, 0.0, 2.0, dt, &mut NearbyPieces::default())
+        };
+        let t = fall(0.5);
         assert_eq!(t, 2.0, "the cube has moved on: {t}");
         // The same fall in x = 2.5, where the cube is from 0.2 s to 0.3 s.
-        let t = plan.clear_until(
-            DVec3::new(2.5, 1.2, 0.5),
-            v,
-            DVec3::new(0.0, -9.81, 0.0),
-            0.0,
-            0.0,
-            2.0,
-            dt,
-            &mut NearbyPieces::default(),
-        );
+        let t = fall(2.5);
         assert!(t > 0.15 && t < 0.21, "{t}");
     }
 
