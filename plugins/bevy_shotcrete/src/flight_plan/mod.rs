@@ -223,18 +223,24 @@ impl StepTimes {
         values.into()
     }
 
-    /// `[t_start(now), t_start(now + 1), ...]`: one more than the steps in the window.
+    /// `[t_start(now), t_start(now + 1), ...]`: one more than the steps in the window (none before the
+    /// times are made).
     fn window(&self) -> &[f64] {
-        &self.block[self.start..self.start + self.steps + 1]
+        self.block.get(self.start..self.start + self.steps + 1).unwrap_or(&[])
     }
 
     /// The window from its step `from` on, shared.
     fn shared(&self, from: usize) -> StepWindow {
+        debug_assert!(from <= self.steps, "step {from} of a window of {}", self.steps);
         let (start, end) = (self.start + from, self.start + self.steps + 1);
         StepWindow { block: self.block.clone(), start: start.min(end), end }
     }
 
+    /// The window a step on (`dt` the step the times were made with).
     fn advance(&mut self, dt: f64) {
+        if self.block.is_empty() {
+            return;
+        }
         self.start += 1;
         if self.start + self.steps + 1 > self.block.len() {
             self.block = Self::sums(self.block[self.start], dt, 2 * self.steps + 2);
@@ -259,6 +265,7 @@ impl std::ops::Deref for StepWindow {
     }
 }
 
+#[cfg(test)]
 impl From<Vec<f64>> for StepWindow {
     fn from(times: Vec<f64>) -> Self {
         let end = times.len();
@@ -753,7 +760,8 @@ pub fn plan_flight(
         let age = t_end - birth_s;
         if step.adhered.is_none() {
             // The surfaces' bound holds along the same parabola until it is reached.
-            if rebounded || surfaces_safe_s <= t_end {
+            #[allow(clippy::neg_cmp_op_on_partial_ord)]
+            if rebounded || !(surfaces_safe_s > t_end) {
                 let reach = index.time_to_reach_from(motion.from(step.position, step.velocity), dt, bounds);
                 surfaces_safe_s = t_end + lesser(reach, max_age_s - age);
             }

@@ -14,11 +14,13 @@
 //! The free-flight bound ([`PlannedObstacles::clear_until`]) bounds each piece's swept volume over a span
 //! of intervals by the piece at the middle one widened by how far any point of the piece travels from it
 //! (the sums of the corners' moves from interval to interval, kept as running totals, so any span's
-//! figure is three reads). The flight's time is halved down to two steps; in each half only the pieces
-//! that came near in the whole are tried again, each against its pose and travel in that half. A flight
-//! that leaves a carried nozzle is near the nozzle head only in its first steps and moves away from the
-//! head faster than the head moves, so it is tested against the links only in the steps it may spend
-//! near one of them, at the pose they have then.
+//! figure is three reads). A look tries the flight's first four steps (`HEAD_STEPS`) apart from the rest, and
+//! halves each part down to two steps; in each half only the pieces that came near in the whole are
+//! tried again, each against its pose and travel in that half. A flight that leaves a carried nozzle is
+//! near the nozzle head only in its first steps and moves away from the head faster than the head moves,
+//! so it is tested against the links only in the steps it may spend near one of them, at the pose they
+//! have then. Looks start from the pieces a region kept around alike flights may meet ([`NearbyPieces`]),
+//! and so may the steps' tests ([`PlannedObstacles::at_near`]).
 
 use std::sync::Arc;
 
@@ -211,8 +213,8 @@ impl MoverPlan {
         if x >= 0.0 { (x.min(intervals.saturating_sub(1) as f64)) as u32 } else { 0 }
     }
 
-    /// [`MoverPlan::interval_of`] by a product instead of a quotient, which may round to the next interval
-    /// at an interval's bound: for the bounds, which look a step beyond the steps they cover.
+    /// [`MoverPlan::interval_of`] by a product instead of a quotient, which may differ by one at an
+    /// interval's bound: for the bounds, which look a step beyond the steps they cover.
     #[inline]
     fn interval_near(&self, t_s: f64) -> u32 {
         let x = (t_s - self.origin_s) * self.per_interval;
@@ -233,8 +235,9 @@ impl MoverPlan {
     }
 
     /// The earliest time in `[from, limit]` at which the flight may be near one of the colliders in a step,
-    /// or `None` (see [`PlannedObstacles::clear_until`]): tried against the pieces of `region`, made again
-    /// around this flight unless it holds it.
+    /// or `None` (see [`PlannedObstacles::clear_until`]): tried against the pieces of the first of
+    /// `regions` that holds the flight, or of one made again around it. Looks longer than twice
+    /// [`HEAD_STEPS`] try their first steps apart from the rest.
     fn first_near(
         &self,
         arc: &Parabola,
@@ -275,8 +278,9 @@ impl MoverPlan {
     /// Makes `region` around a flight's box `b` over the times `[from, limit]`, grown by a quarter of the
     /// box's longest side and of the time (the flights looked along next mostly left the same nozzle in the
     /// same step), with every piece that a look within it may find near at its top: the piece's box, over
-    /// the steps' intervals, as it stands in each (over one or two), or in any of them widened by twice the
-    /// piece's travel over them all (a look's own middle interval and its travel from there lie within it).
+    /// the steps' intervals, as it stands in each (over one or two), or in the middle one widened by twice
+    /// the piece's travel over them all (a look's own middle interval and its travel from there lie within
+    /// it).
     fn make_region(&self, region: &mut Region, b: &Aabb, (from, limit): (f64, f64), dt: f64) {
         let grow = REGION_GROWTH * (b.max - b.min).max_element() + REGION_MARGIN_M;
         let later = REGION_GROWTH * (limit - from);
@@ -285,6 +289,9 @@ impl MoverPlan {
         region.area = area;
         (region.from_s, region.to_s) = (from_s, to_s);
         region.pieces.clear();
+        // (Widened by a flight box's own margin: the parts a look is cut into may round a little past the
+        // box of the whole.)
+        let area = widened(&area, ARC_PAD_M);
         let p = self.pieces as usize;
         let at = |n: u32, k: usize| n as usize * p + k;
         let middle = n0 + (n1 - n0) / 2;
@@ -499,6 +506,9 @@ const REGION_MARGIN_M: f64 = 0.02;
 /// which flights were looked along before), only how many pieces they try.
 #[derive(Clone, Debug, Default)]
 pub struct NearbyPieces {
+    /// The plan and the step the regions were made for (its address and the step's bits): kept with
+    /// another, they are dropped.
+    made_for: (usize, u64),
     /// By mover.
     regions: Vec<MoverRegions>,
     /// The candidates of a look, kept to spare an allocation per look.
@@ -506,10 +516,12 @@ pub struct NearbyPieces {
 }
 
 impl NearbyPieces {
-    /// Keeps regions for `movers` movers, made anew if they were kept for another count.
-    fn regions(&mut self, movers: usize) {
-        if self.regions.len() != movers {
-            self.regions = vec![MoverRegions::default(); movers];
+    /// Keeps regions for `plan`'s looks in steps of `dt_s`, made anew if they were kept for another.
+    fn keep_for(&mut self, plan: &PlannedObstacles, dt_s: f64) {
+        let made_for = (plan as *const PlannedObstacles as usize, dt_s.to_bits());
+        if self.made_for != made_for || self.regions.len() != plan.movers.len() {
+            self.made_for = made_for;
+            self.regions = vec![MoverRegions::default(); plan.movers.len()];
         }
     }
 
@@ -517,7 +529,10 @@ impl NearbyPieces {
     /// may come near, if a region kept holds it: a piece left out has no box in the region's time that
     /// overlaps the region.
     #[inline]
-    fn pieces_near(&self, m: usize, seg: &Aabb, t_mid_s: f64) -> Option<&[u32]> {
+    fn pieces_near(&self, plan: &PlannedObstacles, m: usize, seg: &Aabb, t_mid_s: f64) -> Option<&[u32]> {
+        if self.made_for.0 != plan as *const PlannedObstacles as usize {
+            return None;
+        }
         let regions = self.regions.get(m)?;
         regions.holding(seg, t_mid_s, t_mid_s).map(|k| &regions.slots[k].pieces[..])
     }
@@ -652,8 +667,8 @@ impl PlannedObstacles {
         }
         let arc = Parabola::new(p, v, g, anchor_s);
         let mut soonest = limit_s;
-        nearby.regions(self.movers.len());
-        let NearbyPieces { regions, candidates } = nearby;
+        nearby.keep_for(self, dt_s);
+        let NearbyPieces { regions, candidates, .. } = nearby;
         for (m, regions) in self.movers.iter().zip(regions) {
             if let Some(t) = m.first_near(&arc, (from_s, soonest), dt_s, regions, candidates) {
                 // The step that reaches `t` ends at or after it: a step to spare for rounding.
@@ -689,7 +704,7 @@ impl PlannedStep<'_> {
                 return false;
             }
             let boxes = m.boxes(n);
-            match self.nearby.and_then(|nearby| nearby.pieces_near(j, seg, self.t_mid_s)) {
+            match self.nearby.and_then(|nearby| nearby.pieces_near(self.plan, j, seg, self.t_mid_s)) {
                 Some(listed) => listed.iter().any(|&k| boxes[k as usize].near_segment(seg, p0, p1)),
                 None => boxes.iter().any(|b| b.near_segment(seg, p0, p1)),
             }
@@ -707,7 +722,7 @@ impl ObstacleCaster for PlannedStep<'_> {
                 continue;
             }
             let boxes = m.boxes(n);
-            let listed = self.nearby.and_then(|nearby| nearby.pieces_near(j, &seg, self.t_mid_s));
+            let listed = self.nearby.and_then(|nearby| nearby.pieces_near(self.plan, j, &seg, self.t_mid_s));
             // Through the listed pieces (ascending) collider by collider.
             let mut next = 0;
             for (c, collider) in m.colliders.iter().enumerate() {
