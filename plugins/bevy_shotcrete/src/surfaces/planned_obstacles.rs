@@ -207,18 +207,14 @@ impl MoverPlan {
     /// middle is at `t_mid_s` (what a supplier moving its colliders interval by interval must use too).
     #[inline]
     pub fn interval_at(origin_s: f64, interval_s: f64, intervals: u32, t_mid_s: f64) -> u32 {
-        let x = (t_mid_s - origin_s) / interval_s;
-        // (NaN and negative to the first; an infinite interval has one. A cast truncates: the floor of a
-        // number not below 0, without a call into the maths library.)
-        if x >= 0.0 { (x.min(intervals.saturating_sub(1) as f64)) as u32 } else { 0 }
+        clamped_interval((t_mid_s - origin_s) / interval_s, intervals)
     }
 
     /// [`MoverPlan::interval_of`] by a product instead of a quotient, which may differ by one at an
     /// interval's bound: for the bounds, which look a step beyond the steps they cover.
     #[inline]
     fn interval_near(&self, t_s: f64) -> u32 {
-        let x = (t_s - self.origin_s) * self.per_interval;
-        if x >= 0.0 { (x.min(self.intervals.saturating_sub(1) as f64)) as u32 } else { 0 }
+        clamped_interval((t_s - self.origin_s) * self.per_interval, self.intervals)
     }
 
     /// The pieces in interval `n`.
@@ -394,6 +390,14 @@ fn near_over(
     let middle = n0 + (n1 - n0) / 2;
     let d = (travel[at(middle)] - travel[at(n0)]).abs().max((travel[at(n1)] - travel[at(middle)]).abs());
     near_in(middle, d)
+}
+
+/// The interval `x` intervals from the origin lies in, of `intervals`: NaN and negative to the first (an
+/// infinite interval has one). A cast truncates: the floor of a number not below 0, without a call into
+/// the maths library.
+#[inline]
+fn clamped_interval(x: f64, intervals: u32) -> u32 {
+    if x >= 0.0 { (x.min(intervals.saturating_sub(1) as f64)) as u32 } else { 0 }
 }
 
 /// `b` widened by `d` on every side.
